@@ -1,0 +1,175 @@
+//! Point-plane collisions: detection and response with restitution, friction and resting contact.
+
+use super::params::{Param, ParamError, Value};
+use super::Vec3;
+
+/// A one-sided plane through `point` with unit normal `normal`; particles live on the side
+/// the normal points to.
+#[derive(Clone, Debug)]
+pub struct Plane {
+    pub point: Vec3,
+    pub normal: Vec3,
+    /// Coefficient of restitution kr in [0, 1]: v' = v_T - kr v_N.
+    pub restitution: f64,
+    /// Coulomb friction coefficient: tangential speed lost per unit of normal speed change.
+    pub friction: f64,
+    /// Approach speed (m/s) below which a contact always counts as resting, on top of the
+    /// speed the particle gained during the step.
+    pub rest_speed: f64,
+}
+
+/// What one collision pass did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Contacts {
+    /// Contacts that reversed the normal velocity (bounces).
+    pub bounces: u32,
+    /// Contacts treated as resting (normal velocity removed, no bounce).
+    pub resting: u32,
+}
+
+impl Plane {
+    /// Detects and resolves the contact of one particle. `v_before` is its velocity at the
+    /// start of the step: a particle whose approach speed is no more than what the step itself
+    /// gave it (about twice the step's normal velocity change) is resting, not bouncing, which
+    /// is what keeps a particle lying on a floor from jittering.
+    #[inline]
+    pub fn resolve(&self, x: &mut Vec3, v: &mut Vec3, v_before: &Vec3, contacts: &mut Contacts) {
+        let n = self.normal;
+        let d = (*x - self.point).dot(&n);
+        let vn = v.dot(&n);
+        if d >= CONTACT_EPS {
+            return;
+        }
+        if vn >= 0.0 {
+            // Inside but already leaving: only push it back out.
+            if d < 0.0 {
+                *x -= d * n;
+            }
+            return;
+        }
+        let gained = (-(*v - *v_before).dot(&n)).max(0.0);
+        let resting = -vn <= 2.0 * gained + self.rest_speed;
+        let v_normal = vn * n;
+        let mut v_tangent = *v - v_normal;
+        let dvn = if resting {
+            contacts.resting += 1;
+            if d < 0.0 {
+                *x -= d * n;
+            }
+            -vn
+        } else {
+            contacts.bounces += 1;
+            // Mirror the penetration, scaled by kr, as if it had bounced at the plane.
+            if d < 0.0 {
+                *x -= (1.0 + self.restitution) * d * n;
+            }
+            -(1.0 + self.restitution) * vn
+        };
+        if self.friction > 0.0 {
+            let vt = v_tangent.norm();
+            if vt > 0.0 {
+                let lose = (self.friction * dvn).min(vt);
+                v_tangent *= 1.0 - lose / vt;
+            }
+        }
+        *v = if resting {
+            v_tangent
+        } else {
+            v_tangent - self.restitution * v_normal
+        };
+    }
+
+    pub fn params(&self, prefix: &str, out: &mut Vec<Param>) {
+        out.push(
+            Param::float(
+                format!("{prefix}.restitution"),
+                self.restitution,
+                "coefficient of restitution kr: v' = v_T - kr v_N",
+            )
+            .at_least(0.0)
+            .at_most(1.0),
+        );
+        out.push(
+            Param::float(
+                format!("{prefix}.friction"),
+                self.friction,
+                "Coulomb friction coefficient",
+            )
+            .at_least(0.0),
+        );
+        out.push(
+            Param::float(
+                format!("{prefix}.rest_speed"),
+                self.rest_speed,
+                "approach speed (m/s) below which contact is resting",
+            )
+            .at_least(0.0),
+        );
+    }
+
+    pub fn set(&mut self, field: &str, value: &Value) -> Result<(), ParamError> {
+        match field {
+            "restitution" => self.restitution = value.as_f64(),
+            "friction" => self.friction = value.as_f64(),
+            "rest_speed" => self.rest_speed = value.as_f64(),
+            _ => {
+                return Err(ParamError::NotFound {
+                    name: field.to_string(),
+                })
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Within this distance of the plane a particle heading in is in contact.
+pub const CONTACT_EPS: f64 = 1e-9;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn floor(kr: f64, mu: f64) -> Plane {
+        Plane {
+            point: Vec3::zeros(),
+            normal: Vec3::y(),
+            restitution: kr,
+            friction: mu,
+            rest_speed: 1e-6,
+        }
+    }
+
+    #[test]
+    fn bounce_reverses_normal_velocity_scaled_by_restitution() {
+        let p = floor(0.5, 0.0);
+        let mut x = Vec3::new(0.0, -0.01, 0.0);
+        let mut v = Vec3::new(1.0, -4.0, 0.0);
+        let mut c = Contacts::default();
+        p.resolve(&mut x, &mut v, &Vec3::new(1.0, -3.9, 0.0), &mut c);
+        assert_eq!(c.bounces, 1);
+        assert_eq!(v, Vec3::new(1.0, 2.0, 0.0));
+        assert!((x.y - 0.005).abs() < 1e-15);
+    }
+
+    #[test]
+    fn slow_approach_is_resting_contact_on_the_plane() {
+        let p = floor(0.8, 0.0);
+        let mut x = Vec3::new(0.0, -1e-4, 0.0);
+        let mut v = Vec3::new(0.3, -0.16, 0.0);
+        let mut c = Contacts::default();
+        p.resolve(&mut x, &mut v, &Vec3::new(0.3, 0.0, 0.0), &mut c);
+        assert_eq!(c.resting, 1);
+        assert_eq!(x.y, 0.0);
+        assert_eq!(v, Vec3::new(0.3, 0.0, 0.0));
+    }
+
+    #[test]
+    fn friction_never_reverses_tangential_motion() {
+        let p = floor(0.0, 10.0);
+        let mut x = Vec3::new(0.0, -1e-3, 0.0);
+        let mut v = Vec3::new(0.5, -3.0, 0.0);
+        let mut c = Contacts::default();
+        p.resolve(&mut x, &mut v, &Vec3::new(0.5, -2.9, 0.0), &mut c);
+        assert_eq!(v, Vec3::zeros());
+    }
+}

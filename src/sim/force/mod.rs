@@ -1,0 +1,174 @@
+//! Force objects: black boxes that point at their particles and add into the accumulators.
+//!
+//! Each kind is a plain struct with the same few methods (`apply`, `potential`, `jacobian`,
+//! `params`, `set`); [`Force`] dispatches once per force object, so the loops over particles
+//! and springs inside each kind are monomorphic.
+
+mod drag;
+mod field;
+mod gravity;
+mod penalty;
+mod spring;
+mod user;
+
+pub use drag::Drag;
+pub use field::{Radial, Wind};
+pub use gravity::Gravity;
+pub use penalty::{Penalty, PenaltyShape};
+pub use spring::Springs;
+pub use user::{ConstantForce, MouseSpring, UserForceError, UserForces};
+
+use super::params::{Param, ParamError, Value};
+use super::sparse::BlockSparse;
+use super::{Mat3, Vec3};
+
+/// The state a force is evaluated at: time, positions, velocities, masses.
+#[derive(Clone, Copy)]
+pub struct Eval<'a> {
+    pub t: f64,
+    pub x: &'a [Vec3],
+    pub v: &'a [Vec3],
+    pub mass: &'a [f64],
+}
+
+/// Which Jacobian to assemble.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum JacobianMode {
+    /// The true derivatives df/dx and df/dv (checked against finite differences).
+    Exact,
+    /// What the implicit solve uses: springs' transverse stiffness clamped at zero when
+    /// compressed, and the non-symmetric position derivative of spring damping dropped, so
+    /// that M - h df/dv - h^2 df/dx stays symmetric positive definite.
+    Solver,
+}
+
+/// The particles a per-particle force acts on.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Targets {
+    All,
+    Some(Vec<u32>),
+}
+
+impl Targets {
+    /// Calls `each(i)` for every targeted particle index below `n`.
+    #[inline]
+    pub fn for_each(&self, n: usize, mut each: impl FnMut(usize)) {
+        match self {
+            Targets::All => (0..n).for_each(each),
+            Targets::Some(ids) => ids.iter().for_each(|&i| each(i as usize)),
+        }
+    }
+}
+
+/// One force object of a scene.
+#[derive(Clone, Debug)]
+pub enum Force {
+    Gravity(Gravity),
+    Drag(Drag),
+    Springs(Springs),
+    Penalty(Penalty),
+    Wind(Wind),
+    Radial(Radial),
+    Constant(ConstantForce),
+    MouseSpring(MouseSpring),
+}
+
+macro_rules! each_force {
+    ($self:expr, $f:ident => $body:expr) => {
+        match $self {
+            Force::Gravity($f) => $body,
+            Force::Drag($f) => $body,
+            Force::Springs($f) => $body,
+            Force::Penalty($f) => $body,
+            Force::Wind($f) => $body,
+            Force::Radial($f) => $body,
+            Force::Constant($f) => $body,
+            Force::MouseSpring($f) => $body,
+        }
+    };
+}
+
+impl Force {
+    /// Adds this force's contribution into the accumulators `f`.
+    #[inline]
+    pub fn apply(&self, s: &Eval, f: &mut [Vec3]) {
+        each_force!(self, k => k.apply(s, f))
+    }
+
+    /// Potential energy for conservative forces; zero for the others.
+    pub fn potential(&self, s: &Eval) -> f64 {
+        each_force!(self, k => k.potential(s))
+    }
+
+    /// Adds df/dx into `jx` and df/dv into `jv`.
+    pub fn jacobian(
+        &self,
+        s: &Eval,
+        mode: JacobianMode,
+        jx: &mut BlockSparse,
+        jv: &mut BlockSparse,
+    ) {
+        each_force!(self, k => k.jacobian(s, mode, jx, jv))
+    }
+
+    /// Appends this force's parameters, named `<prefix>.<field>`.
+    pub fn params(&self, prefix: &str, out: &mut Vec<Param>) {
+        each_force!(self, k => k.params(prefix, out))
+    }
+
+    /// Sets one field to a value already checked against its `Param`.
+    pub fn set(&mut self, field: &str, value: &Value) -> Result<(), ParamError> {
+        each_force!(self, k => k.set(field, value))
+    }
+
+    /// Whether this force needs Jacobian blocks at all (constant forces do not).
+    pub fn has_jacobian(&self) -> bool {
+        !matches!(self, Force::Gravity(_) | Force::Constant(_))
+    }
+
+    /// The spring coupling edges this force contributes to the Jacobian pattern.
+    pub fn edges(&self) -> &[[u32; 2]] {
+        match self {
+            Force::Springs(s) => &s.pairs,
+            _ => &[],
+        }
+    }
+
+    /// Tells a coupling force where its edges start in the system's Jacobian pattern.
+    pub fn set_edge_base(&mut self, base: usize) {
+        if let Force::Springs(s) = self {
+            s.edge_base = base;
+        }
+    }
+
+    pub fn kind_name(&self) -> &'static str {
+        match self {
+            Force::Gravity(_) => "gravity",
+            Force::Drag(_) => "drag",
+            Force::Springs(_) => "springs",
+            Force::Penalty(_) => "penalty",
+            Force::Wind(_) => "wind",
+            Force::Radial(_) => "radial",
+            Force::Constant(_) => "constant",
+            Force::MouseSpring(_) => "mouse_spring",
+        }
+    }
+}
+
+/// The error for a field a force does not have.
+pub(crate) fn no_field(field: &str) -> ParamError {
+    ParamError::NotFound {
+        name: field.to_string(),
+    }
+}
+
+/// Adds `block` to the diagonal of every targeted particle.
+#[inline]
+pub(crate) fn add_diagonal(targets: &Targets, block: &Mat3, m: &mut BlockSparse) {
+    let n = m.dim();
+    targets.for_each(n, |i| m.diag[i] += block);
+}
+
+pub(crate) fn vec3(v: &Vec3) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}

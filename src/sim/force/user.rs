@@ -1,0 +1,394 @@
+//! User forces: constant dragging forces and mouse springs, declared in a scene or set by clients.
+
+use super::{no_field, vec3, Eval, JacobianMode};
+use crate::sim::params::{Param, ParamError, Value};
+use crate::sim::sparse::BlockSparse;
+use crate::sim::{Mat3, Vec3};
+use serde::Serialize;
+
+/// A constant force added to each listed particle: the course notes' dragging force.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConstantForce {
+    pub particles: Vec<u32>,
+    pub force: Vec3,
+}
+
+impl ConstantForce {
+    #[inline]
+    pub fn apply(&self, _: &Eval, f: &mut [Vec3]) {
+        for &i in &self.particles {
+            f[i as usize] += self.force;
+        }
+    }
+
+    pub fn potential(&self, _: &Eval) -> f64 {
+        0.0
+    }
+
+    pub fn jacobian(&self, _: &Eval, _: JacobianMode, _: &mut BlockSparse, _: &mut BlockSparse) {}
+
+    pub fn params(&self, prefix: &str, out: &mut Vec<Param>) {
+        out.push(Param::vec3(
+            format!("{prefix}.force"),
+            vec3(&self.force),
+            "force added to each listed particle (N)",
+        ));
+    }
+
+    pub fn set(&mut self, field: &str, value: &Value) -> Result<(), ParamError> {
+        match field {
+            "force" => self.force = Vec3::from(value.as_vec3()),
+            _ => return Err(no_field(field)),
+        }
+        Ok(())
+    }
+}
+
+/// A mouse spring pulling one particle toward `target`:
+/// f = -m (k (x - target) + 2 zeta sqrt(k) v), with k per unit mass (1/s^2), so that
+/// zeta = 1 is critically damped whatever the particle's mass.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MouseSpring {
+    pub particle: u32,
+    pub target: Vec3,
+    pub stiffness: f64,
+    pub damping_ratio: f64,
+}
+
+impl MouseSpring {
+    #[inline]
+    fn damping(&self) -> f64 {
+        2.0 * self.damping_ratio * self.stiffness.sqrt()
+    }
+
+    #[inline]
+    pub fn apply(&self, s: &Eval, f: &mut [Vec3]) {
+        let i = self.particle as usize;
+        f[i] -= s.mass[i] * (self.stiffness * (s.x[i] - self.target) + self.damping() * s.v[i]);
+    }
+
+    pub fn potential(&self, _: &Eval) -> f64 {
+        0.0
+    }
+
+    pub fn jacobian(&self, s: &Eval, _: JacobianMode, jx: &mut BlockSparse, jv: &mut BlockSparse) {
+        let i = self.particle as usize;
+        let m = s.mass[i];
+        jx.diag[i] -= Mat3::identity() * (m * self.stiffness);
+        jv.diag[i] -= Mat3::identity() * (m * self.damping());
+    }
+
+    pub fn params(&self, prefix: &str, out: &mut Vec<Param>) {
+        out.push(Param::vec3(
+            format!("{prefix}.target"),
+            vec3(&self.target),
+            "where the particle is pulled (m)",
+        ));
+        out.push(
+            Param::float(
+                format!("{prefix}.stiffness"),
+                self.stiffness,
+                "spring stiffness per unit mass (1/s^2)",
+            )
+            .at_least(0.0),
+        );
+        out.push(
+            Param::float(
+                format!("{prefix}.damping_ratio"),
+                self.damping_ratio,
+                "damping ratio zeta; 1 is critical",
+            )
+            .at_least(0.0),
+        );
+    }
+
+    pub fn set(&mut self, field: &str, value: &Value) -> Result<(), ParamError> {
+        match field {
+            "target" => self.target = Vec3::from(value.as_vec3()),
+            "stiffness" => self.stiffness = value.as_f64(),
+            "damping_ratio" => self.damping_ratio = value.as_f64(),
+            _ => return Err(no_field(field)),
+        }
+        Ok(())
+    }
+}
+
+/// Why a user force was refused. Nothing changes when one is returned.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum UserForceError {
+    #[error("particle {particle} does not exist (the system has {count})")]
+    NoParticle { particle: u64, count: usize },
+    #[error("'{field}' must be finite")]
+    NonFinite { field: &'static str },
+    #[error("'{field}' is out of range: {reason}")]
+    OutOfRange { field: &'static str, reason: String },
+    #[error("no user force with id '{id}'")]
+    NotFound { id: String },
+}
+
+/// A client force: what it is, who set it.
+#[derive(Clone, Debug, PartialEq)]
+pub enum UserForceKind {
+    Constant(ConstantForce),
+    Mouse(MouseSpring),
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct UserForce {
+    pub id: String,
+    pub client: Option<String>,
+    pub kind: UserForceKind,
+}
+
+/// A client force as shown in a snapshot.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct UserForceView {
+    pub id: String,
+    pub op: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub client: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub particles: Option<Vec<u32>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub force: Option<[f64; 3]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub particle: Option<u32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub target: Option<[f64; 3]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stiffness: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub damping_ratio: Option<f64>,
+}
+
+/// The forces clients add while a simulation runs, by id, and one-step impulses.
+#[derive(Clone, Debug, Default)]
+pub struct UserForces {
+    forces: Vec<UserForce>,
+    impulses: Vec<ConstantForce>,
+}
+
+fn finite3(v: [f64; 3], field: &'static str) -> Result<Vec3, UserForceError> {
+    if v.iter().all(|c| c.is_finite()) {
+        Ok(Vec3::from(v))
+    } else {
+        Err(UserForceError::NonFinite { field })
+    }
+}
+
+fn check_particles(particles: &[u32], count: usize) -> Result<(), UserForceError> {
+    if particles.is_empty() || particles.len() > count.max(1) {
+        return Err(UserForceError::OutOfRange {
+            field: "particles",
+            reason: format!("list 1 to {count} particles"),
+        });
+    }
+    match particles.iter().find(|&&p| p as usize >= count) {
+        Some(&p) => Err(UserForceError::NoParticle {
+            particle: p as u64,
+            count,
+        }),
+        None => Ok(()),
+    }
+}
+
+impl UserForces {
+    pub fn is_empty(&self) -> bool {
+        self.forces.is_empty() && self.impulses.is_empty()
+    }
+
+    pub fn forces(&self) -> &[UserForce] {
+        &self.forces
+    }
+
+    fn put(&mut self, force: UserForce) {
+        match self.forces.iter_mut().find(|f| f.id == force.id) {
+            Some(slot) => *slot = force,
+            None => self.forces.push(force),
+        }
+    }
+
+    /// Sets (or replaces, by id) a constant force on `particles`; `count` is the system size.
+    pub fn set_constant(
+        &mut self,
+        id: &str,
+        particles: &[u32],
+        force: [f64; 3],
+        client: Option<&str>,
+        count: usize,
+    ) -> Result<(), UserForceError> {
+        check_particles(particles, count)?;
+        let force = finite3(force, "force")?;
+        self.put(UserForce {
+            id: id.to_string(),
+            client: client.map(str::to_string),
+            kind: UserForceKind::Constant(ConstantForce {
+                particles: particles.to_vec(),
+                force,
+            }),
+        });
+        Ok(())
+    }
+
+    /// Sets (or moves, by id) a mouse spring on `particle`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn set_drag(
+        &mut self,
+        id: &str,
+        particle: u32,
+        target: [f64; 3],
+        stiffness: f64,
+        damping_ratio: f64,
+        client: Option<&str>,
+        count: usize,
+    ) -> Result<(), UserForceError> {
+        check_particles(&[particle], count)?;
+        let target = finite3(target, "target")?;
+        if !stiffness.is_finite() {
+            return Err(UserForceError::NonFinite { field: "stiffness" });
+        }
+        if stiffness <= 0.0 {
+            return Err(UserForceError::OutOfRange {
+                field: "stiffness",
+                reason: "must be > 0".into(),
+            });
+        }
+        if !damping_ratio.is_finite() {
+            return Err(UserForceError::NonFinite {
+                field: "damping_ratio",
+            });
+        }
+        if damping_ratio < 0.0 {
+            return Err(UserForceError::OutOfRange {
+                field: "damping_ratio",
+                reason: "must be >= 0".into(),
+            });
+        }
+        self.put(UserForce {
+            id: id.to_string(),
+            client: client.map(str::to_string),
+            kind: UserForceKind::Mouse(MouseSpring {
+                particle,
+                target,
+                stiffness,
+                damping_ratio,
+            }),
+        });
+        Ok(())
+    }
+
+    /// Adds a force applied during the next step only.
+    pub fn add_impulse(
+        &mut self,
+        particles: &[u32],
+        force: [f64; 3],
+        count: usize,
+    ) -> Result<(), UserForceError> {
+        check_particles(particles, count)?;
+        let force = finite3(force, "force")?;
+        self.impulses.push(ConstantForce {
+            particles: particles.to_vec(),
+            force,
+        });
+        Ok(())
+    }
+
+    /// Removes the force with this id.
+    pub fn clear(&mut self, id: &str) -> Result<(), UserForceError> {
+        let before = self.forces.len();
+        self.forces.retain(|f| f.id != id);
+        if self.forces.len() == before {
+            return Err(UserForceError::NotFound { id: id.to_string() });
+        }
+        Ok(())
+    }
+
+    /// Removes every client force; returns how many there were.
+    pub fn clear_all(&mut self) -> usize {
+        let n = self.forces.len();
+        self.forces.clear();
+        n
+    }
+
+    /// Removes the forces tagged with `client`; returns their ids.
+    pub fn release_client(&mut self, client: &str) -> Vec<String> {
+        let ids: Vec<String> = self
+            .forces
+            .iter()
+            .filter(|f| f.client.as_deref() == Some(client))
+            .map(|f| f.id.clone())
+            .collect();
+        self.forces.retain(|f| f.client.as_deref() != Some(client));
+        ids
+    }
+
+    pub fn impulses_empty(&self) -> bool {
+        self.impulses.is_empty()
+    }
+
+    /// Drops the impulses once their step has run.
+    pub fn end_step(&mut self) {
+        self.impulses.clear();
+    }
+
+    #[inline]
+    pub fn apply(&self, s: &Eval, f: &mut [Vec3]) {
+        for u in &self.forces {
+            match &u.kind {
+                UserForceKind::Constant(c) => c.apply(s, f),
+                UserForceKind::Mouse(m) => m.apply(s, f),
+            }
+        }
+        for c in &self.impulses {
+            c.apply(s, f);
+        }
+    }
+
+    pub fn jacobian(
+        &self,
+        s: &Eval,
+        mode: JacobianMode,
+        jx: &mut BlockSparse,
+        jv: &mut BlockSparse,
+    ) {
+        for u in &self.forces {
+            if let UserForceKind::Mouse(m) = &u.kind {
+                m.jacobian(s, mode, jx, jv);
+            }
+        }
+    }
+
+    /// The active client forces, for snapshots.
+    pub fn views(&self) -> Vec<UserForceView> {
+        self.forces
+            .iter()
+            .map(|u| {
+                let mut view = UserForceView {
+                    id: u.id.clone(),
+                    op: "set",
+                    client: u.client.clone(),
+                    particles: None,
+                    force: None,
+                    particle: None,
+                    target: None,
+                    stiffness: None,
+                    damping_ratio: None,
+                };
+                match &u.kind {
+                    UserForceKind::Constant(c) => {
+                        view.particles = Some(c.particles.clone());
+                        view.force = Some(vec3(&c.force));
+                    }
+                    UserForceKind::Mouse(m) => {
+                        view.op = "drag";
+                        view.particle = Some(m.particle);
+                        view.target = Some(vec3(&m.target));
+                        view.stiffness = Some(m.stiffness);
+                        view.damping_ratio = Some(m.damping_ratio);
+                    }
+                }
+                view
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,241 @@
+//! Integrators: each advances a particle system by one step h and reports what it cost.
+//!
+//! A solver only sees the first-order ODE [x, v]' = [v, f/m] through `derive`; the implicit
+//! ones also ask for the force Jacobians. All scratch memory is allocated when an integrator
+//! is built, so stepping allocates nothing.
+
+mod cg;
+mod dopri5;
+mod explicit;
+mod implicit;
+
+pub use cg::{CgError, CgReport};
+pub use dopri5::Dopri5;
+pub use explicit::{Euler, Midpoint, Rk4, SymplecticEuler};
+pub use implicit::ImplicitEuler;
+
+use super::system::ParticleSystem;
+use super::Vec3;
+use serde::Serialize;
+use std::fmt;
+use std::str::FromStr;
+
+/// The integration methods, by their protocol names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Method {
+    Euler,
+    SymplecticEuler,
+    Midpoint,
+    Rk4,
+    Dopri5,
+    ImplicitEuler,
+}
+
+impl Method {
+    pub const ALL: [Method; 6] = [
+        Method::Euler,
+        Method::SymplecticEuler,
+        Method::Midpoint,
+        Method::Rk4,
+        Method::Dopri5,
+        Method::ImplicitEuler,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Euler => "euler",
+            Method::SymplecticEuler => "symplectic_euler",
+            Method::Midpoint => "midpoint",
+            Method::Rk4 => "rk4",
+            Method::Dopri5 => "dopri5",
+            Method::ImplicitEuler => "implicit_euler",
+        }
+    }
+
+    pub fn names() -> Vec<&'static str> {
+        Method::ALL.iter().map(|m| m.name()).collect()
+    }
+
+    /// Order of accuracy (global error ~ h^order).
+    pub fn order(self) -> u32 {
+        match self {
+            Method::Euler | Method::SymplecticEuler | Method::ImplicitEuler => 1,
+            Method::Midpoint => 2,
+            Method::Rk4 => 4,
+            Method::Dopri5 => 5,
+        }
+    }
+
+    pub fn is_implicit(self) -> bool {
+        matches!(self, Method::ImplicitEuler)
+    }
+
+    pub fn is_adaptive(self) -> bool {
+        matches!(self, Method::Dopri5)
+    }
+}
+
+impl fmt::Display for Method {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// An unknown integrator name.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("unknown integrator '{0}' (known: euler, symplectic_euler, midpoint, rk4, dopri5, implicit_euler)")]
+pub struct UnknownMethod(pub String);
+
+impl FromStr for Method {
+    type Err = UnknownMethod;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| UnknownMethod(s.to_string()))
+    }
+}
+
+/// Tolerances and limits of the adaptive and implicit integrators.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Settings {
+    /// Relative tolerance of the adaptive step controller.
+    pub rtol: f64,
+    /// Absolute tolerance of the adaptive step controller.
+    pub atol: f64,
+    /// Relative residual |b - A dv| / |b| at which conjugate gradient stops.
+    pub cg_tol: f64,
+    /// Conjugate-gradient iteration cap; reaching it is a failed step.
+    pub cg_max_iter: u32,
+    /// Most adaptive substeps in one step before the step fails.
+    pub max_substeps: u32,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings {
+            rtol: 1e-6,
+            atol: 1e-9,
+            cg_tol: 1e-8,
+            cg_max_iter: 1000,
+            max_substeps: 100_000,
+        }
+    }
+}
+
+/// What one step cost.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct StepReport {
+    /// derivEval calls.
+    pub deriv_evals: u32,
+    /// Adaptive substeps accepted (1 for fixed-step methods).
+    pub substeps: u32,
+    /// Adaptive substeps rejected by the error controller.
+    pub rejected: u32,
+    /// Conjugate-gradient iterations (implicit methods).
+    pub cg_iters: u32,
+    /// Final relative CG residual (implicit methods).
+    pub cg_residual: f64,
+    /// Plane contacts resolved after the step (bounces + resting).
+    pub contacts: u32,
+}
+
+/// A step that could not be taken. The system is left as it was before the step.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum StepError {
+    #[error("implicit solve failed: {0}")]
+    Solve(#[from] CgError),
+    #[error("adaptive step size underflow at t = {t} (h = {h:e})")]
+    StepSizeUnderflow { t: f64, h: f64 },
+    #[error("adaptive integrator needed more than {limit} substeps for one step")]
+    TooManySubsteps { limit: u32 },
+    #[error("non-finite state produced by the step")]
+    NonFinite,
+}
+
+/// An integrator together with its scratch memory.
+#[derive(Clone, Debug)]
+pub enum Integrator {
+    Euler(Euler),
+    SymplecticEuler(SymplecticEuler),
+    Midpoint(Midpoint),
+    Rk4(Rk4),
+    Dopri5(Dopri5),
+    ImplicitEuler(ImplicitEuler),
+}
+
+impl Integrator {
+    /// Builds `method` with scratch sized for `system`.
+    pub fn new(method: Method, system: &ParticleSystem) -> Self {
+        let n = system.len();
+        match method {
+            Method::Euler => Integrator::Euler(Euler::new(n)),
+            Method::SymplecticEuler => Integrator::SymplecticEuler(SymplecticEuler::new(n)),
+            Method::Midpoint => Integrator::Midpoint(Midpoint::new(n)),
+            Method::Rk4 => Integrator::Rk4(Rk4::new(n)),
+            Method::Dopri5 => Integrator::Dopri5(Dopri5::new(n)),
+            Method::ImplicitEuler => Integrator::ImplicitEuler(ImplicitEuler::new(system)),
+        }
+    }
+
+    pub fn method(&self) -> Method {
+        match self {
+            Integrator::Euler(_) => Method::Euler,
+            Integrator::SymplecticEuler(_) => Method::SymplecticEuler,
+            Integrator::Midpoint(_) => Method::Midpoint,
+            Integrator::Rk4(_) => Method::Rk4,
+            Integrator::Dopri5(_) => Method::Dopri5,
+            Integrator::ImplicitEuler(_) => Method::ImplicitEuler,
+        }
+    }
+
+    /// Advances `system` from its time t to t + h (the caller advances `system.t`).
+    pub fn step(
+        &mut self,
+        system: &mut ParticleSystem,
+        h: f64,
+        settings: &Settings,
+    ) -> Result<StepReport, StepError> {
+        match self {
+            Integrator::Euler(i) => Ok(i.step(system, h)),
+            Integrator::SymplecticEuler(i) => Ok(i.step(system, h)),
+            Integrator::Midpoint(i) => Ok(i.step(system, h)),
+            Integrator::Rk4(i) => Ok(i.step(system, h)),
+            Integrator::Dopri5(i) => i.step(system, h, settings),
+            Integrator::ImplicitEuler(i) => i.step(system, h, settings),
+        }
+    }
+
+    /// Forgets what the integrator carried between steps (Dormand-Prince's last stage and
+    /// step size), after anything outside the ODE changed the system: a collision, a
+    /// command, a parameter change.
+    pub fn restart(&mut self) {
+        if let Integrator::Dopri5(i) = self {
+            i.restart();
+        }
+    }
+
+    /// The last CG report of an implicit integrator.
+    pub fn last_cg(&self) -> Option<CgReport> {
+        match self {
+            Integrator::ImplicitEuler(i) => Some(i.last_cg()),
+            _ => None,
+        }
+    }
+}
+
+/// out = x + h d, componentwise.
+#[inline]
+pub(crate) fn offset(out: &mut [Vec3], x: &[Vec3], h: f64, d: &[Vec3]) {
+    for ((o, xi), di) in out.iter_mut().zip(x).zip(d) {
+        *o = xi + h * di;
+    }
+}
+
+/// y += h d, componentwise.
+#[inline]
+pub(crate) fn add_scaled(y: &mut [Vec3], h: f64, d: &[Vec3]) {
+    for (yi, di) in y.iter_mut().zip(d) {
+        *yi += h * di;
+    }
+}

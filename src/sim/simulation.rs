@@ -1,0 +1,328 @@
+//! A simulation: a particle system, its integrator and step size, stepped tick by tick.
+
+use super::force::UserForceError;
+use super::integrate::{CgReport, Integrator, Method, Settings, StepError, StepReport};
+use super::params::{Param, ParamError, Value};
+use super::system::{Energy, ParticleSystem};
+use super::Vec3;
+
+/// Parameter names the simulation itself owns; scenes may not name objects after them.
+pub const RESERVED_NAMES: [&str; 3] = ["dt", "integrator", "rtf"];
+
+/// Largest accepted step (s).
+pub const MAX_DT: f64 = 1.0;
+
+/// The system and everything needed to step it deterministically: the same scene and the
+/// same commands at the same ticks give the same bits.
+#[derive(Clone, Debug)]
+pub struct Simulation {
+    pub system: ParticleSystem,
+    integrator: Integrator,
+    pub settings: Settings,
+    dt: f64,
+    tick: u64,
+    initial_x: Vec<Vec3>,
+    initial_v: Vec<Vec3>,
+    initial_t: f64,
+    v_before: Vec<Vec3>,
+    last: StepReport,
+}
+
+impl Simulation {
+    pub fn new(system: ParticleSystem, method: Method, dt: f64, settings: Settings) -> Self {
+        let integrator = Integrator::new(method, &system);
+        Simulation {
+            initial_x: system.particles.x.clone(),
+            initial_v: system.particles.v.clone(),
+            initial_t: system.t,
+            v_before: if system.planes.is_empty() {
+                Vec::new()
+            } else {
+                vec![Vec3::zeros(); system.len()]
+            },
+            system,
+            integrator,
+            settings,
+            dt,
+            tick: 0,
+            last: StepReport::default(),
+        }
+    }
+
+    /// Advances one tick of `dt`: integrate, then resolve plane contacts. On error the state
+    /// is what it was before the call.
+    pub fn step(&mut self) -> Result<StepReport, StepError> {
+        let has_planes = !self.system.planes.is_empty();
+        if has_planes {
+            self.v_before.copy_from_slice(&self.system.particles.v);
+        }
+        let mut report = self
+            .integrator
+            .step(&mut self.system, self.dt, &self.settings)?;
+        self.system.t += self.dt;
+        self.tick += 1;
+        if has_planes {
+            let contacts = self.system.collide(&self.v_before);
+            report.contacts = contacts.bounces + contacts.resting;
+            if contacts.bounces > 0 {
+                self.integrator.restart();
+            }
+        }
+        if !self.system.user.impulses_empty() {
+            self.system.user.end_step();
+            self.integrator.restart();
+        }
+        self.last = report;
+        Ok(report)
+    }
+
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    pub fn time(&self) -> f64 {
+        self.system.t
+    }
+
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    pub fn method(&self) -> Method {
+        self.integrator.method()
+    }
+
+    pub fn last_report(&self) -> StepReport {
+        self.last
+    }
+
+    pub fn last_cg(&self) -> Option<CgReport> {
+        self.integrator.last_cg()
+    }
+
+    pub fn energy(&self) -> Energy {
+        self.system.energy()
+    }
+
+    pub fn x(&self) -> &[Vec3] {
+        &self.system.particles.x
+    }
+
+    pub fn v(&self) -> &[Vec3] {
+        &self.system.particles.v
+    }
+
+    /// Switches the integrator between steps; the state carries over unchanged.
+    pub fn set_method(&mut self, method: Method) {
+        if method != self.method() {
+            self.integrator = Integrator::new(method, &self.system);
+        }
+    }
+
+    /// Changes the step; the state carries over unchanged.
+    pub fn set_dt(&mut self, dt: f64) -> Result<(), ParamError> {
+        let value = self.param_spec("dt")?.check(&Value::Float(dt))?;
+        self.dt = value.as_f64();
+        self.integrator.restart();
+        Ok(())
+    }
+
+    /// Back to the scene's t = 0: positions, velocities, time and tick. Parameters and
+    /// client forces stay as they are.
+    pub fn reset(&mut self) {
+        let p = &mut self.system.particles;
+        p.x.copy_from_slice(&self.initial_x);
+        p.v.copy_from_slice(&self.initial_v);
+        self.system.t = self.initial_t;
+        self.system.user.end_step();
+        self.tick = 0;
+        self.last = StepReport::default();
+        self.integrator = Integrator::new(self.method(), &self.system);
+    }
+
+    /// Every parameter with its current value and range.
+    pub fn params(&self) -> Vec<Param> {
+        let s = &self.settings;
+        let mut out = vec![
+            Param::float("dt", self.dt, "step size h (s)")
+                .above(0.0)
+                .at_most(MAX_DT),
+            Param::choice(
+                "integrator",
+                self.method().name(),
+                &Method::names(),
+                "integration method",
+            ),
+            Param::float(
+                "integrator.tol",
+                s.rtol,
+                "relative tolerance of the adaptive integrator",
+            )
+            .at_least(1e-14)
+            .at_most(0.1),
+            Param::float(
+                "integrator.atol",
+                s.atol,
+                "absolute tolerance of the adaptive integrator",
+            )
+            .at_least(1e-16)
+            .at_most(1.0),
+            Param::float(
+                "integrator.cg_tol",
+                s.cg_tol,
+                "relative residual at which conjugate gradient stops",
+            )
+            .at_least(1e-16)
+            .at_most(0.1),
+            Param::int(
+                "integrator.cg_max_iter",
+                s.cg_max_iter as i64,
+                "conjugate-gradient iteration cap",
+            )
+            .at_least(1.0)
+            .at_most(1e6),
+        ];
+        for named in &self.system.forces {
+            named.force.params(&named.name, &mut out);
+        }
+        for named in &self.system.planes {
+            named.plane.params(&named.name, &mut out);
+        }
+        out
+    }
+
+    fn param_spec(&self, name: &str) -> Result<Param, ParamError> {
+        self.params()
+            .into_iter()
+            .find(|p| p.name == name)
+            .ok_or_else(|| ParamError::NotFound {
+                name: name.to_string(),
+            })
+    }
+
+    pub fn get_param(&self, name: &str) -> Result<Value, ParamError> {
+        self.param_spec(name).map(|p| p.value)
+    }
+
+    /// Sets several parameters together: every value is checked first, and either all are
+    /// applied or none is.
+    pub fn set_params(&mut self, values: &[(String, Value)]) -> Result<(), ParamError> {
+        let specs = self.params();
+        let mut checked = Vec::with_capacity(values.len());
+        for (name, value) in values {
+            let spec = specs
+                .iter()
+                .find(|p| &p.name == name)
+                .ok_or_else(|| ParamError::NotFound { name: name.clone() })?;
+            checked.push((name.as_str(), spec.check(value)?));
+        }
+        for (name, value) in checked {
+            self.apply_param(name, &value)?;
+        }
+        self.integrator.restart();
+        Ok(())
+    }
+
+    /// Applies one checked value (cannot fail for a name `params` lists).
+    fn apply_param(&mut self, name: &str, value: &Value) -> Result<(), ParamError> {
+        match name {
+            "dt" => self.dt = value.as_f64(),
+            "integrator" => {
+                if let Value::Str(s) = value {
+                    let method = s.parse().map_err(|e: super::integrate::UnknownMethod| {
+                        ParamError::Invalid {
+                            name: name.to_string(),
+                            reason: e.to_string(),
+                        }
+                    })?;
+                    self.set_method(method);
+                }
+            }
+            "integrator.tol" => self.settings.rtol = value.as_f64(),
+            "integrator.atol" => self.settings.atol = value.as_f64(),
+            "integrator.cg_tol" => self.settings.cg_tol = value.as_f64(),
+            "integrator.cg_max_iter" => self.settings.cg_max_iter = value.as_f64() as u32,
+            _ => {
+                let (object, field) = name.split_once('.').ok_or_else(|| ParamError::NotFound {
+                    name: name.to_string(),
+                })?;
+                let sys = &mut self.system;
+                if let Some(force) = sys.force_mut(object) {
+                    force.set(field, value)?;
+                } else if let Some(plane) = sys.planes.iter_mut().find(|p| p.name == object) {
+                    plane.plane.set(field, value)?;
+                } else {
+                    return Err(ParamError::NotFound {
+                        name: name.to_string(),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Sets or replaces a constant (dragging) force by id.
+    pub fn set_constant_force(
+        &mut self,
+        id: &str,
+        particles: &[u32],
+        force: [f64; 3],
+        client: Option<&str>,
+    ) -> Result<(), UserForceError> {
+        let n = self.system.len();
+        self.system
+            .user
+            .set_constant(id, particles, force, client, n)?;
+        self.integrator.restart();
+        Ok(())
+    }
+
+    /// Sets or moves a mouse spring by id.
+    pub fn set_drag(
+        &mut self,
+        id: &str,
+        particle: u32,
+        target: [f64; 3],
+        stiffness: f64,
+        damping_ratio: f64,
+        client: Option<&str>,
+    ) -> Result<(), UserForceError> {
+        let n = self.system.len();
+        self.system
+            .user
+            .set_drag(id, particle, target, stiffness, damping_ratio, client, n)?;
+        self.integrator.restart();
+        Ok(())
+    }
+
+    /// Adds a force for the next step only.
+    pub fn add_impulse(
+        &mut self,
+        particles: &[u32],
+        force: [f64; 3],
+    ) -> Result<(), UserForceError> {
+        let n = self.system.len();
+        self.system.user.add_impulse(particles, force, n)?;
+        self.integrator.restart();
+        Ok(())
+    }
+
+    /// Removes one client force by id, or all of them; returns how many went.
+    pub fn clear_forces(&mut self, id: Option<&str>) -> Result<usize, UserForceError> {
+        let n = match id {
+            Some(id) => self.system.user.clear(id).map(|_| 1)?,
+            None => self.system.user.clear_all(),
+        };
+        self.integrator.restart();
+        Ok(n)
+    }
+
+    /// Removes the forces tagged with `client`; returns their ids.
+    pub fn release_client(&mut self, client: &str) -> Vec<String> {
+        let ids = self.system.user.release_client(client);
+        if !ids.is_empty() {
+            self.integrator.restart();
+        }
+        ids
+    }
+}

@@ -1,0 +1,250 @@
+//! The particle system: particles, force objects and colliders; derivEval and energy.
+
+use super::collide::{Contacts, Plane};
+use super::force::{Eval, Force, JacobianMode, UserForces};
+use super::particles::Particles;
+use super::sparse::BlockSparse;
+use super::Vec3;
+use serde::Serialize;
+
+/// A force object with the name a scene gave it (the prefix of its parameters).
+#[derive(Clone, Debug)]
+pub struct NamedForce {
+    pub name: String,
+    pub force: Force,
+}
+
+/// A plane collider with the name a scene gave it.
+#[derive(Clone, Debug)]
+pub struct NamedPlane {
+    pub name: String,
+    pub plane: Plane,
+}
+
+/// Work counters, cumulative since the system was built: they show what the stepping did
+/// (and, as importantly, what it did not do for what a scene does not declare).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Counters {
+    /// derivEval calls.
+    pub derive: u64,
+    /// Jacobian assemblies (implicit integrators only).
+    pub jacobians: u64,
+    /// Particle-plane contact tests.
+    pub contact_tests: u64,
+}
+
+/// Mechanical energy: kinetic plus the potentials of the conservative forces (gravity,
+/// springs, penalty forces, attracting fields). User forces and drag are external.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Energy {
+    pub kinetic: f64,
+    pub potential: f64,
+    pub total: f64,
+}
+
+/// Particles, the force objects acting on them, and the planes they collide with.
+#[derive(Clone, Debug)]
+pub struct ParticleSystem {
+    pub particles: Particles,
+    pub forces: Vec<NamedForce>,
+    /// Forces set by clients at run time.
+    pub user: UserForces,
+    pub planes: Vec<NamedPlane>,
+    pub t: f64,
+    pub counters: Counters,
+    edges: Vec<[u32; 2]>,
+}
+
+/// Step 2 of derivEval: clear the accumulators and let every force object add into them.
+#[inline]
+fn accumulate(forces: &[NamedForce], user: &UserForces, s: &Eval, f: &mut [Vec3]) {
+    f.fill(Vec3::zeros());
+    for named in forces {
+        named.force.apply(s, f);
+    }
+    user.apply(s, f);
+}
+
+impl ParticleSystem {
+    /// Builds a system; the springs' edges become the Jacobian's coupling pattern.
+    pub fn new(particles: Particles, mut forces: Vec<NamedForce>, planes: Vec<NamedPlane>) -> Self {
+        let mut edges = Vec::new();
+        for named in &mut forces {
+            named.force.set_edge_base(edges.len());
+            edges.extend_from_slice(named.force.edges());
+        }
+        ParticleSystem {
+            particles,
+            forces,
+            user: UserForces::default(),
+            planes,
+            t: 0.0,
+            counters: Counters::default(),
+            edges,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.particles.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.particles.is_empty()
+    }
+
+    /// derivEval at an arbitrary state: clears and accumulates the forces into
+    /// `particles.f`, then gathers the accelerations f/m into `a` (zero for pinned
+    /// particles). The position derivative is `v` itself.
+    pub fn derive(&mut self, t: f64, x: &[Vec3], v: &[Vec3], a: &mut [Vec3]) {
+        self.counters.derive += 1;
+        let p = &mut self.particles;
+        let s = Eval {
+            t,
+            x,
+            v,
+            mass: &p.mass,
+        };
+        accumulate(&self.forces, &self.user, &s, &mut p.f);
+        gather(&p.f, &p.inv_mass, a);
+    }
+
+    /// derivEval at the system's own state.
+    pub fn derive_current(&mut self, a: &mut [Vec3]) {
+        self.counters.derive += 1;
+        let p = &mut self.particles;
+        let s = Eval {
+            t: self.t,
+            x: &p.x,
+            v: &p.v,
+            mass: &p.mass,
+        };
+        accumulate(&self.forces, &self.user, &s, &mut p.f);
+        gather(&p.f, &p.inv_mass, a);
+    }
+
+    /// An empty matrix with this system's coupling pattern.
+    pub fn jacobian_pattern(&self) -> BlockSparse {
+        BlockSparse::new(self.len(), &self.edges)
+    }
+
+    /// Assembles df/dx into `jx` and df/dv into `jv` at the given state.
+    pub fn jacobian(
+        &mut self,
+        t: f64,
+        x: &[Vec3],
+        v: &[Vec3],
+        mode: JacobianMode,
+        jx: &mut BlockSparse,
+        jv: &mut BlockSparse,
+    ) {
+        self.counters.jacobians += 1;
+        let s = Eval {
+            t,
+            x,
+            v,
+            mass: &self.particles.mass,
+        };
+        assemble(&self.forces, &self.user, &s, mode, jx, jv);
+    }
+
+    /// The Jacobians at the system's own state.
+    pub fn jacobian_current(
+        &mut self,
+        mode: JacobianMode,
+        jx: &mut BlockSparse,
+        jv: &mut BlockSparse,
+    ) {
+        self.counters.jacobians += 1;
+        let p = &self.particles;
+        let s = Eval {
+            t: self.t,
+            x: &p.x,
+            v: &p.v,
+            mass: &p.mass,
+        };
+        assemble(&self.forces, &self.user, &s, mode, jx, jv);
+    }
+
+    /// Detects and resolves plane contacts after a step; `v_before` holds the velocities at
+    /// the step's start. Does nothing, and counts nothing, without planes.
+    pub fn collide(&mut self, v_before: &[Vec3]) -> Contacts {
+        let mut contacts = Contacts::default();
+        if self.planes.is_empty() {
+            return contacts;
+        }
+        let p = &mut self.particles;
+        for named in &self.planes {
+            self.counters.contact_tests += p.len() as u64;
+            for i in 0..p.x.len() {
+                if !p.pinned[i] {
+                    named
+                        .plane
+                        .resolve(&mut p.x[i], &mut p.v[i], &v_before[i], &mut contacts);
+                }
+            }
+        }
+        contacts
+    }
+
+    /// Potential energy of the conservative forces at the current state.
+    pub fn potential_energy(&self) -> f64 {
+        let p = &self.particles;
+        let s = Eval {
+            t: self.t,
+            x: &p.x,
+            v: &p.v,
+            mass: &p.mass,
+        };
+        // Pinned particles have no kinetic energy and their potential is a constant:
+        // counting it keeps the total comparable across parameter changes.
+        self.forces.iter().map(|f| f.force.potential(&s)).sum()
+    }
+
+    pub fn energy(&self) -> Energy {
+        let kinetic = self.particles.kinetic_energy();
+        let potential = self.potential_energy();
+        Energy {
+            kinetic,
+            potential,
+            total: kinetic + potential,
+        }
+    }
+
+    pub fn force(&self, name: &str) -> Option<&Force> {
+        self.forces
+            .iter()
+            .find(|f| f.name == name)
+            .map(|f| &f.force)
+    }
+
+    pub fn force_mut(&mut self, name: &str) -> Option<&mut Force> {
+        self.forces
+            .iter_mut()
+            .find(|f| f.name == name)
+            .map(|f| &mut f.force)
+    }
+}
+
+fn assemble(
+    forces: &[NamedForce],
+    user: &UserForces,
+    s: &Eval,
+    mode: JacobianMode,
+    jx: &mut BlockSparse,
+    jv: &mut BlockSparse,
+) {
+    jx.clear();
+    jv.clear();
+    for named in forces.iter().filter(|f| f.force.has_jacobian()) {
+        named.force.jacobian(s, mode, jx, jv);
+    }
+    user.jacobian(s, mode, jx, jv);
+}
+
+/// Step 3 of derivEval: gather f/m into the solver's array.
+#[inline]
+fn gather(f: &[Vec3], inv_mass: &[f64], a: &mut [Vec3]) {
+    for ((ai, fi), &w) in a.iter_mut().zip(f).zip(inv_mass) {
+        *ai = fi * w;
+    }
+}

@@ -1,1 +1,11 @@
+//! particled: a particle-dynamics simulation service.
+//!
+//! Layout (dependencies point one way only):
+//!
+//! - [`sim`]: the numerical core (particles, forces, collisions, integrators, scenes),
+//!   with no I/O and no async.
+//! - [`headless`]: scene files in, trajectories out, without the daemon.
+//! - `daemon`: fixed-rate stepping over Zenoh; owns time and the bus, has no numerics.
+
+pub mod headless;
 pub mod sim;

@@ -1,0 +1,180 @@
+//! Headless runs: step a scene for a while and write its trajectory as CSV or JSON lines.
+
+use crate::sim::{Method, Scene, StepError};
+use std::io::{self, Write};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// Reads and validates a scene file.
+pub fn load_scene(path: &Path) -> Result<Scene, crate::sim::SceneError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| crate::sim::SceneError {
+        file: file.clone(),
+        field: String::new(),
+        reason: format!("cannot read: {e}"),
+    })?;
+    Scene::parse(&text, &file)
+}
+
+/// Trajectory file formats.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    /// `tick,t,particle,x,y,z,vx,vy,vz`, one row per particle per sample.
+    Csv,
+    /// One `{"tick", "t", "x": [[..]], "v": [[..]]}` object per sample.
+    JsonLines,
+}
+
+impl Format {
+    /// JSON lines for a `.jsonl` file, CSV otherwise.
+    pub fn for_path(path: &Path) -> Format {
+        match path.extension().and_then(|e| e.to_str()) {
+            Some("jsonl") => Format::JsonLines,
+            _ => Format::Csv,
+        }
+    }
+}
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    pub method: Option<Method>,
+    pub dt: Option<f64>,
+    pub steps: u64,
+    /// Write every `every`-th tick (and tick 0).
+    pub every: u64,
+}
+
+/// What a run did.
+#[derive(Clone, Debug)]
+pub struct Summary {
+    pub scene: String,
+    pub method: Method,
+    pub dt: f64,
+    pub steps: u64,
+    pub t: f64,
+    pub deriv_evals: u64,
+    pub rejected: u64,
+    pub cg_iters: u64,
+    pub samples: u64,
+    pub wall: Duration,
+    pub energy_start: f64,
+    pub energy_end: f64,
+    /// The step that failed, if one did; the run stops there.
+    pub failure: Option<(u64, StepError)>,
+}
+
+impl std::fmt::Display for Summary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "scene {}: {} at dt = {} s, {} steps to t = {:.6} s",
+            self.scene, self.method, self.dt, self.steps, self.t
+        )?;
+        writeln!(
+            f,
+            "derivative evaluations {}, rejected substeps {}, CG iterations {}",
+            self.deriv_evals, self.rejected, self.cg_iters
+        )?;
+        writeln!(
+            f,
+            "wall time {:.3} ms ({:.3} us per step), {} samples written",
+            self.wall.as_secs_f64() * 1e3,
+            self.wall.as_secs_f64() * 1e6 / self.steps.max(1) as f64,
+            self.samples
+        )?;
+        write!(
+            f,
+            "energy {:.9e} J at start, {:.9e} J at end",
+            self.energy_start, self.energy_end
+        )?;
+        if let Some((tick, e)) = &self.failure {
+            write!(f, "\nstep {tick} failed: {e}")?;
+        }
+        Ok(())
+    }
+}
+
+/// Steps `scene` and writes samples to `out`. Timing covers the stepping only.
+pub fn simulate(
+    scene: &Scene,
+    opts: &RunOptions,
+    out: &mut dyn Write,
+    format: Format,
+) -> io::Result<Summary> {
+    let mut sim = scene.build_with(opts.method, opts.dt);
+    let every = opts.every.max(1);
+    let mut summary = Summary {
+        scene: scene.name.clone(),
+        method: sim.method(),
+        dt: sim.dt(),
+        steps: 0,
+        t: 0.0,
+        deriv_evals: 0,
+        rejected: 0,
+        cg_iters: 0,
+        samples: 0,
+        wall: Duration::ZERO,
+        energy_start: sim.energy().total,
+        energy_end: 0.0,
+        failure: None,
+    };
+    if format == Format::Csv {
+        writeln!(out, "tick,t,particle,x,y,z,vx,vy,vz")?;
+    }
+    write_sample(out, format, sim.tick(), sim.time(), sim.x(), sim.v())?;
+    summary.samples += 1;
+    for _ in 0..opts.steps {
+        let started = Instant::now();
+        let result = sim.step();
+        summary.wall += started.elapsed();
+        match result {
+            Ok(report) => {
+                summary.steps += 1;
+                summary.deriv_evals += report.deriv_evals as u64;
+                summary.rejected += report.rejected as u64;
+                summary.cg_iters += report.cg_iters as u64;
+            }
+            Err(e) => {
+                summary.failure = Some((sim.tick() + 1, e));
+                break;
+            }
+        }
+        if sim.tick() % every == 0 {
+            write_sample(out, format, sim.tick(), sim.time(), sim.x(), sim.v())?;
+            summary.samples += 1;
+        }
+    }
+    summary.t = sim.time();
+    summary.energy_end = sim.energy().total;
+    out.flush()?;
+    Ok(summary)
+}
+
+fn write_sample(
+    out: &mut dyn Write,
+    format: Format,
+    tick: u64,
+    t: f64,
+    x: &[crate::sim::Vec3],
+    v: &[crate::sim::Vec3],
+) -> io::Result<()> {
+    match format {
+        Format::Csv => {
+            for (i, (x, v)) in x.iter().zip(v).enumerate() {
+                writeln!(
+                    out,
+                    "{tick},{t},{i},{},{},{},{},{},{}",
+                    x.x, x.y, x.z, v.x, v.y, v.z
+                )?;
+            }
+        }
+        Format::JsonLines => {
+            let xs: Vec<[f64; 3]> = x.iter().map(|p| [p.x, p.y, p.z]).collect();
+            let vs: Vec<[f64; 3]> = v.iter().map(|p| [p.x, p.y, p.z]).collect();
+            let line = serde_json::json!({ "tick": tick, "t": t, "x": xs, "v": vs });
+            writeln!(out, "{line}")?;
+        }
+    }
+    Ok(())
+}

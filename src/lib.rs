@@ -7,5 +7,6 @@
 //! - [`headless`]: scene files in, trajectories out, without the daemon.
 //! - `daemon`: fixed-rate stepping over Zenoh; owns time and the bus, has no numerics.
 
+pub mod daemon;
 pub mod headless;
 pub mod sim;

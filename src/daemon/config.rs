@@ -1,0 +1,381 @@
+//! The daemon's settings, read from `config/particled.toml`.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use super::protocol;
+
+/// Where `particled run` looks for its settings when none is given.
+pub const DEFAULT_PATH: &str = "config/particled.toml";
+
+/// Everything the daemon layer can be told before it starts.
+///
+/// Every field has a default, so an empty file (or no file) is a valid configuration; an
+/// unknown field is an error, so a typo does not silently fall back to a default. Errors name
+/// the file and the field.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Settings {
+    /// First segment(s) of every key: keys are `<key_prefix>/<sim>/...`.
+    pub key_prefix: String,
+    /// The scene loaded when none is given on the command line, relative to the working
+    /// directory.
+    pub scene: PathBuf,
+    pub publish: Publish,
+    pub commands: Commands,
+    pub pacing: Pacing,
+}
+
+/// What the daemon publishes, and how often.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Publish {
+    /// Rate of `P/state`, in Hz of wall time.
+    pub state_hz: f64,
+    /// Whether `State` carries velocities (`v`).
+    pub velocities: bool,
+    /// Rate of `P/stats`, in Hz of wall time.
+    pub stats_hz: f64,
+}
+
+/// Limits on incoming commands.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Commands {
+    /// Commands waiting for the next step boundary; beyond it a command is rejected, not
+    /// queued.
+    pub queue_capacity: usize,
+    /// Commands applied at one step boundary; the rest wait for the next one, so a flood of
+    /// commands cannot stall stepping.
+    pub max_per_step: usize,
+    /// Largest accepted payload; a larger one is rejected before decoding.
+    pub max_payload_bytes: usize,
+}
+
+/// How the stepping loop keeps time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Pacing {
+    /// How long before a step's deadline the loop stops sleeping and starts spinning, in
+    /// microseconds: the OS wakes a sleeper late by up to about this much.
+    pub spin_margin_us: u64,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings {
+            key_prefix: "particled".to_owned(),
+            scene: PathBuf::from("config/scenes/particle_on_line.toml"),
+            publish: Publish::default(),
+            commands: Commands::default(),
+            pacing: Pacing::default(),
+        }
+    }
+}
+
+impl Default for Publish {
+    fn default() -> Self {
+        Publish {
+            state_hz: 60.0,
+            velocities: true,
+            stats_hz: 10.0,
+        }
+    }
+}
+
+impl Default for Commands {
+    fn default() -> Self {
+        Commands {
+            queue_capacity: 1024,
+            max_per_step: 64,
+            max_payload_bytes: 65536,
+        }
+    }
+}
+
+impl Default for Pacing {
+    fn default() -> Self {
+        Pacing {
+            spin_margin_us: 500,
+        }
+    }
+}
+
+/// The longest spin margin accepted: beyond it the loop would spin most of any sensible period.
+const MAX_SPIN_MARGIN_US: u64 = 100_000;
+
+/// Why settings could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{}: cannot read: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+
+    /// The text is not TOML, a field has the wrong type, or a field is unknown; the message
+    /// gives the line, the column and the field.
+    #[error("{}: {message}", path.display())]
+    Parse { path: PathBuf, message: String },
+
+    #[error("{}: {field}: {reason}", path.display())]
+    Invalid {
+        path: PathBuf,
+        field: &'static str,
+        reason: String,
+    },
+}
+
+impl Settings {
+    /// Reads and validates the settings in `path`.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::from_toml(&text, path)
+    }
+
+    /// Parses and validates `text`; `origin` names it in errors.
+    pub fn from_toml(text: &str, origin: &Path) -> Result<Self, ConfigError> {
+        let settings: Settings = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.to_owned(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        settings.validate(origin)?;
+        Ok(settings)
+    }
+
+    /// Checks the values that the types alone do not; `origin` names the file in errors.
+    pub fn validate(&self, origin: &Path) -> Result<(), ConfigError> {
+        let invalid = |field, reason: String| ConfigError::Invalid {
+            path: origin.to_owned(),
+            field,
+            reason,
+        };
+        protocol::check_key_prefix(&self.key_prefix)
+            .map_err(|e| invalid("key_prefix", e.to_string()))?;
+        if self.scene.as_os_str().is_empty() {
+            return Err(invalid("scene", "must not be empty".to_owned()));
+        }
+        positive_rate(self.publish.state_hz).map_err(|r| invalid("publish.state_hz", r))?;
+        positive_rate(self.publish.stats_hz).map_err(|r| invalid("publish.stats_hz", r))?;
+        at_least_one(self.commands.queue_capacity)
+            .map_err(|r| invalid("commands.queue_capacity", r))?;
+        at_least_one(self.commands.max_per_step)
+            .map_err(|r| invalid("commands.max_per_step", r))?;
+        at_least_one(self.commands.max_payload_bytes)
+            .map_err(|r| invalid("commands.max_payload_bytes", r))?;
+        if self.pacing.spin_margin_us > MAX_SPIN_MARGIN_US {
+            return Err(invalid(
+                "pacing.spin_margin_us",
+                format!(
+                    "must be at most {MAX_SPIN_MARGIN_US}, got {}",
+                    self.pacing.spin_margin_us
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Time between two `P/state` publications.
+    pub fn state_period(&self) -> Duration {
+        Duration::from_secs_f64(1.0 / self.publish.state_hz)
+    }
+
+    /// Time between two `P/stats` publications.
+    pub fn stats_period(&self) -> Duration {
+        Duration::from_secs_f64(1.0 / self.publish.stats_hz)
+    }
+
+    /// [`Pacing::spin_margin_us`] as a duration.
+    pub fn spin_margin(&self) -> Duration {
+        Duration::from_micros(self.pacing.spin_margin_us)
+    }
+}
+
+fn positive_rate(hz: f64) -> Result<(), String> {
+    if hz.is_finite() && hz > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("must be a positive number of Hz, got {}", Hz(hz)))
+    }
+}
+
+fn at_least_one(n: usize) -> Result<(), String> {
+    if n >= 1 {
+        Ok(())
+    } else {
+        Err("must be at least 1, got 0".to_owned())
+    }
+}
+
+/// Prints a rate as TOML would write it.
+struct Hz(f64);
+
+impl fmt::Display for Hz {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.0.is_nan() {
+            f.write_str("nan")
+        } else {
+            write!(f, "{}", self.0)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn origin() -> &'static Path {
+        Path::new("test.toml")
+    }
+
+    fn parse(text: &str) -> Result<Settings, ConfigError> {
+        Settings::from_toml(text, origin())
+    }
+
+    #[test]
+    fn the_shipped_file_holds_the_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(DEFAULT_PATH);
+        let settings = Settings::load(&path).expect("config/particled.toml loads");
+        assert_eq!(settings, Settings::default());
+    }
+
+    #[test]
+    fn an_empty_file_is_the_defaults() {
+        assert_eq!(parse("").expect("empty is valid"), Settings::default());
+    }
+
+    #[test]
+    fn defaults_match_the_design() {
+        let s = Settings::default();
+        assert_eq!(s.key_prefix, "particled");
+        assert_eq!(s.scene, Path::new("config/scenes/particle_on_line.toml"));
+        assert_eq!(s.publish.state_hz, 60.0);
+        assert!(s.publish.velocities);
+        assert_eq!(s.publish.stats_hz, 10.0);
+        assert_eq!(s.commands.queue_capacity, 1024);
+        assert_eq!(s.commands.max_per_step, 64);
+        assert_eq!(s.commands.max_payload_bytes, 65536);
+        assert_eq!(s.spin_margin(), Duration::from_micros(500));
+        assert_eq!(s.stats_period(), Duration::from_millis(100));
+        s.validate(origin()).expect("defaults are valid");
+    }
+
+    #[test]
+    fn fields_override_defaults_one_by_one() {
+        let s = parse(
+            r#"
+            key_prefix = "lab/particled"
+            [publish]
+            state_hz = 30        # an integer is fine for a rate
+            velocities = false
+            "#,
+        )
+        .expect("valid");
+        assert_eq!(s.key_prefix, "lab/particled");
+        assert_eq!(s.publish.state_hz, 30.0);
+        assert!(!s.publish.velocities);
+        assert_eq!(
+            s.publish.stats_hz, 10.0,
+            "untouched fields keep their default"
+        );
+        assert_eq!(s.commands, Commands::default());
+    }
+
+    #[test]
+    fn unknown_fields_are_named_with_file_and_line() {
+        let err = parse("[publish]\nstate_hx = 30\n").expect_err("typo");
+        let message = err.to_string();
+        assert!(matches!(err, ConfigError::Parse { .. }));
+        assert!(message.starts_with("test.toml: "), "{message}");
+        assert!(message.contains("unknown field `state_hx`"), "{message}");
+        assert!(message.contains("line 2"), "{message}");
+
+        let err = parse("[pacing]\nspin_margin_ms = 1\n").expect_err("wrong unit");
+        assert!(err.to_string().contains("spin_margin_ms"), "{err}");
+
+        let err = parse("[zenoh]\nmode = \"peer\"\n").expect_err("unknown table");
+        assert!(err.to_string().contains("unknown field `zenoh`"), "{err}");
+    }
+
+    #[test]
+    fn wrong_types_are_named() {
+        let err = parse("[commands]\nqueue_capacity = \"big\"\n").expect_err("string");
+        let message = err.to_string();
+        assert!(message.contains("queue_capacity"), "{message}");
+        assert!(message.contains("invalid type"), "{message}");
+
+        let err = parse("[commands]\nmax_per_step = -1\n").expect_err("negative");
+        assert!(err.to_string().contains("max_per_step"), "{err}");
+    }
+
+    #[test]
+    fn invalid_values_name_the_field() {
+        let cases = [
+            (
+                "[publish]\nstate_hz = 0\n",
+                "test.toml: publish.state_hz: must be a positive number of Hz, got 0",
+            ),
+            (
+                "[publish]\nstats_hz = nan\n",
+                "test.toml: publish.stats_hz: must be a positive number of Hz, got nan",
+            ),
+            (
+                "[publish]\nstats_hz = -inf\n",
+                "test.toml: publish.stats_hz: must be a positive number of Hz, got -inf",
+            ),
+            (
+                "[commands]\nqueue_capacity = 0\n",
+                "test.toml: commands.queue_capacity: must be at least 1, got 0",
+            ),
+            (
+                "[commands]\nmax_per_step = 0\n",
+                "test.toml: commands.max_per_step: must be at least 1, got 0",
+            ),
+            (
+                "[commands]\nmax_payload_bytes = 0\n",
+                "test.toml: commands.max_payload_bytes: must be at least 1, got 0",
+            ),
+            (
+                "[pacing]\nspin_margin_us = 100001\n",
+                "test.toml: pacing.spin_margin_us: must be at most 100000, got 100001",
+            ),
+            ("scene = \"\"\n", "test.toml: scene: must not be empty"),
+        ];
+        for (text, expected) in cases {
+            let err = parse(text).expect_err(text);
+            assert!(matches!(err, ConfigError::Invalid { .. }), "{err}");
+            assert_eq!(err.to_string(), expected);
+        }
+        for prefix in ["", "a/*", "a//b", "a/", "@x", "a?b"] {
+            let err = parse(&format!("key_prefix = {prefix:?}\n")).expect_err(prefix);
+            assert!(
+                matches!(
+                    err,
+                    ConfigError::Invalid {
+                        field: "key_prefix",
+                        ..
+                    }
+                ),
+                "{prefix:?}: {err}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_missing_file_is_named() {
+        let err = Settings::load(Path::new("/nonexistent/particled.toml")).expect_err("missing");
+        assert!(matches!(err, ConfigError::Read { .. }));
+        assert!(
+            err.to_string()
+                .starts_with("/nonexistent/particled.toml: cannot read"),
+            "{err}"
+        );
+    }
+}

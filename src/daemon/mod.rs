@@ -1,0 +1,6 @@
+//! The daemon layer: owns time and the bus, turns messages into commands and states into messages.
+
+pub mod bus;
+pub mod clock;
+pub mod config;
+pub mod protocol;

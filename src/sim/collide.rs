@@ -32,6 +32,14 @@ impl Plane {
     /// start of the step: a particle whose approach speed is no more than what the step itself
     /// gave it (about twice the step's normal velocity change) is resting, not bouncing, which
     /// is what keeps a particle lying on a floor from jittering.
+    ///
+    /// A bounce reflects the smaller of the start- and end-of-step approach speeds. The
+    /// end-of-step speed includes what the particle gained after it crossed the plane;
+    /// reflecting that put energy back in at every bounce, enough at low speed to cancel the
+    /// restitution loss (with kr = 0.8 and h = 1 ms, RK4 and midpoint micro-bounced forever
+    /// at about 4 cm/s, above the resting threshold). The true crossing speed lies between
+    /// the two (for a normal acceleration of one sign over the step), so the smaller one
+    /// does not add energy.
     #[inline]
     pub fn resolve(&self, x: &mut Vec3, v: &mut Vec3, v_before: &Vec3, contacts: &mut Contacts) {
         let n = self.normal;
@@ -49,8 +57,8 @@ impl Plane {
         }
         let gained = (-(*v - *v_before).dot(&n)).max(0.0);
         let resting = -vn <= 2.0 * gained + self.rest_speed;
-        let v_normal = vn * n;
-        let mut v_tangent = *v - v_normal;
+        let approach = (-vn).min(-v_before.dot(&n));
+        let mut v_tangent = *v - vn * n;
         let dvn = if resting {
             contacts.resting += 1;
             if d < 0.0 {
@@ -63,7 +71,7 @@ impl Plane {
             if d < 0.0 {
                 *x -= (1.0 + self.restitution) * d * n;
             }
-            -(1.0 + self.restitution) * vn
+            -vn + self.restitution * approach
         };
         if self.friction > 0.0 {
             let vt = v_tangent.norm();
@@ -75,7 +83,7 @@ impl Plane {
         *v = if resting {
             v_tangent
         } else {
-            v_tangent - self.restitution * v_normal
+            v_tangent + (self.restitution * approach) * n
         };
     }
 
@@ -147,7 +155,8 @@ mod tests {
         let mut c = Contacts::default();
         p.resolve(&mut x, &mut v, &Vec3::new(1.0, -3.9, 0.0), &mut c);
         assert_eq!(c.bounces, 1);
-        assert_eq!(v, Vec3::new(1.0, 2.0, 0.0));
+        // Reflects the start-of-step approach speed 3.9, the smaller of 3.9 and 4.
+        assert_eq!(v, Vec3::new(1.0, 1.95, 0.0));
         assert!((x.y - 0.005).abs() < 1e-15);
     }
 

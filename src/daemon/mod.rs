@@ -4,3 +4,7 @@ pub mod bus;
 pub mod clock;
 pub mod config;
 pub mod protocol;
+pub mod node;
+pub mod stepper;
+
+pub use node::{Daemon, DaemonConfig, DaemonError, DaemonHandle};

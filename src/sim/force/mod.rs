@@ -16,7 +16,9 @@ pub use field::{Radial, Wind};
 pub use gravity::Gravity;
 pub use penalty::{Penalty, PenaltyShape};
 pub use spring::Springs;
-pub use user::{ConstantForce, MouseSpring, UserForceError, UserForces};
+pub use user::{
+    ConstantForce, MouseSpring, UserForce, UserForceError, UserForceKind, UserForceView, UserForces,
+};
 
 use super::params::{Param, ParamError, Value};
 use super::sparse::BlockSparse;

@@ -1,0 +1,889 @@
+//! The stepping thread: owns the simulation, applies queued commands at step boundaries, paces.
+//!
+//! Nothing else touches the simulation. Commands arrive on a bounded queue and are applied
+//! only between steps, at most `max_per_step` at a boundary; each outcome goes out as an
+//! [`Event`] and, for a command sent as a query, as the reply. After every step the newest
+//! state is copied into a latest-value slot ([`Shared::frame`]) that the publishers read at
+//! their own rate: the thread never waits on the bus.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use tokio::sync::{mpsc, oneshot};
+
+use super::clock::{Pacer, QuantileWindow, RtfMeter, SystemClock};
+use super::protocol::{
+    self, Cg, Code, ControlCmd, Energy, Error, Event, EventKind, ForceCmd, Info, KeySpace,
+    ParamCmd, ParamInfo, ParamKind, Snapshot, Stats, Vec3, WireValue, PROTOCOL_VERSION,
+};
+use crate::sim::force::{UserForceError, UserForceKind};
+use crate::sim::params::{Kind, Param, ParamError, Value};
+use crate::sim::{Method, Simulation};
+
+/// Where a query's answer goes: the encoded reply, or the error for `reply_err`.
+pub type Reply = oneshot::Sender<Result<Vec<u8>, Error>>;
+
+/// What the bus asks of the stepping thread.
+#[derive(Debug)]
+pub enum Command {
+    Force(ForceCmd),
+    Param(ParamCmd),
+    Control(ControlCmd),
+    /// A client's liveliness token went away: release its forces.
+    Release {
+        client: String,
+    },
+    Info,
+    Snapshot,
+    Shutdown,
+}
+
+/// A command, the key it came on, and (for a query) where the reply goes.
+#[derive(Debug)]
+pub struct Request {
+    pub command: Command,
+    pub key: String,
+    pub reply: Option<Reply>,
+}
+
+/// The newest state, copied in after every step.
+#[derive(Debug, Default)]
+pub struct Frame {
+    /// Bumped on every change, so a publisher can skip a state it already sent.
+    pub version: u64,
+    pub tick: u64,
+    pub t: f64,
+    pub x: Vec<Vec3>,
+    pub v: Vec<Vec3>,
+}
+
+/// A `State` message borrowed from a [`Frame`], encoded without copying the arrays.
+#[derive(Serialize)]
+pub struct StateView<'a> {
+    pub tick: u64,
+    pub t: f64,
+    pub x: &'a [Vec3],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub v: Option<&'a [Vec3]>,
+}
+
+impl Frame {
+    pub fn view(&self, velocities: bool) -> StateView<'_> {
+        StateView {
+            tick: self.tick,
+            t: self.t,
+            x: &self.x,
+            v: velocities.then_some(&self.v[..]),
+        }
+    }
+}
+
+/// What the stats publisher reads: timing windows and the latest figures.
+#[derive(Debug)]
+pub struct Board {
+    pub step_us: QuantileWindow,
+    pub late_us: QuantileWindow,
+    pub rtf: RtfMeter,
+    pub missed: u64,
+    pub tick: u64,
+    pub t: f64,
+    pub paused: bool,
+    pub integrator: Method,
+    pub dt: f64,
+    pub rtf_target: f64,
+    pub deriv_evals: u64,
+    pub cg: Option<Cg>,
+    pub energy: Energy,
+    pub particles: u32,
+}
+
+impl Board {
+    /// The `Stats` message of this moment.
+    pub fn stats(&mut self) -> Stats {
+        Stats {
+            tick: self.tick,
+            t: self.t,
+            paused: self.paused,
+            integrator: self.integrator.name().to_string(),
+            dt: self.dt,
+            rtf_target: self.rtf_target,
+            rtf: if self.paused {
+                0.0
+            } else {
+                self.rtf.rtf().unwrap_or(0.0)
+            },
+            step_us: self.step_us.summary(),
+            late_us: self.late_us.summary(),
+            missed: self.missed,
+            deriv_evals: self.deriv_evals,
+            cg: self.cg,
+            energy: self.energy,
+            particles: self.particles,
+        }
+    }
+}
+
+/// State shared between the stepping thread and the publishers.
+#[derive(Debug)]
+pub struct Shared {
+    pub frame: Mutex<Frame>,
+    pub board: Mutex<Board>,
+    /// Set by the stats publisher; the stepping thread then computes the energy once.
+    pub energy_wanted: AtomicBool,
+}
+
+/// Locks a mutex, recovering the data if a panicking thread poisoned it (the data here is
+/// plain numbers, always consistent between statements).
+pub fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// Samples kept for the step-time and lateness quantiles.
+const WINDOW: usize = 1024;
+
+/// How long a paused thread waits for a command before looking at the shutdown flag.
+const PAUSED_POLL: Duration = Duration::from_millis(20);
+
+/// A run of `step n` in progress.
+#[derive(Debug)]
+struct Stepping {
+    remaining: u64,
+    reply: Option<Reply>,
+    key: String,
+    cmd: ControlCmd,
+}
+
+/// A `run_until` in progress.
+#[derive(Debug)]
+struct Until {
+    t: f64,
+    reply: Option<Reply>,
+    key: String,
+    cmd: ControlCmd,
+}
+
+/// The loop's configuration.
+#[derive(Debug, Clone)]
+pub struct StepperOptions {
+    pub name: String,
+    pub keys: KeySpace,
+    pub rtf: f64,
+    pub spin_margin: Duration,
+    pub max_per_step: usize,
+    /// Start paused instead of running.
+    pub paused: bool,
+}
+
+/// The stepping loop and everything it owns.
+pub struct Stepper {
+    sim: Simulation,
+    opts: StepperOptions,
+    rx: Receiver<Request>,
+    shared: Arc<Shared>,
+    events: mpsc::Sender<Event>,
+    pacer: Pacer,
+    rtf_target: f64,
+    paused: bool,
+    stepping: Option<Stepping>,
+    until: Option<Until>,
+    stop: bool,
+}
+
+impl Stepper {
+    /// Builds the loop; fails if `dt / rtf` cannot be paced.
+    pub fn new(
+        sim: Simulation,
+        opts: StepperOptions,
+        rx: Receiver<Request>,
+        events: mpsc::Sender<Event>,
+    ) -> Result<(Stepper, Arc<Shared>), super::clock::ClockError> {
+        let pacer = Pacer::new(sim.dt(), opts.rtf, opts.spin_margin)?;
+        let n = sim.system.len();
+        let frame = Frame {
+            version: 0,
+            tick: sim.tick(),
+            t: sim.time(),
+            x: vec![[0.0; 3]; n],
+            v: vec![[0.0; 3]; n],
+        };
+        let board = Board {
+            step_us: QuantileWindow::new(WINDOW),
+            late_us: QuantileWindow::new(WINDOW),
+            rtf: RtfMeter::new(Duration::from_secs(1)),
+            missed: 0,
+            tick: sim.tick(),
+            t: sim.time(),
+            paused: opts.paused,
+            integrator: sim.method(),
+            dt: sim.dt(),
+            rtf_target: opts.rtf,
+            deriv_evals: 0,
+            cg: None,
+            energy: energy(&sim),
+            particles: n as u32,
+        };
+        let shared = Arc::new(Shared {
+            frame: Mutex::new(frame),
+            board: Mutex::new(board),
+            energy_wanted: AtomicBool::new(false),
+        });
+        let mut stepper = Stepper {
+            rtf_target: opts.rtf,
+            paused: opts.paused,
+            sim,
+            opts,
+            rx,
+            shared: shared.clone(),
+            events,
+            pacer,
+            stepping: None,
+            until: None,
+            stop: false,
+        };
+        stepper.publish_frame();
+        Ok((stepper, shared))
+    }
+
+    /// Runs until a `Shutdown` command arrives or every sender is gone.
+    pub fn run(mut self) {
+        while !self.stop {
+            if self.paused && self.stepping.is_none() {
+                match self.rx.recv_timeout(PAUSED_POLL) {
+                    Ok(request) => {
+                        self.handle(request);
+                        self.drain();
+                    }
+                    Err(RecvTimeoutError::Timeout) => {}
+                    Err(RecvTimeoutError::Disconnected) => break,
+                }
+                self.serve_energy();
+                self.pacer.restart();
+                continue;
+            }
+            // `step n` runs back to back; running follows the schedule.
+            let start = if self.stepping.is_some() {
+                None
+            } else {
+                Some(self.pacer.wait(&SystemClock))
+            };
+            self.drain();
+            if self.stop || (self.paused && self.stepping.is_none()) {
+                continue;
+            }
+            self.step_once(start.map(|s| s.late));
+        }
+        // Anything still waiting learns that the daemon stopped.
+        let stopped = || Error::new(Code::Internal, "the daemon is shutting down");
+        if let Some(s) = self.stepping.take() {
+            reply(s.reply, Err(stopped()));
+        }
+        if let Some(u) = self.until.take() {
+            reply(u.reply, Err(stopped()));
+        }
+        while let Ok(request) = self.rx.try_recv() {
+            reply(request.reply, Err(stopped()));
+        }
+    }
+
+    /// Applies up to `max_per_step` queued commands.
+    fn drain(&mut self) {
+        for _ in 0..self.opts.max_per_step {
+            match self.rx.try_recv() {
+                Ok(request) => self.handle(request),
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    self.stop = true;
+                    break;
+                }
+            }
+            if self.stop {
+                break;
+            }
+        }
+    }
+
+    fn step_once(&mut self, late: Option<Duration>) {
+        let started = Instant::now();
+        let result = self.sim.step();
+        let took = started.elapsed();
+        match result {
+            Ok(report) => {
+                if !self.publish_frame() {
+                    self.fail("the step produced a non-finite state".to_string());
+                    return;
+                }
+                let mut board = lock(&self.shared.board);
+                board.step_us.record_micros(took);
+                if let Some(late) = late {
+                    board.late_us.record_micros(late);
+                }
+                board.missed = self.pacer.missed();
+                board.rtf.record(Instant::now(), self.sim.time());
+                board.tick = self.sim.tick();
+                board.t = self.sim.time();
+                board.deriv_evals = report.deriv_evals as u64;
+                board.cg = self.sim.method().is_implicit().then_some(Cg {
+                    iters: report.cg_iters,
+                    residual: report.cg_residual,
+                });
+            }
+            Err(e) => {
+                self.fail(e.to_string());
+                return;
+            }
+        }
+        self.serve_energy();
+        self.after_step();
+    }
+
+    /// Finishes `step n` and `run_until` when their time comes.
+    fn after_step(&mut self) {
+        if let Some(s) = &mut self.stepping {
+            s.remaining -= 1;
+            if s.remaining == 0 {
+                let s = self.stepping.take().expect("checked above");
+                let event = self.event(EventKind::Applied, &s.key, &s.cmd);
+                reply(s.reply, Ok(protocol::encode(&event)));
+            }
+        }
+        if self.until_reached() {
+            self.finish_until();
+        }
+    }
+
+    /// Whether a `run_until` is at the first tick at or past its time, allowing for the
+    /// rounding of t += dt.
+    fn until_reached(&self) -> bool {
+        self.until
+            .as_ref()
+            .is_some_and(|u| self.sim.time() >= u.t - 1e-9 * self.sim.dt())
+    }
+
+    /// Pauses at the end of a `run_until` and answers it.
+    fn finish_until(&mut self) {
+        if let Some(u) = self.until.take() {
+            self.set_paused(true);
+            let event = self
+                .event(EventKind::Paused, &u.key, &u.cmd)
+                .with_reason("run_until reached its time");
+            self.emit(event.clone());
+            reply(u.reply, Ok(protocol::encode(&event)));
+        }
+    }
+
+    /// A step that failed or blew up: the state stays at the last good step, the loop pauses.
+    fn fail(&mut self, reason: String) {
+        self.set_paused(true);
+        let event = Event::new(self.sim.tick(), self.sim.time(), EventKind::Blowup)
+            .with_reason(reason.clone())
+            .with_detail("integrator", self.sim.method().name())
+            .with_detail("dt", self.sim.dt());
+        self.emit(event);
+        let failed = || Error::new(Code::Internal, format!("step failed: {reason}"));
+        if let Some(s) = self.stepping.take() {
+            reply(s.reply, Err(failed()));
+        }
+        if let Some(u) = self.until.take() {
+            reply(u.reply, Err(failed()));
+        }
+    }
+
+    /// Copies the state into the latest-value slot; false (and nothing copied) if it is
+    /// not finite, so no NaN is ever published.
+    fn publish_frame(&mut self) -> bool {
+        let (x, v) = (self.sim.x(), self.sim.v());
+        let finite = x
+            .iter()
+            .chain(v)
+            .all(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite());
+        if !finite {
+            return false;
+        }
+        let mut frame = lock(&self.shared.frame);
+        for (dst, src) in frame.x.iter_mut().zip(x) {
+            *dst = [src.x, src.y, src.z];
+        }
+        for (dst, src) in frame.v.iter_mut().zip(v) {
+            *dst = [src.x, src.y, src.z];
+        }
+        frame.tick = self.sim.tick();
+        frame.t = self.sim.time();
+        frame.version += 1;
+        true
+    }
+
+    /// Computes the energy if the stats publisher asked for it.
+    fn serve_energy(&mut self) {
+        if self.shared.energy_wanted.swap(false, Ordering::Relaxed) {
+            let e = energy(&self.sim);
+            lock(&self.shared.board).energy = e;
+        }
+    }
+
+    fn set_paused(&mut self, paused: bool) {
+        self.paused = paused;
+        let mut board = lock(&self.shared.board);
+        board.paused = paused;
+        board.rtf.clear();
+        drop(board);
+        self.pacer.restart();
+    }
+
+    /// Refreshes what the stats show of the configuration.
+    fn refresh_board(&mut self) {
+        let mut board = lock(&self.shared.board);
+        board.integrator = self.sim.method();
+        board.dt = self.sim.dt();
+        board.rtf_target = self.rtf_target;
+        board.tick = self.sim.tick();
+        board.t = self.sim.time();
+        board.energy = energy(&self.sim);
+    }
+
+    fn event<C: Serialize>(&self, kind: EventKind, key: &str, cmd: &C) -> Event {
+        Event::new(self.sim.tick(), self.sim.time(), kind)
+            .with_key(key)
+            .with_cmd(cmd)
+    }
+
+    /// Publishes an event; if the events queue is full the event is dropped (the stepping
+    /// thread never waits on the bus) and counted in the log.
+    fn emit(&self, event: Event) {
+        if self.events.try_send(event).is_err() {
+            tracing::warn!("events queue full: an event was dropped");
+        }
+    }
+
+    fn handle(&mut self, request: Request) {
+        let Request {
+            command,
+            key,
+            reply: to,
+        } = request;
+        match command {
+            Command::Force(cmd) => {
+                let outcome = self.apply_force(&cmd);
+                self.answer(outcome, &key, &cmd, to);
+            }
+            Command::Param(cmd) => {
+                let outcome = match &cmd {
+                    ParamCmd::Set { values } => self.apply_params(values).map(|_| None),
+                    ParamCmd::Get { names } => {
+                        if to.is_none() {
+                            Err(Error::bad_request(
+                                "param get is a query: send it with get, not put",
+                            ))
+                        } else {
+                            self.read_params(names.as_deref()).map(Some)
+                        }
+                    }
+                };
+                match outcome {
+                    Ok(Some(values)) => reply(to, Ok(protocol::encode(&values))),
+                    Ok(None) => self.answer(Ok(()), &key, &cmd, to),
+                    Err(e) => self.answer(Err(e), &key, &cmd, to),
+                }
+            }
+            Command::Control(cmd) => self.apply_control(cmd, key, to),
+            Command::Release { client } => {
+                let ids = self.sim.release_client(&client);
+                if !ids.is_empty() {
+                    let event = Event::new(self.sim.tick(), self.sim.time(), EventKind::Released)
+                        .with_reason(format!("client '{client}' went away"))
+                        .with_detail("client", client.as_str())
+                        .with_detail("ids", ids);
+                    self.emit(event);
+                }
+            }
+            Command::Info => reply(to, Ok(protocol::encode(&self.info()))),
+            Command::Snapshot => reply(to, Ok(protocol::encode(&self.snapshot()))),
+            Command::Shutdown => self.stop = true,
+        }
+    }
+
+    /// Publishes the outcome of a command and answers its query, if it came as one.
+    fn answer<C: Serialize>(
+        &mut self,
+        outcome: Result<(), Error>,
+        key: &str,
+        cmd: &C,
+        to: Option<Reply>,
+    ) {
+        match outcome {
+            Ok(()) => {
+                let event = self.event(EventKind::Applied, key, cmd);
+                self.emit(event.clone());
+                reply(to, Ok(protocol::encode(&event)));
+            }
+            Err(e) => self.reject(e, key, cmd, to),
+        }
+    }
+
+    fn reject<C: Serialize>(&mut self, e: Error, key: &str, cmd: &C, to: Option<Reply>) {
+        let event = self
+            .event(EventKind::Rejected, key, cmd)
+            .with_reason(e.message.clone())
+            .with_detail("code", e.code.as_str());
+        self.emit(event);
+        reply(to, Err(e));
+    }
+
+    fn apply_force(&mut self, cmd: &ForceCmd) -> Result<(), Error> {
+        cmd.validate()?;
+        let sim = &mut self.sim;
+        match cmd {
+            ForceCmd::Set {
+                id,
+                particles,
+                force,
+                client,
+            } => sim.set_constant_force(id, particles, *force, client.as_deref()),
+            ForceCmd::Drag {
+                id,
+                particle,
+                target,
+                stiffness,
+                damping_ratio,
+                client,
+            } => sim.set_drag(
+                id,
+                *particle,
+                *target,
+                *stiffness,
+                *damping_ratio,
+                client.as_deref(),
+            ),
+            ForceCmd::Impulse { particles, force } => sim.add_impulse(particles, *force),
+            ForceCmd::Clear { id } => sim.clear_forces(id.as_deref()).map(|_| ()),
+        }
+        .map_err(force_error)
+    }
+
+    /// Sets parameters together: `rtf` (the loop's) and the simulation's. All are checked
+    /// before any is applied.
+    fn apply_params(&mut self, values: &BTreeMap<String, WireValue>) -> Result<(), Error> {
+        let mut rtf = None;
+        let mut sim_values = Vec::with_capacity(values.len());
+        for (name, value) in values {
+            if name == "rtf" {
+                let spec = rtf_param(self.rtf_target);
+                rtf = Some(spec.check(&to_value(value)).map_err(param_error)?.as_f64());
+            } else {
+                sim_values.push((name.clone(), to_value(value)));
+            }
+        }
+        // The new pacing must be possible before anything changes.
+        let dt = match sim_values.iter().find(|(n, _)| n == "dt") {
+            Some((_, v)) => v.as_f64(),
+            None => self.sim.dt(),
+        };
+        let new_rtf = rtf.unwrap_or(self.rtf_target);
+        if dt.is_finite() && dt > 0.0 {
+            if let Err(e) = Pacer::new(dt, new_rtf, self.opts.spin_margin) {
+                return Err(Error::out_of_range(e.to_string()));
+            }
+        }
+        if !sim_values.is_empty() {
+            self.sim.set_params(&sim_values).map_err(param_error)?;
+        }
+        self.rtf_target = new_rtf;
+        self.pacer
+            .set_rate(self.sim.dt(), self.rtf_target)
+            .map_err(|e| Error::internal(e.to_string()))?;
+        lock(&self.shared.board).rtf.clear();
+        self.refresh_board();
+        Ok(())
+    }
+
+    fn read_params(&self, names: Option<&[String]>) -> Result<BTreeMap<String, WireValue>, Error> {
+        let all = self.params();
+        match names {
+            None => Ok(all.into_iter().map(|p| (p.name, p.value)).collect()),
+            Some(names) => names
+                .iter()
+                .map(|name| {
+                    all.iter()
+                        .find(|p| &p.name == name)
+                        .map(|p| (name.clone(), p.value.clone()))
+                        .ok_or_else(|| Error::not_found(format!("unknown parameter '{name}'")))
+                })
+                .collect(),
+        }
+    }
+
+    fn apply_control(&mut self, cmd: ControlCmd, key: String, to: Option<Reply>) {
+        if let Err(e) = cmd.validate() {
+            return self.reject(e, &key, &cmd, to);
+        }
+        match cmd {
+            ControlCmd::Pause {} => {
+                if let Some(s) = self.stepping.take() {
+                    reply(
+                        s.reply,
+                        Err(Error::incorrect_state(format!(
+                            "step interrupted by pause at tick {}",
+                            self.sim.tick()
+                        ))),
+                    );
+                }
+                if let Some(u) = self.until.take() {
+                    reply(
+                        u.reply,
+                        Err(Error::incorrect_state(format!(
+                            "run_until interrupted by pause at tick {}",
+                            self.sim.tick()
+                        ))),
+                    );
+                }
+                self.set_paused(true);
+                self.control_event(EventKind::Paused, &key, &cmd, to);
+            }
+            ControlCmd::Resume {} => {
+                if self.stepping.is_some() {
+                    return self.reject(
+                        Error::incorrect_state("a step is in progress"),
+                        &key,
+                        &cmd,
+                        to,
+                    );
+                }
+                self.set_paused(false);
+                self.control_event(EventKind::Resumed, &key, &cmd, to);
+            }
+            ControlCmd::Reset {} => {
+                let interrupted = || Error::incorrect_state("interrupted by reset");
+                if let Some(s) = self.stepping.take() {
+                    reply(s.reply, Err(interrupted()));
+                }
+                if let Some(u) = self.until.take() {
+                    reply(u.reply, Err(interrupted()));
+                }
+                self.sim.reset();
+                self.publish_frame();
+                lock(&self.shared.board).rtf.clear();
+                self.refresh_board();
+                self.pacer.restart();
+                self.control_event(EventKind::Reset, &key, &cmd, to);
+            }
+            ControlCmd::Step { n } => {
+                if !self.paused {
+                    return self.reject(
+                        Error::incorrect_state("step runs only while paused; pause first"),
+                        &key,
+                        &cmd,
+                        to,
+                    );
+                }
+                if self.stepping.is_some() {
+                    return self.reject(
+                        Error::incorrect_state("a step is already in progress"),
+                        &key,
+                        &cmd,
+                        to,
+                    );
+                }
+                let event = self.event(EventKind::Applied, &key, &cmd);
+                self.emit(event);
+                self.stepping = Some(Stepping {
+                    remaining: n,
+                    reply: to,
+                    key,
+                    cmd,
+                });
+            }
+            ControlCmd::RunUntil { t } => {
+                if self.stepping.is_some() {
+                    return self.reject(
+                        Error::incorrect_state("a step is in progress"),
+                        &key,
+                        &cmd,
+                        to,
+                    );
+                }
+                if let Some(u) = self.until.take() {
+                    reply(
+                        u.reply,
+                        Err(Error::incorrect_state("replaced by a later run_until")),
+                    );
+                }
+                let event = self.event(EventKind::Applied, &key, &cmd);
+                self.emit(event);
+                self.until = Some(Until {
+                    t,
+                    reply: to,
+                    key,
+                    cmd,
+                });
+                if self.until_reached() {
+                    self.finish_until();
+                } else {
+                    self.set_paused(false);
+                }
+            }
+        }
+    }
+
+    fn control_event(&mut self, kind: EventKind, key: &str, cmd: &ControlCmd, to: Option<Reply>) {
+        let event = self.event(kind, key, cmd);
+        self.emit(event.clone());
+        reply(to, Ok(protocol::encode(&event)));
+    }
+
+    /// Every parameter: the simulation's and the loop's `rtf`.
+    fn params(&self) -> Vec<ParamInfo> {
+        let mut params: Vec<ParamInfo> = self.sim.params().iter().map(param_info).collect();
+        params.insert(2, param_info(&rtf_param(self.rtf_target)));
+        params
+    }
+
+    fn info(&self) -> Info {
+        Info {
+            protocol: PROTOCOL_VERSION,
+            name: self.opts.name.clone(),
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            particles: self.sim.system.len() as u32,
+            integrators: Method::names().into_iter().map(String::from).collect(),
+            integrator: self.sim.method().name().to_string(),
+            dt: self.sim.dt(),
+            rtf_target: self.rtf_target,
+            params: self.params(),
+            keys: self.opts.keys.keys(),
+        }
+    }
+
+    fn snapshot(&self) -> Snapshot {
+        let v3 = |p: &crate::sim::Vec3| [p.x, p.y, p.z];
+        Snapshot {
+            tick: self.sim.tick(),
+            t: self.sim.time(),
+            x: self.sim.x().iter().map(v3).collect(),
+            v: self.sim.v().iter().map(v3).collect(),
+            params: self
+                .params()
+                .into_iter()
+                .map(|p| (p.name, p.value))
+                .collect(),
+            forces: self
+                .sim
+                .system
+                .user
+                .forces()
+                .iter()
+                .map(|f| match &f.kind {
+                    UserForceKind::Constant(c) => ForceCmd::Set {
+                        id: f.id.clone(),
+                        particles: c.particles.clone(),
+                        force: v3(&c.force),
+                        client: f.client.clone(),
+                    },
+                    UserForceKind::Mouse(m) => ForceCmd::Drag {
+                        id: f.id.clone(),
+                        particle: m.particle,
+                        target: v3(&m.target),
+                        stiffness: m.stiffness,
+                        damping_ratio: m.damping_ratio,
+                        client: f.client.clone(),
+                    },
+                })
+                .collect(),
+        }
+    }
+}
+
+fn reply(to: Option<Reply>, result: Result<Vec<u8>, Error>) {
+    if let Some(to) = to {
+        // The asker may have given up (timed out); nothing to do then.
+        let _ = to.send(result);
+    }
+}
+
+fn energy(sim: &Simulation) -> Energy {
+    let e = sim.energy();
+    Energy {
+        kinetic: e.kinetic,
+        potential: e.potential,
+        total: e.total,
+    }
+}
+
+/// The loop's own parameter.
+fn rtf_param(rtf: f64) -> Param {
+    Param::float(
+        "rtf",
+        rtf,
+        "real-time factor: simulated seconds per wall second; 0 runs as fast as possible",
+    )
+    .at_least(0.0)
+    .at_most(1e6)
+}
+
+fn to_value(w: &WireValue) -> Value {
+    match w {
+        WireValue::Bool(b) => Value::Bool(*b),
+        WireValue::Int(i) => Value::Int(*i),
+        WireValue::Float(x) => Value::Float(*x),
+        WireValue::Str(s) => Value::Str(s.clone()),
+        WireValue::Vec3(v) => Value::Vec3(*v),
+    }
+}
+
+fn to_wire(v: &Value) -> WireValue {
+    match v {
+        Value::Bool(b) => WireValue::Bool(*b),
+        Value::Int(i) => WireValue::Int(*i),
+        Value::Float(x) => WireValue::Float(*x),
+        Value::Str(s) => WireValue::Str(s.clone()),
+        Value::Vec3(v) => WireValue::Vec3(*v),
+    }
+}
+
+fn param_info(p: &Param) -> ParamInfo {
+    let bound = |b: Option<f64>| {
+        b.map(|x| match p.kind {
+            Kind::Int => WireValue::Int(x as i64),
+            _ => WireValue::Float(x),
+        })
+    };
+    let mut doc = p.doc.clone();
+    if let Some(choices) = &p.choices {
+        doc = format!("{doc} (one of: {})", choices.join(", "));
+    }
+    if p.min_exclusive {
+        doc = format!("{doc} (must be > min)");
+    }
+    ParamInfo {
+        name: p.name.clone(),
+        kind: match p.kind {
+            Kind::Bool => ParamKind::Bool,
+            Kind::Int => ParamKind::Int,
+            Kind::Float => ParamKind::Float,
+            Kind::Vec3 => ParamKind::Vec3,
+            Kind::Str => ParamKind::String,
+        },
+        value: to_wire(&p.value),
+        min: bound(p.min),
+        max: bound(p.max),
+        doc,
+    }
+}
+
+fn param_error(e: ParamError) -> Error {
+    let code = match e {
+        ParamError::NotFound { .. } => Code::NotFound,
+        ParamError::WrongType { .. } | ParamError::Invalid { .. } => Code::BadRequest,
+        ParamError::NonFinite { .. } | ParamError::OutOfRange { .. } => Code::OutOfRange,
+    };
+    Error::new(code, e.to_string())
+}
+
+fn force_error(e: UserForceError) -> Error {
+    let code = match e {
+        UserForceError::NoParticle { .. } | UserForceError::NotFound { .. } => Code::NotFound,
+        UserForceError::NonFinite { .. } | UserForceError::OutOfRange { .. } => Code::OutOfRange,
+    };
+    Error::new(code, e.to_string())
+}

@@ -399,19 +399,24 @@ async fn matching(publisher: &Publisher<'_>) -> bool {
         .unwrap_or(true)
 }
 
-/// Publishes the newest state at `period`, when it changed and somebody listens.
+/// Publishes each new state as soon as the stepping thread offers it, at most once per
+/// `period`, and only when somebody listens: a state is never older than one period when
+/// it goes out, and a burst of steps in between is skipped, not queued.
 async fn publish_state(
     publisher: Publisher<'static>,
     shared: Arc<Shared>,
     period: Duration,
     velocities: bool,
 ) {
-    let mut interval = tokio::time::interval(period);
-    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut sent = u64::MAX;
+    let mut last = tokio::time::Instant::now() - period;
     let mut buf = Vec::new();
     loop {
-        interval.tick().await;
+        shared.frame_ready.notified().await;
+        let due = last + period;
+        if tokio::time::Instant::now() < due {
+            tokio::time::sleep_until(due).await;
+        }
         if !matching(&publisher).await {
             continue;
         }
@@ -427,6 +432,7 @@ async fn publish_state(
                 continue;
             }
         }
+        last = tokio::time::Instant::now();
         if let Err(e) = publisher.put(buf.clone()).await {
             tracing::warn!("state not published: {e}");
         }

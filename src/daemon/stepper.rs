@@ -134,6 +134,8 @@ pub struct Shared {
     pub board: Mutex<Board>,
     /// Set by the stats publisher; the stepping thread then computes the energy once.
     pub energy_wanted: AtomicBool,
+    /// Signalled after every new frame, so the state publisher sends it without polling.
+    pub frame_ready: tokio::sync::Notify,
 }
 
 /// Locks a mutex, recovering the data if a panicking thread poisoned it (the data here is
@@ -230,6 +232,7 @@ impl Stepper {
             frame: Mutex::new(frame),
             board: Mutex::new(board),
             energy_wanted: AtomicBool::new(false),
+            frame_ready: tokio::sync::Notify::new(),
         });
         let mut stepper = Stepper {
             rtf_target: opts.rtf,
@@ -413,6 +416,8 @@ impl Stepper {
         frame.tick = self.sim.tick();
         frame.t = self.sim.time();
         frame.version += 1;
+        drop(frame);
+        self.shared.frame_ready.notify_one();
         true
     }
 

@@ -413,7 +413,9 @@ async fn publish_state(
     let mut buf = Vec::new();
     loop {
         shared.frame_ready.notified().await;
-        let due = last + period;
+        // Within a quarter period of due counts as due: the timer's millisecond granularity
+        // would otherwise add a whole millisecond to half the states at high rates.
+        let due = last + period - period / 4;
         if tokio::time::Instant::now() < due {
             tokio::time::sleep_until(due).await;
         }

@@ -1,0 +1,215 @@
+//! Daemon pacing and command latency: particle_on_line stepped at 1 kHz over loopback Zenoh.
+//!
+//! Reports the measured real-time factor, step lateness (p50/p99), missed deadlines, and the
+//! latency from a `put` on `cmd/force` to the first `state` that reflects it.
+//!
+//! Run: `cargo bench --bench daemon_latency` (add `-- --seconds 10` to change the length).
+//!
+//! Latency probe: the client puts a constant force with a value of its own (so its echo on
+//! `events` can be told apart), learns from that echo the tick the daemon applied it at, and
+//! measures from the put to the arrival of the first state of a later tick (the first state
+//! computed with the force). States are published as each step ends (publish.state_hz = 1000).
+
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
+use particled::daemon::config::Settings;
+use particled::daemon::protocol::{self, ForceCmd, State, Stats};
+use particled::daemon::{Daemon, DaemonConfig};
+use particled::headless::load_scene;
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let rank = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
+    sorted[rank - 1]
+}
+
+fn main() {
+    let mut seconds = 10.0;
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        if a == "--seconds" {
+            seconds = args
+                .next()
+                .and_then(|s| s.parse().ok())
+                .expect("--seconds takes a number");
+        }
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    runtime.block_on(run(seconds));
+}
+
+async fn run(seconds: f64) {
+    let scene = load_scene(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/particle_on_line.toml"),
+    )
+    .expect("scene");
+    let dt = scene.dt;
+    let mut settings = Settings::default();
+    settings.publish.state_hz = 1000.0;
+    settings.publish.stats_hz = 10.0;
+    let port = free_loopback_port().expect("port");
+    let daemon = Daemon::spawn(DaemonConfig {
+        settings,
+        scene,
+        name: None,
+        zenoh: loopback_config(port, &[]).expect("config"),
+        paused: false,
+    })
+    .await
+    .expect("daemon");
+    let keys = daemon.keys().clone();
+    let client = zenoh::open(loopback_config(0, &[port]).expect("config"))
+        .await
+        .expect("client");
+
+    let stats: Arc<Mutex<Vec<Stats>>> = Arc::default();
+    let sink = stats.clone();
+    let _stats_sub = client
+        .declare_subscriber(keys.stats())
+        .callback(move |s| {
+            if let Ok(st) = protocol::decode::<Stats>(&s.payload().to_bytes()) {
+                sink.lock().unwrap().push(st);
+            }
+        })
+        .await
+        .expect("stats subscriber");
+    // When each state tick arrived, and the tick each probe force was applied at.
+    let arrivals: Arc<Mutex<Vec<(u64, Instant)>>> = Arc::default();
+    let applied: Arc<Mutex<Vec<(f64, u64)>>> = Arc::default();
+    let arrivals_in = arrivals.clone();
+    let _state_sub = client
+        .declare_subscriber(keys.state())
+        .callback(move |s| {
+            let at = Instant::now();
+            if let Ok(state) = protocol::decode::<State>(&s.payload().to_bytes()) {
+                arrivals_in.lock().unwrap().push((state.tick, at));
+            }
+        })
+        .await
+        .expect("state subscriber");
+    let applied_in = applied.clone();
+    let _events_sub = client
+        .declare_subscriber(keys.events())
+        .callback(move |s| {
+            let Ok(event) = protocol::decode::<protocol::Event>(&s.payload().to_bytes()) else {
+                return;
+            };
+            let fy = event
+                .cmd
+                .as_ref()
+                .and_then(|c| c.get("force"))
+                .and_then(|f| f.get(1))
+                .and_then(|y| y.as_f64());
+            if let (protocol::EventKind::Applied, Some(fy)) = (event.kind, fy) {
+                applied_in.lock().unwrap().push((fy, event.tick));
+            }
+        })
+        .await
+        .expect("events subscriber");
+    let force = client
+        .declare_publisher(keys.force())
+        .encoding(msgpack())
+        .await
+        .expect("publisher");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    stats.lock().unwrap().clear();
+
+    let started = Instant::now();
+    let mut latencies = Vec::new();
+    let mut timeouts = 0;
+    let mut probe = 0u64;
+    while started.elapsed().as_secs_f64() < seconds {
+        probe += 1;
+        // Alternate the pull so the particle stays near the line; the value names the probe.
+        let sign = if probe % 2 == 0 { 1.0 } else { -1.0 };
+        let fy = sign * (1.0 + probe as f64 * 1e-6);
+        arrivals.lock().unwrap().clear();
+        let sent = Instant::now();
+        force
+            .put(protocol::encode(&ForceCmd::Set {
+                id: "probe".into(),
+                particles: vec![0],
+                force: [0.0, fy, 0.0],
+                client: None,
+            }))
+            .await
+            .expect("put");
+        let deadline = sent + Duration::from_millis(500);
+        loop {
+            let tick = applied
+                .lock()
+                .unwrap()
+                .iter()
+                .find(|(f, _)| *f == fy)
+                .map(|&(_, t)| t);
+            let first = tick.and_then(|tick| {
+                arrivals
+                    .lock()
+                    .unwrap()
+                    .iter()
+                    .find(|(t, _)| *t > tick)
+                    .map(|&(_, at)| at)
+            });
+            if let Some(at) = first {
+                latencies.push((at - sent).as_secs_f64() * 1e6);
+                break;
+            }
+            if Instant::now() > deadline {
+                timeouts += 1;
+                break;
+            }
+            tokio::time::sleep(Duration::from_micros(200)).await;
+        }
+        applied.lock().unwrap().clear();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let stats = stats.lock().unwrap().clone();
+    latencies.sort_by(f64::total_cmp);
+    let mut rtf: Vec<f64> = stats.iter().filter(|s| !s.paused).map(|s| s.rtf).collect();
+    rtf.sort_by(f64::total_cmp);
+    let mut late_p50: Vec<f64> = stats.iter().map(|s| s.late_us.p50).collect();
+    let mut late_p99: Vec<f64> = stats.iter().map(|s| s.late_us.p99).collect();
+    late_p50.sort_by(f64::total_cmp);
+    late_p99.sort_by(f64::total_cmp);
+    let last = stats.last().expect("stats arrived");
+    println!(
+        "particle_on_line at {:.0} Hz (dt = {dt} s, rtf target 1) for {seconds} s",
+        1.0 / dt
+    );
+    println!(
+        "measured rtf (per stats message, over the last second): median {:.4}, min {:.4}",
+        quantile(&rtf, 0.5),
+        rtf.first().copied().unwrap_or(f64::NAN)
+    );
+    println!(
+        "step lateness over each 1024-step window: p50 median {:.1} us, p99 median {:.1} us (worst window p99 {:.1} us)",
+        quantile(&late_p50, 0.5),
+        quantile(&late_p99, 0.5),
+        late_p99.last().copied().unwrap_or(f64::NAN)
+    );
+    println!(
+        "step compute time: p50 {:.2} us, p99 {:.2} us (last window)",
+        last.step_us.p50, last.step_us.p99
+    );
+    println!("missed deadlines: {} in {} ticks", last.missed, last.tick);
+    println!(
+        "put -> first state reflecting it: {} probes, p50 {:.0} us, p99 {:.0} us, max {:.0} us, {} timed out (step period {:.0} us)",
+        latencies.len(),
+        quantile(&latencies, 0.5),
+        quantile(&latencies, 0.99),
+        latencies.last().copied().unwrap_or(f64::NAN),
+        timeouts,
+        dt * 1e6
+    );
+    drop(client);
+    daemon.shutdown().await.expect("shutdown");
+}

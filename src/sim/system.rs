@@ -175,11 +175,10 @@ impl ParticleSystem {
         let p = &mut self.particles;
         for named in &self.planes {
             self.counters.contact_tests += p.len() as u64;
-            for i in 0..p.x.len() {
-                if !p.pinned[i] {
-                    named
-                        .plane
-                        .resolve(&mut p.x[i], &mut p.v[i], &v_before[i], &mut contacts);
+            let particles = p.x.iter_mut().zip(p.v.iter_mut()).zip(&p.pinned);
+            for (((x, v), &pinned), v0) in particles.zip(v_before) {
+                if !pinned {
+                    named.plane.resolve(x, v, v0, &mut contacts);
                 }
             }
         }

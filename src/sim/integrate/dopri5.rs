@@ -104,8 +104,7 @@ impl Dopri5 {
         for i in 0..self.x0.len() {
             let mut x = self.x0[i];
             let mut v = self.v0[i];
-            for j in 0..s {
-                let a = A[s][j];
+            for (j, &a) in A[s].iter().enumerate().take(s) {
                 if a != 0.0 {
                     x += (h * a) * self.kx[j][i];
                     v += (h * a) * self.kv[j][i];
@@ -126,9 +125,9 @@ impl Dopri5 {
         for i in 0..self.x0.len() {
             let mut ex = Vec3::zeros();
             let mut ev = Vec3::zeros();
-            for s in 0..7 {
-                ex += E[s] * self.kx[s][i];
-                ev += E[s] * self.kv[s][i];
+            for (s, &e) in E.iter().enumerate() {
+                ex += e * self.kx[s][i];
+                ev += e * self.kv[s][i];
             }
             for c in 0..3 {
                 sum += scaled(self.x0[i][c], self.xs[i][c], h * ex[c]);
@@ -225,10 +224,10 @@ impl Dopri5 {
                 self.fsal = false;
                 return Err(StepError::StepSizeUnderflow { t, h: h_try });
             }
-            for s in 1..7 {
+            for (s, &c) in C.iter().enumerate().skip(1) {
                 self.stage_state(s, h_try);
                 self.kx[s].copy_from_slice(&self.vs);
-                sys.derive(t + C[s] * h_try, &self.xs, &self.vs, &mut self.kv[s]);
+                sys.derive(t + c * h_try, &self.xs, &self.vs, &mut self.kv[s]);
             }
             report.deriv_evals += 6;
             // xs, vs now hold the fifth-order solution (stage 7's state).

@@ -880,7 +880,9 @@ fn param_error(e: ParamError) -> Error {
     let code = match e {
         ParamError::NotFound { .. } => Code::NotFound,
         ParamError::WrongType { .. } | ParamError::Invalid { .. } => Code::BadRequest,
-        ParamError::NonFinite { .. } | ParamError::OutOfRange { .. } => Code::OutOfRange,
+        ParamError::NonFinite { .. }
+        | ParamError::OutOfRange { .. }
+        | ParamError::NotAChoice { .. } => Code::OutOfRange,
     };
     Error::new(code, e.to_string())
 }

@@ -167,10 +167,10 @@ impl Param {
         }
         if let (Some(choices), Value::Str(s)) = (&self.choices, &value) {
             if !choices.iter().any(|c| c == s) {
-                return Err(ParamError::OutOfRange {
+                return Err(ParamError::NotAChoice {
                     name: self.name.clone(),
-                    value: f64::NAN,
-                    range: format!("one of {}", choices.join(", ")),
+                    value: s.clone(),
+                    choices: choices.join(", "),
                 });
             }
         }
@@ -207,6 +207,12 @@ pub enum ParamError {
         name: String,
         value: f64,
         range: String,
+    },
+    #[error("parameter '{name}' = '{value}' is not one of: {choices}")]
+    NotAChoice {
+        name: String,
+        value: String,
+        choices: String,
     },
     #[error("parameter '{name}': {reason}")]
     Invalid { name: String, reason: String },

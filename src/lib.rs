@@ -6,7 +6,9 @@
 //!   with no I/O and no async.
 //! - [`headless`]: scene files in, trajectories out, without the daemon.
 //! - `daemon`: fixed-rate stepping over Zenoh; owns time and the bus, has no numerics.
+//! - [`client`]: talking to a running daemon (the CLI's `info`, `watch`, `force`, `param`, `ctl`).
 
+pub mod client;
 pub mod daemon;
 pub mod headless;
 pub mod sim;

@@ -349,6 +349,11 @@ impl Stepper {
             s.remaining -= 1;
             if s.remaining == 0 {
                 let s = self.stepping.take().expect("checked above");
+                // Whoever sent the step as a put learns here that the steps are done.
+                let done = self
+                    .event(EventKind::Paused, &s.key, &s.cmd)
+                    .with_reason("step finished");
+                self.emit(done);
                 let event = self.event(EventKind::Applied, &s.key, &s.cmd);
                 reply(s.reply, Ok(protocol::encode(&event)));
             }

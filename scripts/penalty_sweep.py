@@ -19,8 +19,8 @@ For each k this script
      (at most --max-steps), and calls the dt stable if no step failed (a step reply with
      code `internal`: a blow-up to a non-finite state, or a failed implicit solve) and the
      deviation amplitude sqrt((y - f/k)^2 + (v_y / w)^2), read after 16, 32, 64, ...
-     steps and at the end, stayed below --bound * f/k (it starts at f/k); a trial whose amplitude has
-     decayed below 1e-12 f/k ends early as stable. The reported h_max is the largest dt
+     steps and at the end, stayed below --bound * f/k (it starts at f/k); a trial whose
+     amplitude has decayed below 1e-12 f/k ends early as stable. The reported h_max is the largest dt
      found stable; the bracket [h_max, h_unstable] has h_unstable / h_max < 1 + --rtol.
 At the end the original dt, integrator, penalty.k and penalty.kd are restored, the pulling
 force is removed, the simulation is reset to t = 0, and resumed if it was running.
@@ -29,9 +29,10 @@ The "theory" column is the exact stability limit of the integrator's step map fo
 linear y equation m y'' + c y' + k y = f, with c = penalty.kd plus the scene's drag
 coefficients (the eigenvalues are complex only when zeta = c / (2 sqrt(k m)) < 1). For
 reference: RK4's region reaches 2.785 on the negative real axis and 2.828 on the imaginary
-axis, explicit Euler's stays within |1 + h lambda| <= 1 (2/w for a damped real mode, never
-stable undamped), symplectic Euler's undamped limit is h w = 2, implicit Euler is stable at
-any h.
+axis; explicit Euler's is the disc |1 + h lambda| <= 1 (h |lambda| = 2 on a real mode,
+never stable undamped); symplectic Euler's undamped limit is h w = 2; implicit Euler is
+stable at any h. RK4's region bulges past 2.83 just left of the imaginary axis, which is
+why lightly damped modes reach h w of about 2.95.
 
 Usage:
     python3 scripts/penalty_sweep.py --k 100,1000,10000 --force 10
@@ -429,8 +430,9 @@ def print_table(doc):
     notes = [f"k = {r['k']:g}: {r['note']}" for r in doc["results"] if r["note"]]
     if notes:
         print("* " + "; ".join(notes))
-    print("h_max*w vs the known limits: rk4 2.785 (real axis) .. 2.828 (imaginary axis); "
-          "euler 2 (real), 0 (undamped); theory*w is exact for these eigenvalues.")
+    print("h_max*w vs the known limits: rk4 2.785 (real axis), 2.828 (imaginary axis); "
+          "euler h|lambda| = 2 on a real mode, 0 undamped; theory*w is exact for these "
+          "damped eigenvalues.")
 
 
 def save_png(doc, path):

@@ -80,13 +80,24 @@ impl Cg {
         x.fill(Vec3::zeros());
         self.r.copy_from_slice(b);
         filter(&mut self.r, pinned);
-        let b_norm = dot(&self.r, &self.r).sqrt();
-        if b_norm == 0.0 {
-            return Ok(CgReport::default());
-        }
-        if !b_norm.is_finite() {
+        // Solve for b / |b| and scale the answer back: a right-hand side near the bottom
+        // of the floating-point range (a system that has all but come to rest) would
+        // otherwise underflow in the dot products and look like a breakdown.
+        let largest = self.r.iter().map(|r| r.amax()).fold(0.0, f64::max);
+        if !largest.is_finite() {
             return Err(CgError::NonFinite { iter: 0 });
         }
+        if largest < f64::MIN_POSITIVE {
+            return Ok(CgReport::default());
+        }
+        for r in self.r.iter_mut() {
+            *r /= largest;
+        }
+        let unit = dot(&self.r, &self.r).sqrt();
+        for r in self.r.iter_mut() {
+            *r /= unit;
+        }
+        let b_norm = largest * unit;
         self.precondition();
         filter(&mut self.z, pinned);
         self.p.copy_from_slice(&self.z);
@@ -111,8 +122,11 @@ impl Cg {
                 *xi += alpha * pi;
                 *ri -= alpha * qi;
             }
-            residual = dot(&self.r, &self.r).sqrt() / b_norm;
+            residual = dot(&self.r, &self.r).sqrt();
             if residual <= tol {
+                for xi in x.iter_mut() {
+                    *xi *= b_norm;
+                }
                 return Ok(CgReport {
                     iters: iter,
                     residual,
@@ -173,6 +187,27 @@ mod tests {
         a.mul(&x, &mut y);
         for i in 0..2 {
             assert!((y[i] - b[i]).norm() < 1e-10);
+        }
+    }
+
+    #[test]
+    fn regression_tiny_right_hand_side_is_solved_not_a_breakdown() {
+        // A stiff system at rest to within 1e-160: |b|^2 is still representable, but
+        // p^T A p ~ |b|^2 / 1e6 underflowed to 0 and was reported as a breakdown.
+        let mut a = BlockSparse::new(2, &[[0, 1]]);
+        a.diag[0] = Mat3::identity() * 1e6;
+        a.diag[1] = Mat3::identity() * 1e6;
+        a.upper[0] = Mat3::identity() * -1e5;
+        a.lower[0] = Mat3::identity() * -1e5;
+        let b = [Vec3::new(1e-160, 0.0, 0.0), Vec3::new(0.0, 2e-160, 0.0)];
+        let mut x = [Vec3::zeros(); 2];
+        Cg::new(2)
+            .solve(&a, &b, &mut x, &[false, false], 1e-12, 20)
+            .unwrap();
+        let mut y = [Vec3::zeros(); 2];
+        a.mul(&x, &mut y);
+        for i in 0..2 {
+            assert!((y[i] - b[i]).norm() <= 1e-12 * 2e-160, "{:?}", y[i]);
         }
     }
 

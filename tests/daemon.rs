@@ -715,3 +715,59 @@ async fn bad_commands_are_refused_with_their_code_and_change_nothing() {
 
     rig.shutdown().await;
 }
+
+/// A step that blows up leaves the simulation at its last good state, paused, with a
+/// `blowup` event; it never holds or publishes a NaN. Found by the penalty sweep: a NaN
+/// used to stay in the state after the blow-up, so every later step failed too.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn regression_a_blow_up_rolls_back_to_the_last_good_state() {
+    let rig = Rig::start(true).await;
+    let events = rig.events().await;
+    rig.force(&constant("pull", vec![0], [0.0, 10.0, 0.0], None))
+        .await
+        .expect("force set");
+    // Explicit Euler at h w = 0.5 * 31.6: the amplitude grows ~16x a step until it overflows.
+    rig.param(&set_params(&[
+        ("integrator", WireValue::Str("euler".into())),
+        ("dt", WireValue::Float(0.5)),
+    ]))
+    .await
+    .expect("params set");
+    let err = rig
+        .control(ControlCmd::Step { n: 1000 })
+        .await
+        .expect_err("the run blows up");
+    assert_eq!(err.code, Code::Internal, "{err}");
+    let blowup = events.next_of(EventKind::Blowup).await;
+    let snap = rig.snapshot().await;
+    assert!(snap.tick > 10 && snap.tick < 1000, "tick {}", snap.tick);
+    assert_eq!(
+        blowup.tick, snap.tick,
+        "the event names the tick rolled back to"
+    );
+    assert!((snap.t - snap.tick as f64 * 0.5).abs() < 1e-9);
+    assert!(
+        snap.x
+            .iter()
+            .chain(&snap.v)
+            .flatten()
+            .all(|c| c.is_finite()),
+        "{:?}",
+        snap.x
+    );
+    // The last finite state of an explosion is still an explosion (its amplitude is near
+    // the top of the floating-point range): reset, and it runs again.
+    rig.control(ControlCmd::Reset {}).await.expect("reset");
+    rig.param(&set_params(&[
+        ("integrator", WireValue::Str("implicit_euler".into())),
+        ("dt", WireValue::Float(0.001)),
+    ]))
+    .await
+    .expect("params set");
+    let done = rig
+        .control(ControlCmd::Step { n: 5 })
+        .await
+        .expect("steps run");
+    assert_eq!(done.tick, 5);
+    rig.shutdown().await;
+}

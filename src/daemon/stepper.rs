@@ -316,6 +316,7 @@ impl Stepper {
         match result {
             Ok(report) => {
                 if !self.publish_frame() {
+                    self.roll_back();
                     self.fail("the step produced a non-finite state".to_string());
                     return;
                 }
@@ -398,6 +399,13 @@ impl Stepper {
         if let Some(u) = self.until.take() {
             reply(u.reply, Err(failed()));
         }
+    }
+
+    /// Puts the simulation back to the state in the latest-value slot, which only ever
+    /// holds finite states.
+    fn roll_back(&mut self) {
+        let frame = lock(&self.shared.frame);
+        self.sim.restore(frame.tick, frame.t, &frame.x, &frame.v);
     }
 
     /// Copies the state into the latest-value slot; false (and nothing copied) if it is

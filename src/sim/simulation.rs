@@ -140,6 +140,23 @@ impl Simulation {
         self.integrator = Integrator::new(self.method(), &self.system);
     }
 
+    /// Puts back a state taken earlier at `tick` (the last good one after a blow-up, say):
+    /// positions, velocities, time and tick. Parameters and client forces stay as they are.
+    /// `x` and `v` hold one `[x, y, z]` per particle.
+    pub fn restore(&mut self, tick: u64, t: f64, x: &[[f64; 3]], v: &[[f64; 3]]) {
+        let p = &mut self.system.particles;
+        for (dst, src) in p.x.iter_mut().zip(x) {
+            *dst = Vec3::from(*src);
+        }
+        for (dst, src) in p.v.iter_mut().zip(v) {
+            *dst = Vec3::from(*src);
+        }
+        self.system.t = t;
+        self.tick = tick;
+        self.system.user.end_step();
+        self.integrator.restart();
+    }
+
     /// Every parameter with its current value and range.
     pub fn params(&self) -> Vec<Param> {
         let s = &self.settings;

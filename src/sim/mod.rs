@@ -13,6 +13,7 @@
 
 pub mod collide;
 pub mod force;
+pub mod guard;
 pub mod integrate;
 pub mod params;
 pub mod particles;

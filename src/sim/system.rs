@@ -185,6 +185,49 @@ impl ParticleSystem {
         contacts
     }
 
+    /// Power (sum of f . v) of the forces that do work from outside the mechanical energy:
+    /// user forces, constant forces, mouse springs, wind, swirling fields. `scratch` holds
+    /// one force per particle and is overwritten.
+    pub fn external_power(&self, scratch: &mut [Vec3]) -> f64 {
+        let p = &self.particles;
+        let s = Eval {
+            t: self.t,
+            x: &p.x,
+            v: &p.v,
+            mass: &p.mass,
+        };
+        scratch.fill(Vec3::zeros());
+        for named in self.forces.iter().filter(|f| f.force.does_external_work()) {
+            named.force.apply(&s, scratch);
+        }
+        self.user.apply(&s, scratch);
+        scratch
+            .iter()
+            .zip(&p.v)
+            .zip(&p.pinned)
+            .filter(|(_, &pinned)| !pinned)
+            .map(|((f, v), _)| f.dot(v))
+            .sum()
+    }
+
+    /// The absolute sizes of the energy's parts, kinetic plus each potential's magnitude:
+    /// the scale against which an energy error is large or small.
+    pub fn energy_magnitude(&self) -> f64 {
+        let p = &self.particles;
+        let s = Eval {
+            t: self.t,
+            x: &p.x,
+            v: &p.v,
+            mass: &p.mass,
+        };
+        p.kinetic_energy()
+            + self
+                .forces
+                .iter()
+                .map(|f| f.force.potential(&s).abs())
+                .sum::<f64>()
+    }
+
     /// Potential energy of the conservative forces at the current state.
     pub fn potential_energy(&self) -> f64 {
         let p = &self.particles;

@@ -123,6 +123,17 @@ impl Force {
         each_force!(self, k => k.set(field, value))
     }
 
+    /// Whether this force puts energy in from outside the mechanical energy (which counts
+    /// gravity, springs, penalty forces and attracting fields): user forces, wind, swirl.
+    /// Drag and spring or penalty damping only take energy out.
+    pub fn does_external_work(&self) -> bool {
+        match self {
+            Force::Constant(_) | Force::MouseSpring(_) | Force::Wind(_) => true,
+            Force::Radial(r) => r.swirl != 0.0,
+            _ => false,
+        }
+    }
+
     /// Whether this force needs Jacobian blocks at all (constant forces do not).
     pub fn has_jacobian(&self) -> bool {
         !matches!(self, Force::Gravity(_) | Force::Constant(_))

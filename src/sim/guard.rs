@@ -1,0 +1,158 @@
+//! Blow-up detection: a non-finite state, or energy growth that no external work explains.
+//!
+//! Explicit integrators past their step limit do not fail: they multiply the energy by a
+//! fixed factor every step until the numbers overflow. The guard catches that long before:
+//! after every step it compares the mechanical energy with its value at the last reference
+//! point (the start, a reset, a command) plus the work the external forces have done since,
+//! and calls it a blow-up when the excess passes `factor` times the scene's energy scale.
+
+use super::force::Force;
+use super::simulation::Simulation;
+use super::Vec3;
+
+/// Energies recorded for the diagnostics of a blow-up.
+pub const HISTORY: usize = 16;
+
+/// Why the guard stopped a run.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Blowup {
+    /// A position or velocity is NaN or infinite.
+    NonFinite { tick: u64 },
+    /// The energy rose past what the reference and the external work allow.
+    EnergyGrowth {
+        tick: u64,
+        energy: f64,
+        reference: f64,
+        external_work: f64,
+        /// The allowed excess: `factor` times the energy scale.
+        allowed: f64,
+    },
+}
+
+impl std::fmt::Display for Blowup {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Blowup::NonFinite { tick } => write!(f, "non-finite state at tick {tick}"),
+            Blowup::EnergyGrowth {
+                tick,
+                energy,
+                reference,
+                external_work,
+                allowed,
+            } => write!(
+                f,
+                "energy {energy:.6e} J at tick {tick} exceeds the reference {reference:.6e} J \
+                 plus external work {external_work:.6e} J by more than {allowed:.6e} J"
+            ),
+        }
+    }
+}
+
+/// Watches one simulation's energy. All memory is allocated in [`Guard::new`].
+#[derive(Clone, Debug)]
+pub struct Guard {
+    /// Allowed energy excess, as a multiple of the energy scale; 0 turns the energy check
+    /// off (non-finite states are still caught).
+    pub factor: f64,
+    reference: f64,
+    scale: f64,
+    external_work: f64,
+    scratch: Vec<Vec3>,
+    history: [(u64, f64); HISTORY],
+    recorded: usize,
+}
+
+/// Smallest energy scale (J), for scenes that start with no energy at all.
+const FLOOR: f64 = 1e-9;
+
+impl Guard {
+    pub fn new(sim: &Simulation, factor: f64) -> Self {
+        let mut guard = Guard {
+            factor,
+            reference: 0.0,
+            scale: FLOOR,
+            external_work: 0.0,
+            scratch: vec![Vec3::zeros(); sim.system.len()],
+            history: [(0, 0.0); HISTORY],
+            recorded: 0,
+        };
+        guard.rebase(sim);
+        guard
+    }
+
+    /// Takes the current energy as the new reference: after a reset, a parameter change or
+    /// a force command, which change the energy legitimately.
+    pub fn rebase(&mut self, sim: &Simulation) {
+        let system = &sim.system;
+        self.reference = system.energy().total;
+        // The scale: the sizes of the energy's parts now, and what gravity could trade
+        // over the scene's extent (a chain released from rest has no energy yet).
+        let p = &system.particles;
+        let (lo, hi) = p.x.iter().fold(
+            (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY)),
+            |(lo, hi), x| (lo.inf(x), hi.sup(x)),
+        );
+        let extent = (hi - lo).norm().max(1.0);
+        let g: f64 = system
+            .forces
+            .iter()
+            .map(|f| match &f.force {
+                Force::Gravity(g) => g.g.norm(),
+                _ => 0.0,
+            })
+            .sum();
+        let mass: f64 = p.mass.iter().sum();
+        self.scale = system.energy_magnitude().max(mass * g * extent).max(FLOOR);
+        self.external_work = 0.0;
+        self.recorded = 0;
+    }
+
+    /// Checks the state after a step of `dt`. On `Err` the caller should roll back.
+    pub fn check(&mut self, sim: &Simulation, dt: f64) -> Result<(), Blowup> {
+        let tick = sim.tick();
+        let finite = sim
+            .x()
+            .iter()
+            .chain(sim.v())
+            .all(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite());
+        if !finite {
+            return Err(Blowup::NonFinite { tick });
+        }
+        if self.factor == 0.0 {
+            return Ok(());
+        }
+        let energy = sim.system.energy().total;
+        self.history[self.recorded % HISTORY] = (tick, energy);
+        self.recorded += 1;
+        let power = sim.system.external_power(&mut self.scratch);
+        self.external_work += power.max(0.0) * dt;
+        let allowed = self.factor * self.scale;
+        let excess = energy - self.reference - self.external_work;
+        if !energy.is_finite() || excess > allowed {
+            return Err(Blowup::EnergyGrowth {
+                tick,
+                energy,
+                reference: self.reference,
+                external_work: self.external_work,
+                allowed,
+            });
+        }
+        Ok(())
+    }
+
+    /// The most recent (tick, energy) pairs, oldest first.
+    pub fn history(&self) -> Vec<(u64, f64)> {
+        let n = self.recorded.min(HISTORY);
+        (0..n)
+            .map(|k| self.history[(self.recorded - n + k) % HISTORY])
+            .collect()
+    }
+
+    pub fn reference(&self) -> f64 {
+        self.reference
+    }
+
+    pub fn scale(&self) -> f64 {
+        self.scale
+    }
+}

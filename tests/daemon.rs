@@ -717,8 +717,10 @@ async fn bad_commands_are_refused_with_their_code_and_change_nothing() {
 }
 
 /// A step that blows up leaves the simulation at its last good state, paused, with a
-/// `blowup` event; it never holds or publishes a NaN. Found by the penalty sweep: a NaN
-/// used to stay in the state after the blow-up, so every later step failed too.
+/// `blowup` event carrying the diagnostics; it never holds or publishes a NaN. Found by the
+/// penalty sweep: a NaN used to stay in the state after the blow-up, so every later step
+/// failed too. The energy guard now catches the growth within a few steps, long before any
+/// overflow, so the state it rolls back to is still a sane one to go on from.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn regression_a_blow_up_rolls_back_to_the_last_good_state() {
     let rig = Rig::start(true).await;
@@ -726,7 +728,7 @@ async fn regression_a_blow_up_rolls_back_to_the_last_good_state() {
     rig.force(&constant("pull", vec![0], [0.0, 10.0, 0.0], None))
         .await
         .expect("force set");
-    // Explicit Euler at h w = 0.5 * 31.6: the amplitude grows ~16x a step until it overflows.
+    // Explicit Euler at h w = 0.5 * 31.6: the amplitude grows ~16x a step.
     rig.param(&set_params(&[
         ("integrator", WireValue::Str("euler".into())),
         ("dt", WireValue::Float(0.5)),
@@ -740,24 +742,33 @@ async fn regression_a_blow_up_rolls_back_to_the_last_good_state() {
     assert_eq!(err.code, Code::Internal, "{err}");
     let blowup = events.next_of(EventKind::Blowup).await;
     let snap = rig.snapshot().await;
-    assert!(snap.tick > 10 && snap.tick < 1000, "tick {}", snap.tick);
+    assert!(snap.tick < 10, "caught late, at tick {}", snap.tick);
     assert_eq!(
         blowup.tick, snap.tick,
         "the event names the tick rolled back to"
     );
+    let detail = blowup.detail.as_ref().expect("diagnostics");
+    assert_eq!(detail["integrator"], json!("euler"));
+    assert_eq!(detail["dt"], json!(0.5));
+    assert_eq!(detail["action"], json!("paused"));
+    assert_eq!(detail["params"]["penalty.k"], json!(1000.0));
+    assert!(!detail["energy_history"]
+        .as_array()
+        .expect("a list")
+        .is_empty());
+    assert!(blowup.reason.as_deref().unwrap_or("").contains("energy"));
     assert!((snap.t - snap.tick as f64 * 0.5).abs() < 1e-9);
     assert!(
         snap.x
             .iter()
             .chain(&snap.v)
             .flatten()
-            .all(|c| c.is_finite()),
-        "{:?}",
-        snap.x
+            .all(|c| c.is_finite() && c.abs() < 1e3),
+        "{:?} {:?}",
+        snap.x,
+        snap.v
     );
-    // The last finite state of an explosion is still an explosion (its amplitude is near
-    // the top of the floating-point range): reset, and it runs again.
-    rig.control(ControlCmd::Reset {}).await.expect("reset");
+    // It goes on from there once the step is sane again.
     rig.param(&set_params(&[
         ("integrator", WireValue::Str("implicit_euler".into())),
         ("dt", WireValue::Float(0.001)),
@@ -768,6 +779,46 @@ async fn regression_a_blow_up_rolls_back_to_the_last_good_state() {
         .control(ControlCmd::Step { n: 5 })
         .await
         .expect("steps run");
-    assert_eq!(done.tick, 5);
+    assert_eq!(done.tick, snap.tick + 5);
+    rig.shutdown().await;
+}
+
+/// With `guard.policy = "halve_dt"` a blow-up halves dt and the run goes on from the last
+/// good state, until the step is small enough to be stable.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_halve_dt_policy_finds_a_stable_step() {
+    let mut settings = particled::daemon::config::Settings::default();
+    settings.guard.policy = particled::daemon::config::BlowupPolicy::HalveDt;
+    let rig = Rig::start_with(settings, true).await;
+    let events = rig.events().await;
+    rig.force(&constant("pull", vec![0], [0.0, 10.0, 0.0], None))
+        .await
+        .expect("force set");
+    rig.param(&set_params(&[
+        ("integrator", WireValue::Str("euler".into())),
+        ("dt", WireValue::Float(0.5)),
+    ]))
+    .await
+    .expect("params set");
+    // Euler on the damped penalty mode (w = 31.6, zeta = 0.33) is stable for
+    // h < 2 zeta / w = 0.021 s: from 0.5 that takes five halvings, to 0.015625.
+    let done = rig
+        .control(ControlCmd::Step { n: 2000 })
+        .await
+        .expect("the run goes on");
+    let snap = rig.snapshot().await;
+    assert_eq!(snap.params["dt"], WireValue::Float(0.015625));
+    assert_eq!(done.tick, snap.tick);
+    let mut halvings = 0;
+    for event in events.pending() {
+        if event.kind == EventKind::Blowup {
+            let detail = event.detail.expect("diagnostics");
+            assert_eq!(detail["action"], json!("halved_dt"));
+            halvings += 1;
+        }
+    }
+    assert_eq!(halvings, 5);
+    // Settled where the pull puts it.
+    assert!((snap.x[0][1] - 0.01).abs() < 1e-6, "y = {}", snap.x[0][1]);
     rig.shutdown().await;
 }

@@ -27,6 +27,40 @@ pub struct Settings {
     pub publish: Publish,
     pub commands: Commands,
     pub pacing: Pacing,
+    pub guard: Guard,
+}
+
+/// What the stepping loop does about blow-ups.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Guard {
+    /// A blow-up is energy above its reference plus the external work by more than this
+    /// many times the scene's energy scale; 0 checks only for non-finite states.
+    pub energy_factor: f64,
+    /// What to do on a blow-up, after rolling back to the last good state.
+    pub policy: BlowupPolicy,
+    /// With `halve_dt`: how many halvings before giving up and pausing.
+    pub max_halvings: u32,
+}
+
+/// The response to a blow-up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BlowupPolicy {
+    /// Pause at the last good state.
+    Pause,
+    /// Halve dt and go on from the last good state (pausing after `max_halvings`).
+    HalveDt,
+}
+
+impl Default for Guard {
+    fn default() -> Self {
+        Guard {
+            energy_factor: 100.0,
+            policy: BlowupPolicy::Pause,
+            max_halvings: 8,
+        }
+    }
 }
 
 /// What the daemon publishes, and how often.
@@ -72,6 +106,7 @@ impl Default for Settings {
             publish: Publish::default(),
             commands: Commands::default(),
             pacing: Pacing::default(),
+            guard: Guard::default(),
         }
     }
 }
@@ -170,6 +205,15 @@ impl Settings {
             .map_err(|r| invalid("commands.max_per_step", r))?;
         at_least_one(self.commands.max_payload_bytes)
             .map_err(|r| invalid("commands.max_payload_bytes", r))?;
+        if !(self.guard.energy_factor.is_finite() && self.guard.energy_factor >= 0.0) {
+            return Err(invalid(
+                "guard.energy_factor",
+                format!(
+                    "must be a non-negative number (0 turns the energy check off), got {}",
+                    self.guard.energy_factor
+                ),
+            ));
+        }
         if self.pacing.spin_margin_us > MAX_SPIN_MARGIN_US {
             return Err(invalid(
                 "pacing.spin_margin_us",

@@ -240,6 +240,7 @@ impl Daemon {
                 spin_margin: settings.spin_margin(),
                 max_per_step: settings.commands.max_per_step,
                 paused,
+                guard: settings.guard.clone(),
             },
             rx,
             events_tx.clone(),

@@ -16,11 +16,13 @@ use serde::Serialize;
 use tokio::sync::{mpsc, oneshot};
 
 use super::clock::{Pacer, QuantileWindow, RtfMeter, SystemClock};
+use super::config::BlowupPolicy;
 use super::protocol::{
     self, Cg, Code, ControlCmd, Energy, Error, Event, EventKind, ForceCmd, Info, KeySpace,
     ParamCmd, ParamInfo, ParamKind, Snapshot, Stats, Vec3, WireValue, PROTOCOL_VERSION,
 };
 use crate::sim::force::{UserForceError, UserForceKind};
+use crate::sim::guard::{Blowup, Guard};
 use crate::sim::params::{Kind, Param, ParamError, Value};
 use crate::sim::{Method, Simulation};
 
@@ -178,6 +180,8 @@ pub struct StepperOptions {
     pub max_per_step: usize,
     /// Start paused instead of running.
     pub paused: bool,
+    /// What to do about blow-ups.
+    pub guard: super::config::Guard,
 }
 
 /// The stepping loop and everything it owns.
@@ -193,6 +197,11 @@ pub struct Stepper {
     stepping: Option<Stepping>,
     until: Option<Until>,
     stop: bool,
+    guard: Guard,
+    /// A command changed the energy: take a new reference before the next step.
+    rebase: bool,
+    /// dt halvings the `halve_dt` policy has made.
+    halvings: u32,
 }
 
 impl Stepper {
@@ -234,7 +243,11 @@ impl Stepper {
             energy_wanted: AtomicBool::new(false),
             frame_ready: tokio::sync::Notify::new(),
         });
+        let guard = Guard::new(&sim, opts.guard.energy_factor);
         let mut stepper = Stepper {
+            guard,
+            rebase: false,
+            halvings: 0,
             rtf_target: opts.rtf,
             paused: opts.paused,
             sim,
@@ -310,14 +323,22 @@ impl Stepper {
     }
 
     fn step_once(&mut self, late: Option<Duration>) {
+        if std::mem::take(&mut self.rebase) {
+            self.guard.rebase(&self.sim);
+        }
         let started = Instant::now();
         let result = self.sim.step();
         let took = started.elapsed();
         match result {
             Ok(report) => {
+                if let Err(blowup) = self.guard.check(&self.sim, self.sim.dt()) {
+                    self.blow_up(blowup);
+                    return;
+                }
                 if !self.publish_frame() {
-                    self.roll_back();
-                    self.fail("the step produced a non-finite state".to_string());
+                    self.blow_up(Blowup::NonFinite {
+                        tick: self.sim.tick(),
+                    });
                     return;
                 }
                 let mut board = lock(&self.shared.board);
@@ -386,12 +407,18 @@ impl Stepper {
 
     /// A step that failed or blew up: the state stays at the last good step, the loop pauses.
     fn fail(&mut self, reason: String) {
-        self.set_paused(true);
         let event = Event::new(self.sim.tick(), self.sim.time(), EventKind::Blowup)
             .with_reason(reason.clone())
             .with_detail("integrator", self.sim.method().name())
-            .with_detail("dt", self.sim.dt());
+            .with_detail("dt", self.sim.dt())
+            .with_detail("action", "paused");
         self.emit(event);
+        self.stop_runs(&reason);
+    }
+
+    /// Pauses, and answers a `step` or `run_until` in progress with the failure.
+    fn stop_runs(&mut self, reason: &str) {
+        self.set_paused(true);
         let failed = || Error::new(Code::Internal, format!("step failed: {reason}"));
         if let Some(s) = self.stepping.take() {
             reply(s.reply, Err(failed()));
@@ -399,6 +426,55 @@ impl Stepper {
         if let Some(u) = self.until.take() {
             reply(u.reply, Err(failed()));
         }
+    }
+
+    /// A blow-up: back to the last good state, then pause or (policy `halve_dt`) halve dt
+    /// and go on. The event carries what a user needs to see why.
+    fn blow_up(&mut self, blowup: Blowup) {
+        let history: Vec<[f64; 2]> = self
+            .guard
+            .history()
+            .into_iter()
+            .map(|(tick, e)| [tick as f64, e])
+            .collect();
+        self.roll_back();
+        let params: BTreeMap<String, WireValue> = self
+            .sim
+            .params()
+            .iter()
+            .filter(|p| p.kind == Kind::Float && p.name.contains('.'))
+            .filter(|p| !p.name.starts_with("integrator."))
+            .map(|p| (p.name.clone(), to_wire(&p.value)))
+            .collect();
+        let failed_dt = self.sim.dt();
+        let mut event = Event::new(self.sim.tick(), self.sim.time(), EventKind::Blowup)
+            .with_reason(blowup.to_string())
+            .with_detail("integrator", self.sim.method().name())
+            .with_detail("dt", failed_dt)
+            .with_detail("rolled_back_to", self.sim.tick())
+            .with_detail("params", serde_json::to_value(&params).unwrap_or_default())
+            .with_detail(
+                "energy_history",
+                serde_json::to_value(&history).unwrap_or_default(),
+            );
+        self.guard.rebase(&self.sim);
+        let policy = &self.opts.guard;
+        if policy.policy == BlowupPolicy::HalveDt && self.halvings < policy.max_halvings {
+            let dt = failed_dt / 2.0;
+            let paced = Pacer::new(dt, self.rtf_target, self.opts.spin_margin).is_ok();
+            if paced && self.sim.set_dt(dt).is_ok() {
+                self.halvings += 1;
+                let _ = self.pacer.set_rate(dt, self.rtf_target);
+                self.refresh_board();
+                event = event
+                    .with_detail("action", "halved_dt")
+                    .with_detail("new_dt", dt);
+                self.emit(event);
+                return;
+            }
+        }
+        self.emit(event.with_detail("action", "paused"));
+        self.stop_runs(&blowup.to_string());
     }
 
     /// Puts the simulation back to the state in the latest-value slot, which only ever
@@ -482,6 +558,12 @@ impl Stepper {
             key,
             reply: to,
         } = request;
+        // Parameter changes and resets move the energy at once: the guard takes a new
+        // reference. (Forces need none: their work is counted as they do it.)
+        if matches!(command, Command::Param(_) | Command::Control(_)) {
+            self.rebase = true;
+            self.halvings = 0;
+        }
         match command {
             Command::Force(cmd) => {
                 let outcome = self.apply_force(&cmd);

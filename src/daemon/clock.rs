@@ -42,9 +42,18 @@ pub enum ClockError {
     Dt(f64),
     #[error("rtf must be zero (as fast as possible) or positive and finite, got {0}")]
     Rtf(f64),
-    #[error("dt / rtf = {dt} / {rtf} is not a usable period (below 1 ns, or too long)")]
+    #[error(
+        "dt / rtf = {dt} / {rtf} is not a usable period (below 1 ns, or above {} s: the loop \
+         answers commands only between steps)",
+        MAX_PERIOD.as_secs_f64()
+    )]
     Period { dt: f64, rtf: f64 },
 }
+
+/// The longest step period accepted. The loop takes commands only between steps, so a longer
+/// period would leave it deaf (to `pause` and to shutdown too) for that long: `rtf = 1e-9`
+/// would mean days.
+pub const MAX_PERIOD: Duration = Duration::from_secs(1);
 
 /// When a step started, measured against its schedule.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -177,7 +186,7 @@ fn period(dt: f64, rtf: f64) -> Result<Option<Duration>, ClockError> {
         return Ok(None);
     }
     match Duration::try_from_secs_f64(dt / rtf) {
-        Ok(p) if !p.is_zero() => Ok(Some(p)),
+        Ok(p) if !p.is_zero() && p <= MAX_PERIOD => Ok(Some(p)),
         _ => Err(ClockError::Period { dt, rtf }),
     }
 }
@@ -477,6 +486,26 @@ mod tests {
             Pacer::new(1.0, 1e-300, us(0)),
             Err(ClockError::Period { .. })
         ));
+        assert_eq!(
+            Pacer::new(0.01, 0.01, us(0)).unwrap().period(),
+            Some(MAX_PERIOD)
+        );
+    }
+
+    /// A `param set rtf = 1e-4` at dt = 1 ms was accepted, and the loop then slept 10 s
+    /// between steps without looking at its queue: `pause`, `info` and shutdown all waited.
+    #[test]
+    fn regression_a_period_longer_than_a_second_is_refused() {
+        for (dt, rtf) in [(0.001, 1e-4), (0.001, 1e-9), (1.0, 0.5), (0.001, 1e-16)] {
+            assert_eq!(
+                Pacer::new(dt, rtf, us(0)).err(),
+                Some(ClockError::Period { dt, rtf }),
+                "{dt} / {rtf}"
+            );
+        }
+        let mut p = pacer();
+        assert!(p.set_rate(0.001, 1e-4).is_err());
+        assert_eq!(p.period(), Some(ms(10)), "a refused rate changes nothing");
 
         let mut p = pacer();
         assert!(p.set_rate(0.01, -2.0).is_err());

@@ -11,4 +11,5 @@
 pub mod client;
 pub mod daemon;
 pub mod headless;
+pub mod replay;
 pub mod sim;

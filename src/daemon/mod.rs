@@ -1,9 +1,11 @@
 //! The daemon layer: owns time and the bus, turns messages into commands and states into messages.
 
+pub mod apply;
 pub mod bus;
 pub mod clock;
 pub mod config;
 pub mod protocol;
+pub mod record;
 pub mod node;
 pub mod stepper;
 

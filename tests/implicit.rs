@@ -1,12 +1,18 @@
-//! Linearized implicit Euler on stiff systems: a hanging chain released from horizontal, and
-//! springs started compressed (where the exact stiffness would make the solve indefinite).
+//! Implicit Euler on stiff systems: a hanging chain released from horizontal, and springs
+//! started compressed (where the exact stiffness would make the solve indefinite). The step is
+//! backward Euler solved by Newton; its first iterate, alone with `newton_max_iter = 1`, is the
+//! linearized Baraff-Witkin step.
 
 mod common;
 
 use common::{dense, named};
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use particled::sim::force::{Force, Gravity, JacobianMode, Springs};
-use particled::sim::{Method, ParticleSystem, Particles, Settings, Simulation, Vec3};
+use particled::sim::integrate::Cg;
+use particled::sim::params::Value;
+use particled::sim::{
+    Mat3, Method, ParticleSystem, Particles, Scene, Settings, Simulation, StepError, Vec3,
+};
 
 const G: f64 = 9.81;
 
@@ -78,18 +84,39 @@ fn run_chain(sim: &mut Simulation, steps: usize, mut each: impl FnMut(usize, f64
     }
 }
 
-/// Released from horizontal at 60 Hz (h sqrt(ks / m) = 75, far past every explicit limit):
-/// stable, the pin exact, and the chain comes to rest hanging straight down.
+/// Lowest angular frequency of the chain's small swings about hanging straight down: the
+/// transverse stiffness of segment k is its tension over its length, T_k / spacing.
+fn slowest_swing(n: usize, spacing: f64, mass: f64) -> f64 {
+    let free = n - 1;
+    let mut k = DMatrix::zeros(free, free);
+    for seg in 0..n - 1 {
+        let c = (n - 1 - seg) as f64 * mass * G / spacing;
+        // Segment seg joins particle seg (free index seg - 1; 0 is the pin) and seg + 1.
+        k[(seg, seg)] += c;
+        if seg > 0 {
+            k[(seg - 1, seg - 1)] += c;
+            k[(seg - 1, seg)] -= c;
+            k[(seg, seg - 1)] -= c;
+        }
+    }
+    let eigen = SymmetricEigen::new(k / mass);
+    eigen.eigenvalues.min().sqrt()
+}
+
+/// The project's requirement: released from horizontal at 60 Hz (h sqrt(ks / m) = 75, far
+/// past every explicit limit), for 10 s every step succeeds, the state stays finite, the
+/// pinned particle does not move by a single bit, and the mechanical energy (kinetic +
+/// spring + gravity) never exceeds its start.
 ///
-/// Mechanical energy is not monotone here during the first swing. Baraff-Witkin linearize
-/// the forces about the step's start; at h = 1/60 the free end moves more than a segment
-/// length per step, so the linear step stretches the ks = 1e6 springs and stores energy
-/// (about 2x E0 at the peak, during the first ~1.4 s). Fully implicit Euler (Newton-iterated)
-/// does not do this; the linearized method specified in DESIGN.md does, and the step it
-/// takes matches a dense solve of that linear system to 1e-13. Once the swing has decayed
-/// the linearization is accurate and every step dissipates, which is what is asserted.
+/// Settling. Backward Euler divides the energy of a linear mode of frequency w by
+/// 1 + h^2 w^2 every step. The slowest swing (w1 = 3.81 rad/s here) keeps
+/// (1 + h^2 w1^2)^-600 = 0.089 of its energy after 10 s, the faster modes far less, so the
+/// energy above the hanging equilibrium must be below that fraction of the release's. (The
+/// linearized step settled faster, to under 1 % in 10 s, from dissipating the energy it had
+/// first pumped into the springs.) By 30 s the slowest swing keeps 7e-4: the chain hangs
+/// straight down within 1 % of its length and swings a few degrees at most.
 #[test]
-fn implicit_euler_hanging_chain_at_60hz_is_stable_and_settles() {
+fn implicit_euler_hanging_chain_at_60hz_never_gains_energy_and_settles() {
     let (n, spacing, mass, ks) = CHAIN;
     let h = 1.0 / 60.0;
     let sys = hanging_chain(n, spacing, mass, ks);
@@ -97,22 +124,36 @@ fn implicit_euler_hanging_chain_at_60hz_is_stable_and_settles() {
     let e0 = sim.energy().total;
     let e_eq = hanging_equilibrium_energy(n, spacing, mass, ks);
     let scale = e0 - e_eq;
-    let mut prev = e0;
+    let mut last = e0;
     run_chain(&mut sim, 600, |step, e| {
-        if step as f64 * h >= 5.0 {
-            assert!(
-                e <= prev + 1e-9 * scale,
-                "t = {:.3}: energy rose {prev} -> {e}",
-                step as f64 * h
-            );
-        }
-        prev = e;
+        assert!(
+            e <= e0 + 1e-9 * scale.abs(),
+            "step {step}: energy {e} above the start {e0}"
+        );
+        last = e;
     });
-    println!("chain 60 Hz: E0 {e0:.5}, E(10 s) {prev:.5}, hanging equilibrium {e_eq:.5}");
-    assert!(prev >= e_eq - 1e-9 * scale);
+    let w1 = slowest_swing(n, spacing, mass);
+    assert!((w1 - 3.81).abs() < 0.01, "slowest swing {w1} rad/s");
+    let kept = (1.0 + h * h * w1 * w1).powi(-600);
+    println!("chain 60 Hz: E0 {e0:.5}, E(10 s) {last:.5}, hanging equilibrium {e_eq:.5}, slowest mode keeps {kept:.3}");
+    assert!(last >= e_eq - 1e-9 * scale);
     assert!(
-        (prev - e_eq) / scale < 0.01,
-        "not settled: E {prev}, equilibrium {e_eq}"
+        (last - e_eq) / scale < kept,
+        "10 s: (E - E_eq) / (E0 - E_eq) = {} above {kept}",
+        (last - e_eq) / scale
+    );
+    run_chain(&mut sim, 1200, |step, e| {
+        assert!(
+            e <= e0 + 1e-9 * scale.abs(),
+            "step {}: energy {e}",
+            600 + step
+        );
+        last = e;
+    });
+    assert!(last >= e_eq - 1e-9 * scale);
+    assert!(
+        (last - e_eq) / scale < 0.01,
+        "not settled at 30 s: E {last}, equilibrium {e_eq}"
     );
     let (top, end) = (sim.x()[0], sim.x()[n - 1]);
     let length = spacing * (n - 1) as f64;
@@ -120,8 +161,405 @@ fn implicit_euler_hanging_chain_at_60hz_is_stable_and_settles() {
         (top.y - end.y - length).abs() < 0.01 * length,
         "free end at {end:?}"
     );
-    // What swing is left is a slowly damped pendulum mode, a few degrees at most.
     assert!((end.x - top.x).abs() < 0.1 * length, "free end at {end:?}");
+}
+
+/// Residual of backward Euler, R = M (v1 - v0) - h f(t + h, x1, v1), over the free particles
+/// of `before` stepped to `after`; and the scale the step's acceptance test uses,
+/// max(|b|, |h f(x_lin, v_lin)|) with b = h (f0 + h df/dx v0) and (x_lin, v_lin) the
+/// linearized step's result.
+fn backward_euler_residual(before: &Simulation, after: &Simulation, h: f64) -> f64 {
+    let mut sys = before.system.clone();
+    let n = sys.len();
+    let mut a = vec![Vec3::zeros(); n];
+    sys.derive(before.time() + h, after.x(), after.v(), &mut a);
+    let p = &sys.particles;
+    (0..n)
+        .filter(|&i| !p.pinned[i])
+        .map(|i| (p.mass[i] * (after.v()[i] - before.v()[i]) - h * p.f[i]).norm_squared())
+        .sum::<f64>()
+        .sqrt()
+}
+
+fn linearized_scale(before: &Simulation, linear: &Simulation, h: f64) -> f64 {
+    let mut sys = before.system.clone();
+    let n = sys.len();
+    let (x0, v0) = (before.x().to_vec(), before.v().to_vec());
+    let mut a = vec![Vec3::zeros(); n];
+    let (mut jx, mut jv) = (sys.jacobian_pattern(), sys.jacobian_pattern());
+    sys.jacobian(
+        before.time(),
+        &x0,
+        &v0,
+        JacobianMode::Solver,
+        &mut jx,
+        &mut jv,
+    );
+    sys.derive(before.time(), &x0, &v0, &mut a);
+    let mut jxv = vec![Vec3::zeros(); n];
+    jx.mul(&v0, &mut jxv);
+    let free: Vec<usize> = (0..n).filter(|&i| !sys.particles.pinned[i]).collect();
+    let b: f64 = free
+        .iter()
+        .map(|&i| (h * (sys.particles.f[i] + h * jxv[i])).norm_squared())
+        .sum::<f64>()
+        .sqrt();
+    sys.derive(before.time() + h, linear.x(), linear.v(), &mut a);
+    let hf: f64 = free
+        .iter()
+        .map(|&i| (h * sys.particles.f[i]).norm_squared())
+        .sum::<f64>()
+        .sqrt();
+    b.max(hf)
+}
+
+/// What a step of `implicit_euler` is: backward Euler to `newton_tol`, checked from the
+/// outside on the 60 Hz chain mid-swing. The linearized step alone leaves a residual as large
+/// as the step's own impulse there; Newton's is below 1e-6 of it.
+#[test]
+fn implicit_euler_steps_solve_backward_euler_on_the_chain() {
+    let (n, spacing, mass, ks) = CHAIN;
+    let h = 1.0 / 60.0;
+    let settings = Settings::default();
+    let linearized = Settings {
+        newton_max_iter: 1,
+        ..settings
+    };
+    let mut sim = Simulation::new(
+        hanging_chain(n, spacing, mass, ks),
+        Method::ImplicitEuler,
+        h,
+        settings,
+    );
+    let mut least_linear: f64 = f64::INFINITY;
+    for step in 0..240 {
+        let before = sim.clone();
+        let r = sim.step().unwrap();
+        if step % 20 != 0 {
+            continue;
+        }
+        let mut linear = before.clone();
+        linear.settings = linearized;
+        let lr = linear.step().unwrap();
+        assert_eq!((lr.newton_iters, lr.deriv_evals), (1, 1));
+        assert_eq!(r.deriv_evals, r.newton_iters + 1, "step {step}");
+        let scale = linearized_scale(&before, &linear, h);
+        let newton = backward_euler_residual(&before, &sim, h) / scale;
+        let lin = backward_euler_residual(&before, &linear, h) / scale;
+        println!(
+            "step {step}: {} Newton iterates, residual {newton:.2e}; linearized {lin:.2e}",
+            r.newton_iters
+        );
+        // (The acceptance test adds a rounding floor, here below 1e-9 of the scale.)
+        assert!(
+            newton <= settings.newton_tol + 1e-9,
+            "step {step}: residual {newton:e}"
+        );
+        least_linear = least_linear.min(lin);
+    }
+    assert!(
+        least_linear > 0.1,
+        "linearized residual only {least_linear:e}"
+    );
+}
+
+/// The linearized Baraff-Witkin step written out from the public pieces: derivEval and the
+/// solver Jacobians at the start, A = M - h Jv - h^2 Jx, b = h (f0 + h Jx v0), CG on the free
+/// rows, v1 = v0 + dv, x1 = x0 + h v1.
+fn linearized_step_by_hand(sys: &mut ParticleSystem, h: f64, settings: &Settings, cg: &mut Cg) {
+    let n = sys.len();
+    let mut accel = vec![Vec3::zeros(); n];
+    sys.derive_current(&mut accel);
+    let (mut jx, mut jv, mut a) = (
+        sys.jacobian_pattern(),
+        sys.jacobian_pattern(),
+        sys.jacobian_pattern(),
+    );
+    sys.jacobian_current(JacobianMode::Solver, &mut jx, &mut jv);
+    let h2 = h * h;
+    for i in 0..n {
+        a.diag[i] = Mat3::identity() * sys.particles.mass[i] - h * jv.diag[i] - h2 * jx.diag[i];
+    }
+    for e in 0..a.edges.len() {
+        a.upper[e] = -h * jv.upper[e] - h2 * jx.upper[e];
+        a.lower[e] = -h * jv.lower[e] - h2 * jx.lower[e];
+    }
+    let p = &mut sys.particles;
+    let mut rhs = vec![Vec3::zeros(); n];
+    jx.mul(&p.v, &mut rhs);
+    for (r, f) in rhs.iter_mut().zip(&p.f) {
+        *r = h * (f + h * *r);
+    }
+    let mut dv = vec![Vec3::zeros(); n];
+    cg.solve(
+        &a,
+        &rhs,
+        &mut dv,
+        &p.pinned,
+        settings.cg_tol,
+        settings.cg_max_iter,
+    )
+    .unwrap();
+    for (((x, v), dv), &pinned) in p.x.iter_mut().zip(p.v.iter_mut()).zip(&dv).zip(&p.pinned) {
+        if !pinned {
+            *v += dv;
+            *x += h * *v;
+        }
+    }
+    sys.t += h;
+}
+
+/// `newton_max_iter = 1` is the linearized Baraff-Witkin step and nothing more: for 120 steps
+/// of the 60 Hz chain every position and velocity equals, bit for bit, the step written out
+/// by hand above, with one derivEval per step; each step solves
+/// (M - h df/dv - h^2 df/dx) dv = h (f0 + h df/dx v0) on the free rows (a dense solve agrees
+/// to 1e-9). It is also the method that gains energy in the first swing (more than the whole
+/// swing's worth, E0 - E_eq, above the start), which Newton-iterated Euler does not.
+#[test]
+fn newton_max_iter_1_is_the_linearized_step_bit_for_bit() {
+    let (n, spacing, mass, ks) = CHAIN;
+    let h = 1.0 / 60.0;
+    let mut sim = Simulation::new(
+        hanging_chain(n, spacing, mass, ks),
+        Method::ImplicitEuler,
+        h,
+        Settings::default(),
+    );
+    sim.set_params(&[("integrator.newton_max_iter".into(), Value::Int(1))])
+        .unwrap();
+    assert_eq!(sim.settings.newton_max_iter, 1);
+    let mut by_hand = hanging_chain(n, spacing, mass, ks);
+    let mut cg = Cg::new(n);
+    let bits = |v: &[Vec3]| -> Vec<u64> {
+        v.iter()
+            .flat_map(|p| p.iter().map(|c| c.to_bits()))
+            .collect()
+    };
+    for step in 0..120 {
+        let r = sim.step().unwrap();
+        assert_eq!((r.newton_iters, r.deriv_evals), (1, 1), "step {step}");
+        linearized_step_by_hand(&mut by_hand, h, &sim.settings, &mut cg);
+        assert_eq!(
+            bits(sim.x()),
+            bits(&by_hand.particles.x),
+            "step {step}: positions"
+        );
+        assert_eq!(
+            bits(sim.v()),
+            bits(&by_hand.particles.v),
+            "step {step}: velocities"
+        );
+    }
+
+    // Each step against a dense solve of its linear system.
+    let settings = Settings {
+        cg_tol: 1e-14,
+        newton_max_iter: 1,
+        ..Settings::default()
+    };
+    let mut sim = Simulation::new(
+        hanging_chain(n, spacing, mass, ks),
+        Method::ImplicitEuler,
+        h,
+        settings,
+    );
+    let e0 = sim.energy().total;
+    let scale = e0 - hanging_equilibrium_energy(n, spacing, mass, ks);
+    let mut e_max = e0;
+    for step in 0..120 {
+        let (x0, v0) = (sim.x().to_vec(), sim.v().to_vec());
+        let expect = (step % 10 == 0).then(|| {
+            let mut sys = sim.system.clone();
+            let mut a = vec![Vec3::zeros(); n];
+            sys.derive(sim.time(), &x0, &v0, &mut a);
+            let (mut jx, mut jv) = (sys.jacobian_pattern(), sys.jacobian_pattern());
+            sys.jacobian(sim.time(), &x0, &v0, JacobianMode::Solver, &mut jx, &mut jv);
+            let (jx, jv) = (dense(&jx), dense(&jv));
+            let m = DMatrix::from_fn(3 * n, 3 * n, |r, c| if r == c { mass } else { 0.0 });
+            let flat = |v: &[Vec3]| {
+                DVector::from_iterator(3 * n, v.iter().flat_map(|p| p.iter().copied()))
+            };
+            let f0 = flat(&sys.particles.f);
+            let rhs = h * (f0 + h * &jx * flat(&v0));
+            let a = m - h * jv - (h * h) * jx;
+            // Free rows and columns only: the pinned particle is the first.
+            let free = 3..3 * n;
+            let a = a.view((3, 3), (3 * n - 3, 3 * n - 3)).into_owned();
+            let rhs = rhs.rows(free.start, free.len()).into_owned();
+            a.cholesky().expect("solver matrix definite").solve(&rhs)
+        });
+        sim.step().unwrap();
+        if let Some(dv) = expect {
+            let got = DVector::from_iterator(
+                3 * n - 3,
+                sim.v()[1..].iter().zip(&v0[1..]).flat_map(|(v1, v0)| {
+                    let d = v1 - v0;
+                    [d.x, d.y, d.z]
+                }),
+            );
+            let err = (&got - &dv).norm() / dv.norm();
+            assert!(
+                err < 1e-9,
+                "step {step}: dv differs from the dense solve by {err:e}"
+            );
+            for ((x1, x0), v1) in sim.x().iter().zip(&x0).zip(sim.v()) {
+                assert_eq!(*x1, x0 + h * v1, "step {step}: x1 = x0 + h v1");
+            }
+        }
+        e_max = e_max.max(sim.energy().total);
+    }
+    println!("linearized: E0 {e0:.4}, largest E in the first 2 s {e_max:.4}");
+    assert!(
+        e_max > e0 + scale,
+        "the linearized step no longer gains energy: E0 {e0}, max {e_max}"
+    );
+}
+
+/// A particle whirling on a spring, half a radian per step (h sqrt(ks / m) = 1): the
+/// linearized step stretches the spring by the rotation, and Newton then removes the residual
+/// quadratically, each iterate's residual at most about the square of the last's. (On much
+/// stiffer springs the residual norm can rise once, from stretch errors quadratic in the
+/// rotation, before the quadratic phase; see the chain above.)
+/// The residual after k iterates is read off the failed step at `newton_max_iter = k` with
+/// a zero tolerance (the step fails, so the state is the same for every k).
+#[test]
+fn newton_residual_falls_quadratically_on_a_whirling_spring() {
+    let (m, ks, r, w, h) = (1.0, 100.0, 1.0, 5.0, 0.1);
+    // Stretched so that the spring supplies the centripetal force: ks (l - r) = m w^2 l.
+    let l = ks * r / (ks - m * w * w);
+    let mut p = Particles::default();
+    p.push(Vec3::zeros(), Vec3::zeros(), 1.0, true);
+    p.push(Vec3::new(l, 0.0, 0.0), Vec3::new(0.0, w * l, 0.0), m, false);
+    let spring = Force::Springs(Springs {
+        ks,
+        kd: 0.0,
+        pairs: vec![[0, 1]],
+        rest: vec![r],
+        edge_base: 0,
+    });
+    let sys = ParticleSystem::new(p, vec![named("spring", spring)], vec![]);
+    let base = Settings {
+        cg_tol: 1e-14,
+        newton_tol: 0.0,
+        ..Settings::default()
+    };
+    let mut residuals = Vec::new();
+    let mut converged_at = None;
+    for k in 2..=10 {
+        let settings = Settings {
+            newton_max_iter: k,
+            ..base
+        };
+        let mut sim = Simulation::new(sys.clone(), Method::ImplicitEuler, h, settings);
+        match sim.step() {
+            Err(StepError::NewtonNoConvergence { iters, residual }) => {
+                assert_eq!(iters, k);
+                assert_eq!(sim.tick(), 0);
+                assert_eq!(
+                    sim.x()[1],
+                    Vec3::new(l, 0.0, 0.0),
+                    "a failed step moved the particle"
+                );
+                residuals.push(residual);
+            }
+            Ok(report) => {
+                converged_at = Some(report.newton_iters);
+                break;
+            }
+            Err(e) => panic!("k = {k}: {e}"),
+        }
+    }
+    println!(
+        "relative residuals after 2, 3, ... iterates: {residuals:?}, converged at {converged_at:?}"
+    );
+    assert!(residuals.len() >= 2, "{residuals:?}");
+    assert!(residuals[0] > 1e-4, "hardly nonlinear: {residuals:?}");
+    assert!(converged_at.is_some_and(|k| k <= 6), "{residuals:?}");
+    for pair in residuals.windows(2) {
+        assert!(pair[1] < pair[0], "residual rose: {residuals:?}");
+        assert!(
+            pair[1] <= 10.0 * pair[0] * pair[0],
+            "not quadratic: {residuals:?}"
+        );
+    }
+}
+
+/// A chain hanging at rest in its computed equilibrium: the residual is round-off from the
+/// start, and Newton accepts the first iterate instead of chasing it (the rounding floor).
+#[test]
+fn a_chain_at_rest_in_equilibrium_takes_one_newton_iterate() {
+    let (n, spacing, mass, ks) = CHAIN;
+    let mut sys = hanging_chain(n, spacing, mass, ks);
+    let mut y = 1.0;
+    for i in 0..n {
+        if i > 0 {
+            y -= spacing + (n - i) as f64 * mass * G / ks;
+        }
+        sys.particles.x[i] = Vec3::new(0.0, y, 0.0);
+    }
+    let mut sim = Simulation::new(sys, Method::ImplicitEuler, 1.0 / 60.0, Settings::default());
+    let e0 = sim.energy().total;
+    for step in 0..600 {
+        let r = sim
+            .step()
+            .unwrap_or_else(|e| panic!("step {step} failed: {e}"));
+        assert_eq!(r.newton_iters, 1, "step {step}");
+        assert_eq!(r.deriv_evals, 2, "step {step}");
+    }
+    assert!((sim.energy().total - e0).abs() < 1e-12 * e0.abs());
+}
+
+/// Newton that cannot reach its tolerance within the cap is a failed step that changes
+/// nothing; a larger cap takes the same step.
+#[test]
+fn newton_that_cannot_converge_is_an_error_and_changes_nothing() {
+    let (n, spacing, mass, ks) = CHAIN;
+    let mut sim = Simulation::new(
+        hanging_chain(n, spacing, mass, ks),
+        Method::ImplicitEuler,
+        1.0 / 60.0,
+        Settings::default(),
+    );
+    sim.step().unwrap();
+    sim.set_params(&[
+        ("integrator.newton_max_iter".into(), Value::Int(2)),
+        ("integrator.newton_tol".into(), Value::Float(1e-12)),
+    ])
+    .unwrap();
+    let (x, v, t, tick) = (sim.x().to_vec(), sim.v().to_vec(), sim.time(), sim.tick());
+    let err = sim.step().unwrap_err();
+    assert!(
+        matches!(err, StepError::NewtonNoConvergence { iters: 2, residual } if residual > 1e-12),
+        "{err}"
+    );
+    assert_eq!(sim.x(), &x[..]);
+    assert_eq!(sim.v(), &v[..]);
+    assert_eq!((sim.time(), sim.tick()), (t, tick));
+    for (name, value) in [
+        ("integrator.newton_max_iter", Value::Int(0)),
+        ("integrator.newton_tol", Value::Float(0.0)),
+        ("integrator.newton_tol", Value::Float(0.5)),
+    ] {
+        assert!(sim.set_params(&[(name.into(), value)]).is_err(), "{name}");
+    }
+    sim.set_params(&[("integrator.newton_max_iter".into(), Value::Int(50))])
+        .unwrap();
+    let r = sim.step().unwrap();
+    assert!(r.newton_iters > 2);
+    assert_eq!(sim.tick(), tick + 1);
+}
+
+/// A scene's [run] table carries the Newton settings into the simulation.
+#[test]
+fn scene_run_table_sets_the_newton_settings() {
+    let text = "name = \"n\"\n[run]\nintegrator = \"implicit_euler\"\nnewton_tol = 1e-8\nnewton_max_iter = 3\n[[particles]]\nx = [0.0, 0.0, 0.0]\nmass = 1.0\n";
+    let sim = Scene::parse(text, "n.toml").unwrap().build();
+    assert_eq!(sim.settings.newton_tol, 1e-8);
+    assert_eq!(sim.settings.newton_max_iter, 3);
+    assert_eq!(
+        sim.get_param("integrator.newton_max_iter").unwrap(),
+        Value::Int(3)
+    );
 }
 
 /// The same release at 240 Hz: mechanical energy (kinetic + spring + gravity) never rises,
@@ -185,7 +623,10 @@ fn implicit_euler_hanging_chain_near_equilibrium_never_gains_energy() {
 }
 
 /// A closed loop of free particles (one pinned), every spring at half its rest length,
-/// stepped by implicit Euler with a step far beyond any explicit limit: each solve converges.
+/// stepped by implicit Euler with a step far beyond any explicit limit: every linear solve
+/// converges, for the linearized step alone and for Newton's iterates. The loop's first step
+/// (it doubles in size in one step) is the hardest Newton problem in these tests: 25 iterates
+/// to the default tolerance, the later steps 4 to 6, so this test raises the cap.
 #[test]
 fn compressed_springs_keep_the_implicit_solve_definite() {
     let n = 8;
@@ -228,60 +669,82 @@ fn compressed_springs_keep_the_implicit_solve_definite() {
     assert!(free_matrix(&mut sys, JacobianMode::Exact)
         .cholesky()
         .is_none());
+    assert!(free_matrix(&mut sys, JacobianMode::Symmetric)
+        .cholesky()
+        .is_none());
     assert!(free_matrix(&mut sys, JacobianMode::Solver)
         .cholesky()
         .is_some());
 
-    let settings = Settings {
-        cg_tol: 1e-10,
-        ..Settings::default()
-    };
-    let mut sim = Simulation::new(sys, Method::ImplicitEuler, h, settings);
-    let pinned = sim.x()[0];
-    for step in 0..200 {
-        let r = sim
-            .step()
-            .unwrap_or_else(|e| panic!("step {step} failed: {e}"));
-        assert!(r.cg_iters > 0, "step {step}: no CG iterations");
-        assert!(
-            r.cg_residual <= 1e-10,
-            "step {step}: residual {:e}",
-            r.cg_residual
-        );
-        assert!(sim.x().iter().all(|x| x.iter().all(|c| c.is_finite())));
-        assert_eq!(sim.x()[0], pinned);
+    for newton_max_iter in [1, 50] {
+        let settings = Settings {
+            cg_tol: 1e-10,
+            newton_max_iter,
+            ..Settings::default()
+        };
+        let mut sim = Simulation::new(sys.clone(), Method::ImplicitEuler, h, settings);
+        let pinned = sim.x()[0];
+        let mut iterates = Vec::new();
+        for step in 0..200 {
+            let r = sim
+                .step()
+                .unwrap_or_else(|e| panic!("newton_max_iter {newton_max_iter}, step {step}: {e}"));
+            assert!(r.cg_iters > 0, "step {step}: no CG iterations");
+            assert!(
+                r.cg_residual <= 1e-10,
+                "step {step}: residual {:e}",
+                r.cg_residual
+            );
+            assert!(sim.x().iter().all(|x| x.iter().all(|c| c.is_finite())));
+            assert_eq!(sim.x()[0], pinned);
+            iterates.push(r.newton_iters);
+        }
+        if newton_max_iter > 1 {
+            println!(
+                "loop: Newton iterates, first steps {:?}, most after the first {:?}",
+                &iterates[..5],
+                iterates[1..].iter().max()
+            );
+            assert!(iterates[1..].iter().all(|&k| k <= 10), "{iterates:?}");
+        }
     }
 }
 
 /// The smallest case: one free particle on a spring squeezed to half its rest length, moving
-/// sideways, at steps from moderate to huge.
+/// sideways, at steps from moderate to huge; linearized and Newton-iterated.
 #[test]
 fn half_length_spring_solves_at_large_steps() {
-    for h in [0.01, 0.1, 0.5, 1.0] {
-        let mut p = Particles::default();
-        p.push(Vec3::zeros(), Vec3::zeros(), 1.0, true);
-        p.push(
-            Vec3::new(0.5, 0.0, 0.0),
-            Vec3::new(0.0, 1.0, 0.0),
-            0.01,
-            false,
-        );
-        let s = Force::Springs(Springs {
-            ks: 1e4,
-            kd: 0.0,
-            pairs: vec![[0, 1]],
-            rest: vec![1.0],
-            edge_base: 0,
-        });
-        let sys = ParticleSystem::new(p, vec![named("spring", s)], vec![]);
-        let mut sim = Simulation::new(sys, Method::ImplicitEuler, h, Settings::default());
-        for step in 0..100 {
-            let r = sim
-                .step()
-                .unwrap_or_else(|e| panic!("h {h}, step {step} failed: {e}"));
-            assert!(r.cg_iters > 0);
-            assert!(sim.x()[1].iter().all(|c| c.is_finite()));
+    for newton_max_iter in [1, Settings::default().newton_max_iter] {
+        for h in [0.01, 0.1, 0.5, 1.0] {
+            let mut p = Particles::default();
+            p.push(Vec3::zeros(), Vec3::zeros(), 1.0, true);
+            p.push(
+                Vec3::new(0.5, 0.0, 0.0),
+                Vec3::new(0.0, 1.0, 0.0),
+                0.01,
+                false,
+            );
+            let s = Force::Springs(Springs {
+                ks: 1e4,
+                kd: 0.0,
+                pairs: vec![[0, 1]],
+                rest: vec![1.0],
+                edge_base: 0,
+            });
+            let sys = ParticleSystem::new(p, vec![named("spring", s)], vec![]);
+            let settings = Settings {
+                newton_max_iter,
+                ..Settings::default()
+            };
+            let mut sim = Simulation::new(sys, Method::ImplicitEuler, h, settings);
+            for step in 0..100 {
+                let r = sim.step().unwrap_or_else(|e| {
+                    panic!("newton_max_iter {newton_max_iter}, h {h}, step {step} failed: {e}")
+                });
+                assert!(r.cg_iters > 0);
+                assert!(sim.x()[1].iter().all(|c| c.is_finite()));
+            }
+            assert_eq!(sim.x()[0], Vec3::zeros());
         }
-        assert_eq!(sim.x()[0], Vec3::zeros());
     }
 }

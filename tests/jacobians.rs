@@ -1,6 +1,7 @@
 //! Every force's analytic Jacobian against central finite differences of its `apply`, on random
 //! stretched and compressed configurations with random velocities; and the properties the
-//! implicit solve relies on (symmetry, definiteness) in `JacobianMode::Solver`.
+//! implicit solve relies on (symmetry, definiteness) in `JacobianMode::Solver`, and the
+//! symmetric true stiffness of `JacobianMode::Symmetric`.
 
 mod common;
 
@@ -279,6 +280,23 @@ proptest! {
         let (exact, _) = analytic(&force, &c, JacobianMode::Exact);
         prop_assert!(!exact.is_symmetric(1e-9));
         prop_assert!(rel_error(&jx, &finite_difference(&force, &c, false)) > 1e2 * REL_TOL);
+    }
+
+    /// What Newton's corrections use: the true stiffness, compressed springs included, with
+    /// only the non-symmetric damping term left out; so symmetric, and equal to the exact
+    /// df/dx of the same springs undamped (and to the exact df/dv).
+    #[test]
+    fn symmetric_spring_jacobian_is_the_exact_stiffness_without_damping_terms(
+        (c, s) in spring_strategy(),
+    ) {
+        let undamped = Force::Springs(Springs { kd: 0.0, ..s.clone() });
+        let force = Force::Springs(s);
+        let (jx, jv) = analytic(&force, &c, JacobianMode::Symmetric);
+        prop_assert!(jx.is_symmetric(1e-12), "symmetric df/dx not symmetric");
+        let (exact_jx, _) = analytic(&undamped, &c, JacobianMode::Exact);
+        let (_, exact_jv) = analytic(&force, &c, JacobianMode::Exact);
+        prop_assert_eq!(dense(&jx), dense(&exact_jx));
+        prop_assert_eq!(dense(&jv), dense(&exact_jv));
     }
 }
 

@@ -131,6 +131,8 @@ fn each_invalid_scene_fails_with_its_own_message() {
         bad("zero dt", &format!("[run]\ndt = 0.0\n{ONE_PARTICLE}"), "run.dt", "must be > 0"),
         bad("huge dt", &format!("[run]\ndt = 5.0\n{ONE_PARTICLE}"), "run.dt", "must be <="),
         bad("negative rtf", &format!("[run]\nrtf = -1.0\n{ONE_PARTICLE}"), "run.rtf", "must be >= 0"),
+        bad("zero Newton tolerance", &format!("[run]\nnewton_tol = 0.0\n{ONE_PARTICLE}"), "run.newton_tol", "must be in [1e-16, 0.1]"),
+        bad("no Newton iterates", &format!("[run]\nnewton_max_iter = 0\n{ONE_PARTICLE}"), "run.newton_max_iter", "must be in [1, 1000]"),
         bad("unknown top-level field", &format!("gravity = 9.81\n{ONE_PARTICLE}"), "gravity", "unknown field `gravity`"),
         bad("unknown particle field", "[[particles]]\nx = [0.0, 0.0, 0.0]\nmass = 1.0\nmas = 2.0\n", "particles[0].mas", "unknown field `mas`"),
         bad("wrong type", "[[particles]]\nx = \"here\"\nmass = 1.0\n", "particles[0].x", "invalid type"),

@@ -64,31 +64,50 @@ const FIXED_STEP: [(Method, u64); 5] = [
     (Method::ImplicitEuler, 1),
 ];
 
+/// Implicit Euler evaluates once for its linearized first iterate and once more for the
+/// residual of every Newton iterate; with `newton_max_iter = 1` it is the linearized step
+/// alone, one derivEval. The explicit methods use one per stage.
 #[test]
 fn derive_count_per_step_is_the_stage_count() {
     for (method, stages) in FIXED_STEP {
-        let mut sim = Simulation::new(chain(false), method, 1e-3, Settings::default());
-        for step in 0..50 {
-            let before = sim.system.counters.derive;
-            let r = sim.step().unwrap();
-            let used = sim.system.counters.derive - before;
-            assert_eq!(used, stages, "{method}, step {step}");
-            assert_eq!(
-                r.deriv_evals as u64, used,
-                "{method}: report disagrees with counter"
-            );
-            assert_eq!(r.substeps, 1);
+        for newton_max_iter in [1, Settings::default().newton_max_iter] {
+            let settings = Settings {
+                newton_max_iter,
+                ..Settings::default()
+            };
+            let mut sim = Simulation::new(chain(false), method, 1e-3, settings);
+            for step in 0..50 {
+                let before = sim.system.counters.derive;
+                let r = sim.step().unwrap();
+                let used = sim.system.counters.derive - before;
+                let expect = if method.is_implicit() && newton_max_iter > 1 {
+                    assert!(r.newton_iters >= 1, "{method}, step {step}");
+                    r.newton_iters as u64 + 1
+                } else {
+                    stages
+                };
+                assert_eq!(used, expect, "{method}, step {step}");
+                assert_eq!(
+                    r.deriv_evals as u64, used,
+                    "{method}: report disagrees with counter"
+                );
+                assert_eq!(r.substeps, 1);
+            }
         }
     }
 }
 
+/// One Jacobian assembly per Newton iterate (its linear solve), for implicit Euler only.
 #[test]
-fn only_the_implicit_integrator_assembles_jacobians_once_per_step() {
+fn only_the_implicit_integrator_assembles_jacobians_once_per_newton_iterate() {
     for method in Method::ALL {
         let mut sim = Simulation::new(chain(false), method, 1e-3, Settings::default());
+        let mut expect = 0;
         for step in 1..=40u64 {
-            sim.step().unwrap();
-            let expect = if method.is_implicit() { step } else { 0 };
+            let r = sim.step().unwrap();
+            if method.is_implicit() {
+                expect += r.newton_iters as u64;
+            }
             assert_eq!(
                 sim.system.counters.jacobians, expect,
                 "{method}, step {step}"

@@ -59,6 +59,8 @@ pub struct RunSpec {
     pub atol: Option<f64>,
     pub cg_tol: Option<f64>,
     pub cg_max_iter: Option<u32>,
+    pub newton_tol: Option<f64>,
+    pub newton_max_iter: Option<u32>,
 }
 
 fn default_integrator() -> String {
@@ -81,6 +83,8 @@ impl Default for RunSpec {
             atol: None,
             cg_tol: None,
             cg_max_iter: None,
+            newton_tol: None,
+            newton_max_iter: None,
         }
     }
 }
@@ -446,6 +450,26 @@ impl Scene {
                 return Err(c.err("run.cg_max_iter", "must be >= 1"));
             }
             settings.cg_max_iter = it;
+        }
+        // The same ranges as the parameters integrator.newton_tol / newton_max_iter.
+        if let Some(tol) = run.newton_tol {
+            c.finite("run.newton_tol", tol)?;
+            if !(1e-16..=0.1).contains(&tol) {
+                return Err(c.err(
+                    "run.newton_tol",
+                    format!("must be in [1e-16, 0.1], got {tol}"),
+                ));
+            }
+            settings.newton_tol = tol;
+        }
+        if let Some(it) = run.newton_max_iter {
+            if !(1..=1000).contains(&it) {
+                return Err(c.err(
+                    "run.newton_max_iter",
+                    format!("must be in [1, 1000], got {it}"),
+                ));
+            }
+            settings.newton_max_iter = it;
         }
 
         // Particles: listed ones first, then chains, then grids, in file order.

@@ -198,6 +198,20 @@ impl Simulation {
             )
             .at_least(1.0)
             .at_most(1e6),
+            Param::float(
+                "integrator.newton_tol",
+                s.newton_tol,
+                "implicit Euler: Newton residual, relative to the step's impulse, to accept",
+            )
+            .at_least(1e-16)
+            .at_most(0.1),
+            Param::int(
+                "integrator.newton_max_iter",
+                s.newton_max_iter as i64,
+                "implicit Euler: most Newton iterates per step (1: linearized Baraff-Witkin)",
+            )
+            .at_least(1.0)
+            .at_most(1000.0),
         ];
         for named in &self.system.forces {
             named.force.params(&named.name, &mut out);
@@ -259,6 +273,10 @@ impl Simulation {
             "integrator.atol" => self.settings.atol = value.as_f64(),
             "integrator.cg_tol" => self.settings.cg_tol = value.as_f64(),
             "integrator.cg_max_iter" => self.settings.cg_max_iter = value.as_f64() as u32,
+            "integrator.newton_tol" => self.settings.newton_tol = value.as_f64(),
+            "integrator.newton_max_iter" => {
+                self.settings.newton_max_iter = value.as_f64() as u32;
+            }
             _ => {
                 let (object, field) = name.split_once('.').ok_or_else(|| ParamError::NotFound {
                     name: name.to_string(),

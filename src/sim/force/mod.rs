@@ -42,6 +42,11 @@ pub enum JacobianMode {
     /// compressed, and the non-symmetric position derivative of spring damping dropped, so
     /// that M - h df/dv - h^2 df/dx stays symmetric positive definite.
     Solver,
+    /// The true stiffness with only the non-symmetric position derivative of spring damping
+    /// dropped: symmetric, but indefinite where compressed springs dominate. Implicit
+    /// Euler's Newton corrections use it (the clamp costs them their quadratic convergence)
+    /// and fall back to `Solver` when CG fails on it.
+    Symmetric,
 }
 
 /// The particles a per-particle force acts on.

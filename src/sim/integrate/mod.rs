@@ -9,7 +9,7 @@ mod dopri5;
 mod explicit;
 mod implicit;
 
-pub use cg::{CgError, CgReport};
+pub use cg::{Cg, CgError, CgReport};
 pub use dopri5::Dopri5;
 pub use explicit::{Euler, Midpoint, Rk4, SymplecticEuler};
 pub use implicit::ImplicitEuler;
@@ -107,6 +107,13 @@ pub struct Settings {
     pub cg_tol: f64,
     /// Conjugate-gradient iteration cap; reaching it is a failed step.
     pub cg_max_iter: u32,
+    /// Implicit Euler's Newton tolerance: an iterate is accepted when its residual
+    /// |M dv - h f(x1, v1)| is at most this fraction of the step's impulse scale (see
+    /// [`ImplicitEuler`]). Keep it above `cg_tol`, which bounds what one solve achieves.
+    pub newton_tol: f64,
+    /// Most Newton iterates (linear solves) per implicit step; a residual still above the
+    /// tolerance after them is a failed step. 1: the linearized (Baraff-Witkin) step alone.
+    pub newton_max_iter: u32,
     /// Most adaptive substeps in one step before the step fails.
     pub max_substeps: u32,
 }
@@ -118,6 +125,8 @@ impl Default for Settings {
             atol: 1e-9,
             cg_tol: 1e-8,
             cg_max_iter: 1000,
+            newton_tol: 1e-6,
+            newton_max_iter: 10,
             max_substeps: 100_000,
         }
     }
@@ -132,9 +141,12 @@ pub struct StepReport {
     pub substeps: u32,
     /// Adaptive substeps rejected by the error controller.
     pub rejected: u32,
-    /// Conjugate-gradient iterations (implicit methods).
+    /// Newton iterates, each one linear solve (implicit methods; 1 is the linearized step).
+    pub newton_iters: u32,
+    /// Conjugate-gradient iterations, summed over the Newton iterates, solves abandoned for
+    /// the clamped matrix included (implicit methods).
     pub cg_iters: u32,
-    /// Final relative CG residual (implicit methods).
+    /// Relative residual of the last CG solve (implicit methods).
     pub cg_residual: f64,
     /// Plane contacts resolved after the step (bounces + resting).
     pub contacts: u32,
@@ -149,6 +161,12 @@ pub enum StepError {
     StepSizeUnderflow { t: f64, h: f64 },
     #[error("adaptive integrator needed more than {limit} substeps for one step")]
     TooManySubsteps { limit: u32 },
+    /// Implicit Euler's residual, relative to the step's impulse, was still above
+    /// `newton_tol` after `iters` Newton iterates.
+    #[error(
+        "Newton's method did not converge in {iters} iterates (relative residual {residual:e})"
+    )]
+    NewtonNoConvergence { iters: u32, residual: f64 },
     #[error("non-finite state produced by the step")]
     NonFinite,
 }
@@ -161,7 +179,8 @@ pub enum Integrator {
     Midpoint(Midpoint),
     Rk4(Rk4),
     Dopri5(Dopri5),
-    ImplicitEuler(ImplicitEuler),
+    /// Boxed: its matrices and Newton buffers make it several times the others' size.
+    ImplicitEuler(Box<ImplicitEuler>),
 }
 
 impl Integrator {
@@ -174,7 +193,9 @@ impl Integrator {
             Method::Midpoint => Integrator::Midpoint(Midpoint::new(n)),
             Method::Rk4 => Integrator::Rk4(Rk4::new(n)),
             Method::Dopri5 => Integrator::Dopri5(Dopri5::new(n)),
-            Method::ImplicitEuler => Integrator::ImplicitEuler(ImplicitEuler::new(system)),
+            Method::ImplicitEuler => {
+                Integrator::ImplicitEuler(Box::new(ImplicitEuler::new(system)))
+            }
         }
     }
 

@@ -33,6 +33,8 @@ enum Command {
     Run(RunArgs),
     /// Run a scene headless and write its trajectory.
     Simulate(SimulateArgs),
+    /// Re-run a recording (particled run --record) and check its states bit for bit.
+    Replay(ReplayArgs),
     /// Show what a running daemon simulates: integrator, keys, and every parameter.
     Info(InfoArgs),
     /// Print a daemon's state, stats or events as they are published, one line each.
@@ -69,6 +71,39 @@ struct RunArgs {
     /// Start paused; `particled ctl resume` (or step) starts it.
     #[arg(long)]
     paused: bool,
+    /// Record every applied command, and the state every --record-every ticks, to an
+    /// MCAP file that `particled replay` checks bit for bit.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
+    /// With --record: write the state every K ticks.
+    #[arg(long, value_name = "K", default_value_t = 1, requires = "record")]
+    record_every: u64,
+}
+
+#[derive(clap::Args)]
+struct ReplayArgs {
+    /// A recording made with `particled run --record`.
+    file: PathBuf,
+    /// Replay a recording that lost states (never one that lost commands), checking the
+    /// states it has.
+    #[arg(long)]
+    allow_lost_states: bool,
+}
+
+/// Re-runs a recording and checks its states bit for bit; exit status 1 on a mismatch.
+fn replay(args: ReplayArgs) -> Result<()> {
+    let report = particled::replay::replay_with(
+        &args.file,
+        particled::replay::ReplayOptions {
+            allow_lost_states: args.allow_lost_states,
+        },
+    )
+    .with_context(|| format!("cannot replay {}", args.file.display()))?;
+    println!("{report}");
+    if !report.matched() {
+        std::process::exit(1);
+    }
+    Ok(())
 }
 
 fn run(args: RunArgs) -> Result<()> {
@@ -83,7 +118,25 @@ fn run(args: RunArgs) -> Result<()> {
         None => Settings::default(),
     };
     let scene_path = args.scene.clone().unwrap_or_else(|| settings.scene.clone());
-    let scene = headless::load_scene(&scene_path)?;
+    let scene_file = scene_path.display().to_string();
+    let scene_text = std::fs::read_to_string(&scene_path)
+        .with_context(|| format!("{scene_file}: cannot read"))?;
+    let scene = particled::sim::Scene::parse(&scene_text, &scene_file)?;
+    if args.record_every == 0 {
+        bail!("--record-every must be at least 1");
+    }
+    let recorder = match &args.record {
+        Some(path) => Some(
+            particled::daemon::record::Recorder::start(
+                path,
+                &scene_text,
+                &scene_file,
+                args.record_every,
+            )
+            .with_context(|| format!("cannot record to {}", path.display()))?,
+        ),
+        None => None,
+    };
     let mut options = BusOptions {
         config_file: args.zenoh.clone(),
         listen: args.listen.clone(),
@@ -103,13 +156,16 @@ fn run(args: RunArgs) -> Result<()> {
         .build()
         .context("cannot start the async runtime")?;
     runtime.block_on(async move {
-        let daemon = Daemon::spawn(DaemonConfig {
-            settings,
-            scene,
-            name: args.name,
-            zenoh,
-            paused: args.paused,
-        })
+        let daemon = Daemon::spawn_recording(
+            DaemonConfig {
+                settings,
+                scene,
+                name: args.name,
+                zenoh,
+                paused: args.paused,
+            },
+            recorder,
+        )
         .await?;
         println!(
             "particled: simulating '{}' on {}/** (Ctrl-C to stop)",
@@ -226,6 +282,7 @@ fn main() -> Result<()> {
         .init();
     match cli.command {
         Command::Run(args) => run(args),
+        Command::Replay(args) => replay(args),
         Command::Simulate(args) => simulate(args),
         Command::Info(args) => client_verb(args.conn, Verb::Info),
         Command::Watch(args) => client_verb(

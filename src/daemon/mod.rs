@@ -4,6 +4,7 @@ pub mod apply;
 pub mod bus;
 pub mod clock;
 pub mod config;
+pub mod drags;
 pub mod protocol;
 pub mod record;
 pub mod node;

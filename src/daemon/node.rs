@@ -21,6 +21,7 @@ use zenoh::Session;
 
 use super::bus::msgpack;
 use super::config::Settings;
+use super::drags::Scope;
 use super::protocol::{
     self, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace, ParamCmd, ProtocolError,
 };
@@ -136,20 +137,55 @@ impl Inlet {
         }
     }
 
+    /// Queues a request, superseding the waiting drag puts that a force command comes after.
+    fn queue(&self, request: Request) -> Result<(), (Error, Option<super::stepper::Reply>)> {
+        let force = match &request.command {
+            Command::Force(cmd) => Some(cmd.clone()),
+            _ => None,
+        };
+        match force.as_ref().and_then(Scope::of) {
+            Some(scope) => self
+                .shared
+                .drags
+                .queue_superseding(scope, || self.send(request)),
+            None => self.send(request),
+        }
+    }
+
     fn on_put(&self, key: &str, decode: Decoder, sample: &Sample) {
         let payload = sample.payload().to_bytes();
         match decode(&payload, self.max_payload) {
+            Ok(Command::Force(cmd @ ForceCmd::Drag { .. })) => self.put_drag(key, cmd),
             Ok(command) => {
                 let request = Request {
                     command,
                     key: key.to_string(),
                     reply: None,
                 };
-                if let Err((e, _)) = self.send(request) {
+                if let Err((e, _)) = self.queue(request) {
                     self.reject_put(key, &e);
                 }
             }
             Err(e) => self.reject_put(key, &e),
+        }
+    }
+
+    /// A drag put replaces the one still waiting for its id, or queues the request that will
+    /// apply the newest: a mouse's stream of targets takes one place in the queue per id.
+    fn put_drag(&self, key: &str, cmd: ForceCmd) {
+        let id = cmd.id().unwrap_or_default().to_string();
+        let offered = self.shared.drags.offer(&id, cmd, |ticket| {
+            self.send(Request {
+                command: Command::Drag {
+                    id: id.clone(),
+                    ticket,
+                },
+                key: key.to_string(),
+                reply: None,
+            })
+        });
+        if let Err((e, _)) = offered {
+            self.reject_put(key, &e);
         }
     }
 
@@ -186,7 +222,7 @@ impl Inlet {
                         key: key.clone(),
                         reply: Some(tx),
                     };
-                    match inlet.send(request) {
+                    match inlet.queue(request) {
                         Ok(()) => rx.await.unwrap_or_else(|_| {
                             Err(Error::internal("the daemon stopped before answering"))
                         }),
@@ -218,6 +254,15 @@ impl Inlet {
 impl Daemon {
     /// Opens the Zenoh session, declares the protocol's keys, and starts stepping.
     pub async fn spawn(config: DaemonConfig) -> Result<DaemonHandle, DaemonError> {
+        Daemon::spawn_recording(config, None).await
+    }
+
+    /// The same, writing every applied command and the states to `recorder` (off the
+    /// stepping thread) for `particled replay`.
+    pub async fn spawn_recording(
+        config: DaemonConfig,
+        recorder: Option<super::record::Recorder>,
+    ) -> Result<DaemonHandle, DaemonError> {
         let DaemonConfig {
             settings,
             scene,
@@ -245,6 +290,10 @@ impl Daemon {
             rx,
             events_tx.clone(),
         )?;
+        let stepper = match recorder {
+            Some(recorder) => stepper.with_recorder(recorder),
+            None => stepper,
+        };
 
         let session = zenoh::open(zconfig).await.map_err(zenoh_error)?;
         let inlet = Inlet {
@@ -325,6 +374,7 @@ impl Daemon {
                         reply: None,
                     };
                     // A release must not be lost to a full queue: wait for room off the bus.
+                    release_inlet.shared.drags.supersede(Scope::Client(client));
                     let requests = release_inlet.requests.clone();
                     release_inlet.runtime.spawn_blocking(move || {
                         let _ = requests.send(request);

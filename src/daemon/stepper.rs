@@ -15,12 +15,15 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use tokio::sync::{mpsc, oneshot};
 
+use super::apply::RecordedCommand;
 use super::clock::{Pacer, QuantileWindow, RtfMeter, SystemClock};
 use super::config::BlowupPolicy;
+use super::drags::Drags;
 use super::protocol::{
     self, Cg, Code, ControlCmd, Energy, Error, Event, EventKind, ForceCmd, Info, KeySpace,
     ParamCmd, ParamInfo, ParamKind, Snapshot, Stats, Vec3, WireValue, PROTOCOL_VERSION,
 };
+use super::record::Recorder;
 use crate::sim::force::{UserForceError, UserForceKind};
 use crate::sim::guard::{Blowup, Guard};
 use crate::sim::params::{Kind, Param, ParamError, Value};
@@ -38,6 +41,12 @@ pub enum Command {
     /// A client's liveliness token went away: release its forces.
     Release {
         client: String,
+    },
+    /// Drag puts for `id`, coalesced on the bus side: apply the newest one waiting for
+    /// `ticket` in [`Shared::drags`], if a later command has not superseded it.
+    Drag {
+        id: String,
+        ticket: u64,
     },
     Info,
     Snapshot,
@@ -138,6 +147,8 @@ pub struct Shared {
     pub energy_wanted: AtomicBool,
     /// Signalled after every new frame, so the state publisher sends it without polling.
     pub frame_ready: tokio::sync::Notify,
+    /// Drag puts waiting in the queue, newest target per id.
+    pub drags: Drags,
 }
 
 /// Locks a mutex, recovering the data if a panicking thread poisoned it (the data here is
@@ -202,6 +213,8 @@ pub struct Stepper {
     rebase: bool,
     /// dt halvings the `halve_dt` policy has made.
     halvings: u32,
+    /// Where applied commands and states are recorded, if anywhere.
+    recorder: Option<Recorder>,
 }
 
 impl Stepper {
@@ -242,12 +255,14 @@ impl Stepper {
             board: Mutex::new(board),
             energy_wanted: AtomicBool::new(false),
             frame_ready: tokio::sync::Notify::new(),
+            drags: Drags::default(),
         });
         let guard = Guard::new(&sim, opts.guard.energy_factor);
         let mut stepper = Stepper {
             guard,
             rebase: false,
             halvings: 0,
+            recorder: None,
             rtf_target: opts.rtf,
             paused: opts.paused,
             sim,
@@ -262,6 +277,19 @@ impl Stepper {
         };
         stepper.publish_frame();
         Ok((stepper, shared))
+    }
+
+    /// Records every applied command and the states (every K ticks, from this one on).
+    pub fn with_recorder(mut self, mut recorder: Recorder) -> Self {
+        recorder.state_of(&self.sim);
+        self.recorder = Some(recorder);
+        self
+    }
+
+    fn record(&mut self, command: RecordedCommand) {
+        if let Some(r) = &mut self.recorder {
+            r.command(self.sim.tick(), self.sim.time(), command);
+        }
     }
 
     /// Runs until a `Shutdown` command arrives or every sender is gone.
@@ -302,6 +330,13 @@ impl Stepper {
         }
         while let Ok(request) = self.rx.try_recv() {
             reply(request.reply, Err(stopped()));
+        }
+        if let Some(mut recorder) = self.recorder.take() {
+            recorder.final_state_of(&self.sim);
+            match recorder.finish() {
+                Ok(stats) => tracing::info!("recording closed: {stats:?}"),
+                Err(e) => tracing::error!("recording not closed cleanly: {e}"),
+            }
         }
     }
 
@@ -357,6 +392,9 @@ impl Stepper {
                 });
             }
             Err(e) => {
+                if let Some(r) = &mut self.recorder {
+                    r.step_failed(self.sim.tick(), self.sim.time(), &e.to_string());
+                }
                 self.fail(e.to_string());
                 return;
             }
@@ -438,6 +476,9 @@ impl Stepper {
             .map(|(tick, e)| [tick as f64, e])
             .collect();
         self.roll_back();
+        if let Some(r) = &mut self.recorder {
+            r.rolled_back(self.sim.tick(), self.sim.time(), &blowup.to_string());
+        }
         let params: BTreeMap<String, WireValue> = self
             .sim
             .params()
@@ -464,6 +505,9 @@ impl Stepper {
             let paced = Pacer::new(dt, self.rtf_target, self.opts.spin_margin).is_ok();
             if paced && self.sim.set_dt(dt).is_ok() {
                 self.halvings += 1;
+                self.record(RecordedCommand::Param(ParamCmd::Set {
+                    values: [("dt".to_string(), WireValue::Float(dt))].into(),
+                }));
                 let _ = self.pacer.set_rate(dt, self.rtf_target);
                 self.refresh_board();
                 event = event
@@ -506,6 +550,9 @@ impl Stepper {
         frame.t = self.sim.time();
         frame.version += 1;
         drop(frame);
+        if let Some(r) = &mut self.recorder {
+            r.state_of(&self.sim);
+        }
         self.shared.frame_ready.notify_one();
         true
     }
@@ -567,7 +614,19 @@ impl Stepper {
         match command {
             Command::Force(cmd) => {
                 let outcome = self.apply_force(&cmd);
+                if outcome.is_ok() {
+                    self.record(RecordedCommand::Force(cmd.clone()));
+                }
                 self.answer(outcome, &key, &cmd, to);
+            }
+            Command::Drag { id, ticket } => {
+                if let Some(cmd) = self.shared.drags.take(&id, ticket) {
+                    let outcome = self.apply_force(&cmd);
+                    if outcome.is_ok() {
+                        self.record(RecordedCommand::Force(cmd.clone()));
+                    }
+                    self.answer(outcome, &key, &cmd, to);
+                }
             }
             Command::Param(cmd) => {
                 let outcome = match &cmd {
@@ -584,12 +643,18 @@ impl Stepper {
                 };
                 match outcome {
                     Ok(Some(values)) => reply(to, Ok(protocol::encode(&values))),
-                    Ok(None) => self.answer(Ok(()), &key, &cmd, to),
+                    Ok(None) => {
+                        self.record(RecordedCommand::Param(cmd.clone()));
+                        self.answer(Ok(()), &key, &cmd, to)
+                    }
                     Err(e) => self.answer(Err(e), &key, &cmd, to),
                 }
             }
             Command::Control(cmd) => self.apply_control(cmd, key, to),
             Command::Release { client } => {
+                self.record(RecordedCommand::Release {
+                    client: client.clone(),
+                });
                 let ids = self.sim.release_client(&client);
                 if !ids.is_empty() {
                     let event = Event::new(self.sim.tick(), self.sim.time(), EventKind::Released)
@@ -762,6 +827,7 @@ impl Stepper {
                 if let Some(u) = self.until.take() {
                     reply(u.reply, Err(interrupted()));
                 }
+                self.record(RecordedCommand::Control(cmd.clone()));
                 self.sim.reset();
                 self.publish_frame();
                 lock(&self.shared.board).rtf.clear();

@@ -24,7 +24,8 @@ pub enum Blowup {
         energy: f64,
         reference: f64,
         external_work: f64,
-        /// The allowed excess: `factor` times the energy scale.
+        /// The allowed excess: `factor` times the energy scale (or the external work, when
+        /// that is larger).
         allowed: f64,
     },
 }
@@ -57,7 +58,11 @@ pub struct Guard {
     reference: f64,
     scale: f64,
     external_work: f64,
+    /// The sizes of the external work's terms, summed: the scale of its own error.
+    work_scale: f64,
     scratch: Vec<Vec3>,
+    /// Positions at the last check, for the work done over each step.
+    x_prev: Vec<Vec3>,
     history: [(u64, f64); HISTORY],
     recorded: usize,
 }
@@ -72,7 +77,9 @@ impl Guard {
             reference: 0.0,
             scale: FLOOR,
             external_work: 0.0,
+            work_scale: 0.0,
             scratch: vec![Vec3::zeros(); sim.system.len()],
+            x_prev: sim.x().to_vec(),
             history: [(0, 0.0); HISTORY],
             recorded: 0,
         };
@@ -104,6 +111,8 @@ impl Guard {
         let mass: f64 = p.mass.iter().sum();
         self.scale = system.energy_magnitude().max(mass * g * extent).max(FLOOR);
         self.external_work = 0.0;
+        self.work_scale = 0.0;
+        self.x_prev.copy_from_slice(sim.x());
         self.recorded = 0;
     }
 
@@ -124,9 +133,24 @@ impl Guard {
         let energy = sim.system.energy().total;
         self.history[self.recorded % HISTORY] = (tick, energy);
         self.recorded += 1;
-        let power = sim.system.external_power(&mut self.scratch);
-        self.external_work += power.max(0.0) * dt;
-        let allowed = self.factor * self.scale;
+        // Work over the step: the external forces at its end, over its displacement (exact
+        // for constant forces, whatever the step size).
+        // An integrator's energy bookkeeping need not match it to better than O(h) (explicit
+        // Euler gains kinetic energy in a first step that moves nothing), so the work's
+        // allowance also counts |f . v| h.
+        sim.system.external_forces(&mut self.scratch);
+        for ((f, (x1, x0)), v) in self
+            .scratch
+            .iter()
+            .zip(sim.x().iter().zip(&self.x_prev))
+            .zip(sim.v())
+        {
+            let work = f.dot(&(x1 - x0));
+            self.external_work += work;
+            self.work_scale += work.abs() + f.dot(v).abs() * dt;
+        }
+        self.x_prev.copy_from_slice(sim.x());
+        let allowed = self.factor * self.scale.max(self.work_scale);
         let excess = energy - self.reference - self.external_work;
         if !energy.is_finite() || excess > allowed {
             return Err(Blowup::EnergyGrowth {

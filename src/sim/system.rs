@@ -185,10 +185,10 @@ impl ParticleSystem {
         contacts
     }
 
-    /// Power (sum of f . v) of the forces that do work from outside the mechanical energy:
-    /// user forces, constant forces, mouse springs, wind, swirling fields. `scratch` holds
-    /// one force per particle and is overwritten.
-    pub fn external_power(&self, scratch: &mut [Vec3]) -> f64 {
+    /// The forces that do work from outside the mechanical energy (user forces, constant
+    /// forces, mouse springs, wind, swirling fields), one per particle, into `out`
+    /// (zero on pinned particles).
+    pub fn external_forces(&self, out: &mut [Vec3]) {
         let p = &self.particles;
         let s = Eval {
             t: self.t,
@@ -196,18 +196,16 @@ impl ParticleSystem {
             v: &p.v,
             mass: &p.mass,
         };
-        scratch.fill(Vec3::zeros());
+        out.fill(Vec3::zeros());
         for named in self.forces.iter().filter(|f| f.force.does_external_work()) {
-            named.force.apply(&s, scratch);
+            named.force.apply(&s, out);
         }
-        self.user.apply(&s, scratch);
-        scratch
-            .iter()
-            .zip(&p.v)
-            .zip(&p.pinned)
-            .filter(|(_, &pinned)| !pinned)
-            .map(|((f, v), _)| f.dot(v))
-            .sum()
+        self.user.apply(&s, out);
+        for (f, &pinned) in out.iter_mut().zip(&p.pinned) {
+            if pinned {
+                *f = Vec3::zeros();
+            }
+        }
     }
 
     /// The absolute sizes of the energy's parts, kinetic plus each potential's magnitude:

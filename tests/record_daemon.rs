@@ -1,0 +1,131 @@
+//! A recorded interactive session with the real daemon (forces, parameter changes, pauses,
+//! steps, a reset) replays bit for bit, and so does the `particled replay` command.
+
+mod common_daemon;
+
+use common_daemon::{ask, connect, within};
+use particled::daemon::bus::{free_loopback_port, loopback_config};
+use particled::daemon::config::Settings;
+use particled::daemon::protocol::{self, ControlCmd, Event, ForceCmd, ParamCmd, WireValue};
+use particled::daemon::record::Recorder;
+use particled::daemon::{Daemon, DaemonConfig};
+use particled::sim::Scene;
+use std::path::Path;
+use std::time::Duration;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_interactive_session_replays_bit_for_bit() {
+    let scene_file = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/chain.toml");
+    let text = std::fs::read_to_string(&scene_file).unwrap();
+    let name = scene_file.display().to_string();
+    let scene = Scene::parse(&text, &name).unwrap();
+    let dir = std::env::temp_dir().join(format!("particled-record-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("session.mcap");
+    let recorder = Recorder::start(&path, &text, &name, 3).unwrap();
+    let port = free_loopback_port().unwrap();
+    let daemon = Daemon::spawn_recording(
+        DaemonConfig {
+            settings: Settings::default(),
+            scene,
+            name: None,
+            zenoh: loopback_config(port, &[]).unwrap(),
+            paused: false,
+        },
+        Some(recorder),
+    )
+    .await
+    .unwrap();
+    let keys = daemon.keys().clone();
+    let client = connect(port).await;
+    let send = |key: String, payload: Vec<u8>| {
+        let client = client.clone();
+        async move {
+            ask::<Event>(&client, &key, Some(payload))
+                .await
+                .expect("command applied")
+        }
+    };
+    let force = |cmd: ForceCmd| send(keys.force().to_string(), protocol::encode(&cmd));
+    let param = |pairs: &[(&str, WireValue)]| {
+        let cmd = ParamCmd::Set {
+            values: pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.clone()))
+                .collect(),
+        };
+        send(keys.param().to_string(), protocol::encode(&cmd))
+    };
+    let control = |cmd: ControlCmd| send(keys.control().to_string(), protocol::encode(&cmd));
+
+    // Running in real time: commands land at whatever tick the loop is at.
+    force(ForceCmd::Drag {
+        id: "mouse".into(),
+        particle: 19,
+        target: [1.0, -0.5, 0.2],
+        stiffness: 400.0,
+        damping_ratio: 1.0,
+        client: None,
+    })
+    .await;
+    tokio::time::sleep(Duration::from_millis(150)).await;
+    param(&[("chain.ks", WireValue::Float(5e3))]).await;
+    force(ForceCmd::Set {
+        id: "push".into(),
+        particles: vec![5, 6],
+        force: [0.0, 0.0, 0.3],
+        client: None,
+    })
+    .await;
+    tokio::time::sleep(Duration::from_millis(150)).await;
+    control(ControlCmd::Pause {}).await;
+    param(&[
+        ("integrator", WireValue::Str("rk4".into())),
+        ("dt", WireValue::Float(0.001)),
+    ])
+    .await;
+    control(ControlCmd::Step { n: 40 }).await;
+    force(ForceCmd::Impulse {
+        particles: vec![10],
+        force: [0.0, 5.0, 0.0],
+    })
+    .await;
+    control(ControlCmd::Step { n: 7 }).await;
+    param(&[("integrator", WireValue::Str("dopri5".into()))]).await;
+    control(ControlCmd::Resume {}).await;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    force(ForceCmd::Clear {
+        id: Some("mouse".into()),
+    })
+    .await;
+    control(ControlCmd::Reset {}).await;
+    param(&[("integrator", WireValue::Str("implicit_euler".into()))]).await;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let last: Event = control(ControlCmd::Pause {}).await;
+    assert!(last.tick > 0);
+
+    drop(client);
+    within("shutdown", daemon.shutdown()).await.unwrap();
+
+    let report = particled::replay::replay(&path).expect("the recording replays");
+    assert!(report.matched(), "{report}");
+    assert!(report.complete, "{report}");
+    // A drag, a set, an impulse, a clear, four parameter sets and the reset; pause,
+    // resume and step change only when steps run, which the ticks already say.
+    assert_eq!(report.commands, 9, "{report}");
+    assert!(report.states_matched > 20, "{report}");
+    assert_eq!(report.tick, last.tick, "{report}");
+
+    // The command line says the same.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_particled"))
+        .arg("replay")
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("{}", String::from_utf8_lossy(&out.stdout));
+}

@@ -75,6 +75,10 @@ pub struct StepStart {
 /// period late or more is counted as missed and the schedule is re-anchored at its start: the
 /// loop never bursts to catch up. With `rtf = 0` there is no schedule and steps run back to
 /// back.
+///
+/// Re-anchoring (after a pause, a reset, a change of rate) starts the next step at once, but
+/// never sooner than one period after the last step started: commands that re-anchor, however
+/// many, cannot make the loop step faster than its rate.
 #[derive(Debug, Clone)]
 pub struct Pacer {
     period: Option<Duration>,
@@ -82,6 +86,8 @@ pub struct Pacer {
     /// The deadline of the next step; `None` until the first step (or after a restart), which
     /// starts at once and anchors the schedule.
     next: Option<Instant>,
+    /// When the last paced step started.
+    last: Option<Instant>,
     missed: u64,
 }
 
@@ -93,6 +99,7 @@ impl Pacer {
             period: period(dt, rtf)?,
             spin_margin,
             next: None,
+            last: None,
             missed: 0,
         })
     }
@@ -112,12 +119,17 @@ impl Pacer {
         self.next.filter(|_| self.period.is_some())
     }
 
-    /// Changes `dt` or `rtf`. The next step starts at once and anchors a new schedule; on an
-    /// error nothing changes.
-    pub fn set_rate(&mut self, dt: f64, rtf: f64) -> Result<(), ClockError> {
-        self.period = period(dt, rtf)?;
+    /// Changes `dt` or `rtf`; true if the period changed. A new period takes effect from the
+    /// next step, which starts one new period after the last (or at once if that is past) and
+    /// anchors a new schedule; the same period changes nothing. On an error nothing changes.
+    pub fn set_rate(&mut self, dt: f64, rtf: f64) -> Result<bool, ClockError> {
+        let period = period(dt, rtf)?;
+        if period == self.period {
+            return Ok(false);
+        }
+        self.period = period;
         self.next = None;
-        Ok(())
+        Ok(true)
     }
 
     /// Forgets the schedule, e.g. after a pause, so that the time spent paused is not counted
@@ -136,8 +148,12 @@ impl Pacer {
             };
         };
         let Some(deadline) = self.next else {
-            let at = clock.now();
+            let mut at = clock.now();
+            if let Some(earliest) = self.last.map(|last| last + period) {
+                at = self.wait_until(clock, at, earliest);
+            }
             self.next = Some(at + period);
+            self.last = Some(at);
             return StepStart {
                 at,
                 late: Duration::ZERO,
@@ -145,20 +161,8 @@ impl Pacer {
             };
         };
 
-        let mut now = clock.now();
-        if now < deadline {
-            if let Some(wake) = deadline.checked_sub(self.spin_margin) {
-                if now < wake {
-                    clock.sleep(wake - now);
-                    now = clock.now();
-                }
-            }
-            while now < deadline {
-                clock.spin();
-                now = clock.now();
-            }
-        }
-
+        let now = self.wait_until(clock, clock.now(), deadline);
+        self.last = Some(now);
         let late = now - deadline;
         let missed = late >= period;
         if missed {
@@ -172,6 +176,30 @@ impl Pacer {
             late,
             missed,
         }
+    }
+}
+
+impl Pacer {
+    /// Sleeps until `spin_margin` before `deadline`, then spins to it; returns the time then.
+    fn wait_until<C: Clock + ?Sized>(
+        &self,
+        clock: &C,
+        mut now: Instant,
+        deadline: Instant,
+    ) -> Instant {
+        if now < deadline {
+            if let Some(wake) = deadline.checked_sub(self.spin_margin) {
+                if now < wake {
+                    clock.sleep(wake - now);
+                    now = clock.now();
+                }
+            }
+            while now < deadline {
+                clock.spin();
+                now = clock.now();
+            }
+        }
+        now
     }
 }
 
@@ -696,18 +724,67 @@ mod tests {
         assert_eq!(p.deadline().map(|d| clock.at(d)), Some(ms(5_010)));
     }
 
+    /// A client flooding `param set` used to re-anchor the schedule at every step boundary,
+    /// and each re-anchored step started at once: at 1 kHz the loop ran at 1.9 kHz.
+    #[test]
+    fn regression_re_anchoring_never_steps_faster_than_the_rate() {
+        let clock = FakeClock::new();
+        let mut p = pacer(); // 10 ms
+        let first = p.wait(&clock);
+        let mut previous = first.at;
+        for i in 0..20 {
+            clock.advance(ms(1)); // the step's work
+            match i % 3 {
+                0 => p.restart(),
+                1 => assert!(!p.set_rate(0.005, 0.5).expect("valid"), "same period"),
+                _ => {
+                    let rtf = if i % 2 == 0 { 0.5 } else { 0.5 + 1e-9 };
+                    p.set_rate(0.005, rtf).expect("valid");
+                }
+            }
+            let s = p.wait(&clock);
+            assert!(
+                s.at - previous >= ms(10) - us(1),
+                "step {i} after {:?}",
+                s.at - previous
+            );
+            assert_eq!(s.late, Duration::ZERO);
+            previous = s.at;
+        }
+        assert_eq!(p.missed(), 0);
+    }
+
+    #[test]
+    fn the_same_rate_keeps_the_schedule() {
+        let clock = FakeClock::new();
+        let mut p = pacer();
+        p.wait(&clock);
+        clock.advance(ms(3));
+        assert!(!p.set_rate(0.005, 0.5).expect("valid"));
+        assert_eq!(p.deadline().map(|d| clock.at(d)), Some(ms(10)));
+    }
+
     #[test]
     fn a_new_rate_takes_effect_from_the_next_step() {
         let clock = FakeClock::new();
         let mut p = pacer();
         p.wait(&clock);
         clock.advance(ms(1));
-        p.set_rate(0.005, 0.25).expect("valid"); // 20 ms
+        assert!(p.set_rate(0.005, 0.25).expect("valid")); // 20 ms
         let s = p.wait(&clock);
-        assert_eq!(clock.at(s.at), ms(1), "re-anchored at once");
+        assert_eq!(clock.at(s.at), ms(20), "one new period after the last step");
+        assert_eq!(s.late, Duration::ZERO);
         clock.advance(ms(1));
         let s = p.wait(&clock);
-        assert_eq!(clock.at(s.at), ms(21));
+        assert_eq!(clock.at(s.at), ms(40));
+
+        // Long after the last step, the new rate starts at once.
+        clock.advance(ms(100));
+        assert!(p.set_rate(0.005, 0.5).expect("valid")); // 10 ms
+        let s = p.wait(&clock);
+        assert_eq!(clock.at(s.at), ms(140), "re-anchored at once");
+        assert_eq!(s.late, Duration::ZERO);
+        assert!(!s.missed);
 
         p.set_rate(0.005, 0.0).expect("valid");
         assert_eq!(p.period(), None);

@@ -752,6 +752,7 @@ impl Stepper {
                 return Err(Error::out_of_range(e.to_string()));
             }
         }
+        let before = (self.sim.dt(), self.rtf_target);
         if !sim_values.is_empty() {
             self.sim.set_params(&sim_values).map_err(param_error)?;
         }
@@ -759,7 +760,10 @@ impl Stepper {
         self.pacer
             .set_rate(self.sim.dt(), self.rtf_target)
             .map_err(|e| Error::internal(e.to_string()))?;
-        lock(&self.shared.board).rtf.clear();
+        // Only a new rate restarts the measurement: a flood of other sets must not blank it.
+        if (self.sim.dt(), self.rtf_target) != before {
+            lock(&self.shared.board).rtf.clear();
+        }
         self.refresh_board();
         Ok(())
     }

@@ -630,7 +630,10 @@ impl Stepper {
             }
             Command::Param(cmd) => {
                 let outcome = match &cmd {
-                    ParamCmd::Set { values } => self.apply_params(values).map(|_| None),
+                    ParamCmd::Set { values } => cmd
+                        .validate()
+                        .and_then(|()| self.apply_params(values))
+                        .map(|_| None),
                     ParamCmd::Get { names } => {
                         if to.is_none() {
                             Err(Error::bad_request(

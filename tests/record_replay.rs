@@ -436,16 +436,28 @@ fn recording_a_state_allocates_nothing_once_the_pool_is_full() {
     sim.step().expect("step");
     sim.step().expect("step");
     rec.state_of(&sim);
+    let mut due = 2;
+    // Warm up until a state has been dropped once: the first drop logs a warning, and the
+    // logger's one-time registration may allocate.
+    while rec.counts().lost_states == 0 && due < 100_000 {
+        sim.step().expect("step");
+        sim.step().expect("step");
+        rec.state_of(&sim);
+        due += 1;
+    }
     let mut during = 0;
     for _ in 0..2000 {
         sim.step().expect("step");
         let before = allocations();
         rec.state_of(&sim);
         during += allocations() - before;
+        if sim.tick() % 2 == 0 {
+            due += 1;
+        }
     }
     let stats = rec.finish().expect("finish");
     assert_eq!(during, 0, "{stats:?}");
-    assert_eq!(stats.counts.states + stats.counts.lost_states, 1002);
+    assert_eq!(stats.counts.states + stats.counts.lost_states, due);
 }
 
 /// The bytes of a MessagePack float64.

@@ -737,7 +737,7 @@ async fn a_burst_of_drag_updates_is_coalesced_and_the_last_target_wins() {
         rejected.len()
     );
     assert!(rejected.is_empty(), "{:?}", rejected.first());
-    assert!(applied >= 1 && applied <= PUTS);
+    assert!((1..=PUTS).contains(&applied));
     let last_applied = seen
         .iter()
         .rev()

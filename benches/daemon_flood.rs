@@ -1,0 +1,400 @@
+//! Daemon under a command flood: step rate and lateness of particle_on_line at 1 kHz, quiet and
+//! while one client sends commands as fast as it can.
+//!
+//! Run: `cargo bench --bench daemon_flood` (add `-- --seconds 10` to change each phase's
+//! length, `-- --client-nice 19` to run the flooding client at a lower priority,
+//! `-- --spin-margin-us N` to change the daemon's `pacing.spin_margin_us`). Three phases, one after the other on the same daemon:
+//!
+//! - quiet: nothing but the measuring client's subscriptions;
+//! - drag flood: a second client puts mouse-spring updates for one id (a moving target) as fast
+//!   as its session lets it (`CongestionControl::Block`, so none is dropped on the way);
+//! - drag + param flood: the same client alternates drag updates and `param set`s of
+//!   `air.kd`, which are not coalesced and so fill the queue.
+//!
+//! The flooding client is a separate process (this program, started again with
+//! `--flood-client`), as a real client would be; it shares the machine's cores with the daemon.
+//!
+//! For each phase: the real-time factor over the phase (simulated time over wall time, from
+//! the ticks and times of the `stats` messages and their arrival), the loop's own `rtf` figure
+//! (median over the phase's `stats`), step lateness (median of the p50 and of the p99 of each
+//! `stats` message's 1024-step window, and the worst p99), missed deadlines, and what came of
+//! the flood: puts sent, `applied` and `rejected` events (the queue-full ones counted apart).
+
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
+use particled::daemon::config::Settings;
+use particled::daemon::protocol::{self, Event, EventKind, ForceCmd, ParamCmd, Stats, WireValue};
+use particled::daemon::{Daemon, DaemonConfig};
+use particled::headless::load_scene;
+use zenoh::qos::CongestionControl;
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let rank = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
+    sorted[rank - 1]
+}
+
+fn sorted(mut v: Vec<f64>) -> Vec<f64> {
+    v.sort_by(f64::total_cmp);
+    v
+}
+
+/// What the flood sends.
+#[derive(Clone, Copy, PartialEq)]
+enum Flood {
+    Quiet,
+    Drags,
+    DragsAndParams,
+}
+
+impl Flood {
+    fn name(self) -> &'static str {
+        match self {
+            Flood::Quiet => "quiet",
+            Flood::Drags => "drag flood",
+            Flood::DragsAndParams => "drag + param flood",
+        }
+    }
+
+    fn arg(self) -> &'static str {
+        match self {
+            Flood::Quiet => "quiet",
+            Flood::Drags => "drags",
+            Flood::DragsAndParams => "drags+params",
+        }
+    }
+
+    fn from_arg(arg: &str) -> Flood {
+        match arg {
+            "drags" => Flood::Drags,
+            "drags+params" => Flood::DragsAndParams,
+            _ => Flood::Quiet,
+        }
+    }
+}
+
+/// One phase's figures.
+struct Figures {
+    rtf_measured: f64,
+    rtf_reported: f64,
+    late_p50: f64,
+    late_p99: f64,
+    late_p99_worst: f64,
+    step_p99: f64,
+    missed: u64,
+    ticks: u64,
+    wall: f64,
+    puts: u64,
+    applied: u64,
+    rejected_full: u64,
+    rejected_other: u64,
+}
+
+#[derive(Default)]
+struct EventCounts {
+    applied: AtomicU64,
+    rejected_full: AtomicU64,
+    rejected_other: AtomicU64,
+}
+
+fn main() {
+    let mut seconds = 5.0;
+    let mut client = None;
+    let mut client_nice = None;
+    let mut spin_margin_us = None;
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--seconds" => {
+                seconds = args
+                    .next()
+                    .and_then(|s| s.parse().ok())
+                    .expect("--seconds takes a number");
+            }
+            // Run the flooding client at this niceness, to tell the daemon's own cost from the
+            // CPU the client takes on a small machine.
+            "--client-nice" => {
+                client_nice = Some(
+                    args.next()
+                        .and_then(|n| n.parse().ok())
+                        .expect("--client-nice takes a number"),
+                );
+            }
+            // The daemon's pacing.spin_margin_us.
+            "--spin-margin-us" => {
+                spin_margin_us = Some(
+                    args.next()
+                        .and_then(|n| n.parse().ok())
+                        .expect("--spin-margin-us takes a number"),
+                );
+            }
+            // The flooding client: `--flood-client PORT SIM MODE`.
+            "--flood-client" => {
+                let port: u16 = args.next().and_then(|p| p.parse().ok()).expect("a port");
+                let sim = args.next().expect("a sim name");
+                let mode = Flood::from_arg(&args.next().expect("a mode"));
+                client = Some((port, sim, mode));
+            }
+            _ => {}
+        }
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    match client {
+        Some((port, sim, mode)) => runtime.block_on(flood(port, &sim, mode, seconds)),
+        None => runtime.block_on(run(seconds, client_nice, spin_margin_us)),
+    }
+}
+
+/// The flooding client: sends for `seconds`, then prints how many puts it sent.
+async fn flood(port: u16, sim: &str, mode: Flood, seconds: f64) {
+    let keys = protocol::KeySpace::new("particled", sim).expect("keys");
+    let session = zenoh::open(loopback_config(0, &[port]).expect("config"))
+        .await
+        .expect("flooding client");
+    let force = session
+        .declare_publisher(keys.force().to_string())
+        .encoding(msgpack())
+        .congestion_control(CongestionControl::Block)
+        .await
+        .expect("force publisher");
+    let param = session
+        .declare_publisher(keys.param().to_string())
+        .encoding(msgpack())
+        .congestion_control(CongestionControl::Block)
+        .await
+        .expect("param publisher");
+    let started = Instant::now();
+    let (mut i, mut sent) = (0u64, 0u64);
+    while started.elapsed().as_secs_f64() < seconds {
+        i += 1;
+        let angle = i as f64 * 1e-3;
+        let drag = ForceCmd::Drag {
+            id: "mouse".into(),
+            particle: 0,
+            target: [0.1 * angle.cos(), 0.01 * angle.sin(), 0.0],
+            stiffness: 100.0,
+            damping_ratio: 1.0,
+            client: None,
+        };
+        if force.put(protocol::encode(&drag)).await.is_ok() {
+            sent += 1;
+        }
+        if mode == Flood::DragsAndParams {
+            let kd = if i % 2 == 0 { 1.0 } else { 1.0 + 1e-9 };
+            let set = ParamCmd::Set {
+                values: [("air.kd".to_string(), WireValue::Float(kd))].into(),
+            };
+            if param.put(protocol::encode(&set)).await.is_ok() {
+                sent += 1;
+            }
+        }
+    }
+    println!("{sent}");
+    let _ = session.close().await;
+}
+
+async fn run(seconds: f64, client_nice: Option<i32>, spin_margin_us: Option<u64>) {
+    let scene = load_scene(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/particle_on_line.toml"),
+    )
+    .expect("scene");
+    let dt = scene.dt;
+    let mut settings = Settings::default();
+    if let Some(us) = spin_margin_us {
+        settings.pacing.spin_margin_us = us;
+    }
+    let spin = settings.pacing.spin_margin_us;
+    let (capacity, per_step) = (
+        settings.commands.queue_capacity,
+        settings.commands.max_per_step,
+    );
+    let port = free_loopback_port().expect("port");
+    let daemon = Daemon::spawn(DaemonConfig {
+        settings,
+        scene,
+        name: None,
+        zenoh: loopback_config(port, &[]).expect("config"),
+        paused: false,
+    })
+    .await
+    .expect("daemon");
+    let keys = daemon.keys().clone();
+    let watcher = zenoh::open(loopback_config(0, &[port]).expect("config"))
+        .await
+        .expect("watching client");
+
+    let stats: Arc<Mutex<Vec<(Instant, Stats)>>> = Arc::default();
+    let sink = stats.clone();
+    let _stats_sub = watcher
+        .declare_subscriber(keys.stats())
+        .callback(move |s| {
+            if let Ok(st) = protocol::decode::<Stats>(&s.payload().to_bytes()) {
+                sink.lock().unwrap().push((Instant::now(), st));
+            }
+        })
+        .await
+        .expect("stats subscriber");
+    let counts: Arc<EventCounts> = Arc::default();
+    let counts_in = counts.clone();
+    let _events_sub = watcher
+        .declare_subscriber(keys.events())
+        .callback(move |s| {
+            let Ok(event) = protocol::decode::<Event>(&s.payload().to_bytes()) else {
+                return;
+            };
+            let full = event
+                .reason
+                .as_deref()
+                .is_some_and(|r| r.contains("queue is full"));
+            let counter = match (event.kind, full) {
+                (EventKind::Applied, _) => &counts_in.applied,
+                (EventKind::Rejected, true) => &counts_in.rejected_full,
+                (EventKind::Rejected, false) => &counts_in.rejected_other,
+                _ => return,
+            };
+            counter.fetch_add(1, Ordering::Relaxed);
+        })
+        .await
+        .expect("events subscriber");
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+
+    let mut results = Vec::new();
+    for flood in [Flood::Quiet, Flood::Drags, Flood::DragsAndParams] {
+        stats.lock().unwrap().clear();
+        for c in [
+            &counts.applied,
+            &counts.rejected_full,
+            &counts.rejected_other,
+        ] {
+            c.store(0, Ordering::Relaxed);
+        }
+        let child = (flood != Flood::Quiet).then(|| {
+            let exe = std::env::current_exe().expect("this program");
+            let mut command = match client_nice {
+                Some(n) => {
+                    let mut c = std::process::Command::new("nice");
+                    c.args(["-n", &n.to_string()]).arg(exe);
+                    c
+                }
+                None => std::process::Command::new(exe),
+            };
+            command
+                .args([
+                    "--flood-client",
+                    &port.to_string(),
+                    daemon.name(),
+                    flood.arg(),
+                ])
+                .args(["--seconds", &seconds.to_string()])
+                .stdout(std::process::Stdio::piped())
+                .spawn()
+                .expect("the flooding client starts")
+        });
+        let puts = match child {
+            Some(child) => tokio::task::spawn_blocking(move || {
+                let out = child.wait_with_output().expect("the flooding client ends");
+                String::from_utf8_lossy(&out.stdout)
+                    .trim()
+                    .parse::<u64>()
+                    .expect("the flooding client prints its count")
+            })
+            .await
+            .expect("joined"),
+            None => {
+                tokio::time::sleep(Duration::from_secs_f64(seconds)).await;
+                0
+            }
+        };
+        // Let the queue drain and the last events and stats arrive.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let phase = stats.lock().unwrap().clone();
+        results.push((flood, figures(&phase, puts, &counts)));
+    }
+
+    println!(
+        "particle_on_line at {:.0} Hz (dt = {dt} s, rtf target 1), {seconds} s per phase; \
+         queue_capacity {capacity}, max_per_step {per_step}, spin margin {spin} us; \
+         flooding client at nice {}",
+        1.0 / dt,
+        client_nice.unwrap_or(0)
+    );
+    let row = |label: &str, cell: &dyn Fn(&Figures) -> String| {
+        let mut line = format!("{label:<40}");
+        for (_, f) in &results {
+            line.push_str(&format!("{:>20}", cell(f)));
+        }
+        println!("{line}");
+    };
+    let mut header = format!("{:<40}", "");
+    for (flood, _) in &results {
+        header.push_str(&format!("{:>20}", flood.name()));
+    }
+    println!("{header}");
+    row("rtf, sim time / wall time over phase", &|f| {
+        format!("{:.4}", f.rtf_measured)
+    });
+    row("rtf the loop reports (median)", &|f| {
+        format!("{:.4}", f.rtf_reported)
+    });
+    row("ticks / wall s (1/dt = 1000)", &|f| {
+        format!("{:.0}", f.ticks as f64 / f.wall)
+    });
+    row("step lateness p50, us (median)", &|f| {
+        format!("{:.1}", f.late_p50)
+    });
+    row("step lateness p99, us (median)", &|f| {
+        format!("{:.1}", f.late_p99)
+    });
+    row("step lateness p99, us (worst window)", &|f| {
+        format!("{:.1}", f.late_p99_worst)
+    });
+    row("step compute p99, us (median)", &|f| {
+        format!("{:.1}", f.step_p99)
+    });
+    row("missed deadlines", &|f| format!("{}", f.missed));
+    row("puts sent by the flood", &|f| format!("{}", f.puts));
+    row("puts sent per second", &|f| {
+        format!("{:.0}", f.puts as f64 / f.wall)
+    });
+    row("applied events", &|f| format!("{}", f.applied));
+    row("rejected: queue full", &|f| format!("{}", f.rejected_full));
+    row("rejected: other", &|f| format!("{}", f.rejected_other));
+
+    let _ = watcher.close().await;
+    daemon.shutdown().await.expect("shutdown");
+}
+
+fn figures(phase: &[(Instant, Stats)], puts: u64, counts: &EventCounts) -> Figures {
+    let (first_at, first) = phase.first().expect("stats arrived");
+    let (last_at, last) = phase.last().expect("stats arrived");
+    let wall = last_at.duration_since(*first_at).as_secs_f64();
+    let reported = sorted(phase.iter().map(|(_, s)| s.rtf).collect());
+    let p50 = sorted(phase.iter().map(|(_, s)| s.late_us.p50).collect());
+    let p99 = sorted(phase.iter().map(|(_, s)| s.late_us.p99).collect());
+    let step = sorted(phase.iter().map(|(_, s)| s.step_us.p99).collect());
+    Figures {
+        rtf_measured: (last.t - first.t) / wall,
+        rtf_reported: quantile(&reported, 0.5),
+        late_p50: quantile(&p50, 0.5),
+        late_p99: quantile(&p99, 0.5),
+        late_p99_worst: p99.last().copied().unwrap_or(f64::NAN),
+        step_p99: quantile(&step, 0.5),
+        missed: last.missed - first.missed,
+        ticks: last.tick - first.tick,
+        wall,
+        puts,
+        applied: counts.applied.load(Ordering::Relaxed),
+        rejected_full: counts.rejected_full.load(Ordering::Relaxed),
+        rejected_other: counts.rejected_other.load(Ordering::Relaxed),
+    }
+}

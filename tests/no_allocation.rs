@@ -62,7 +62,11 @@ fn stepping_allocates_nothing() {
                 sim.step().unwrap();
             }
             let during = allocations() - before;
-            assert_eq!(during, 0, "{} with {method}: {during} allocations in 50 steps", scene.name);
+            assert_eq!(
+                during, 0,
+                "{} with {method}: {during} allocations in 50 steps",
+                scene.name
+            );
         }
     }
 }

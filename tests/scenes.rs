@@ -23,7 +23,12 @@ fn run_one_second(scene: &Scene, method: Method) -> (particled::sim::Simulation,
         lowest = sim.x().iter().map(|x| x.y).fold(lowest, f64::min);
     }
     assert_eq!(sim.tick(), steps);
-    assert!((sim.time() - 1.0).abs() < 1e-9, "{}: t = {}", scene.name, sim.time());
+    assert!(
+        (sim.time() - 1.0).abs() < 1e-9,
+        "{}: t = {}",
+        scene.name,
+        sim.time()
+    );
     for (x, v) in sim.x().iter().zip(sim.v()) {
         assert!(
             x.iter().chain(v.iter()).all(|c| c.is_finite()),
@@ -56,7 +61,10 @@ fn every_shipped_scene_runs_one_second_with_each_integrator_that_suits_it() {
             match name {
                 "bouncing" => {
                     for x in sim.x() {
-                        assert!(x.y >= 0.0 && x.x <= 2.0, "{method}: {x:?} went through a plane");
+                        assert!(
+                            x.y >= 0.0 && x.x <= 2.0,
+                            "{method}: {x:?} went through a plane"
+                        );
                     }
                 }
                 "chain" | "cloth" => {
@@ -178,5 +186,9 @@ fn each_invalid_scene_fails_with_its_own_message() {
         assert!(shown.starts_with("bad.toml"), "{shown}");
         reasons.insert(format!("{}|{}", err.field, err.reason));
     }
-    assert_eq!(reasons.len(), cases.len(), "two bad cases gave the same message");
+    assert_eq!(
+        reasons.len(),
+        cases.len(),
+        "two bad cases gave the same message"
+    );
 }

@@ -25,7 +25,10 @@ fn cg_that_cannot_converge_is_an_error_and_changes_nothing() {
     let (x, v, t, tick) = (sim.x().to_vec(), sim.v().to_vec(), sim.time(), sim.tick());
     let err = sim.step().unwrap_err();
     assert!(
-        matches!(err, StepError::Solve(CgError::NoConvergence { iters: 2, .. })),
+        matches!(
+            err,
+            StepError::Solve(CgError::NoConvergence { iters: 2, .. })
+        ),
         "{err}"
     );
     assert_eq!(sim.x(), &x[..]);
@@ -65,12 +68,20 @@ fn parameter_sets_are_all_or_nothing() {
     assert!(err.to_string().contains("penalty.kd"), "{err}");
     assert_eq!(sim.params(), before);
     for (name, value, says) in [
-        ("penalty.q", Value::Float(1.0), "unknown parameter 'penalty.q'"),
+        (
+            "penalty.q",
+            Value::Float(1.0),
+            "unknown parameter 'penalty.q'",
+        ),
         ("dt", Value::Float(0.0), "out of range"),
         ("dt", Value::Float(f64::NAN), "must be finite"),
         ("integrator", Value::Str("leapfrog".into()), "one of"),
         ("integrator", Value::Float(1.0), "takes a str"),
-        ("pull.force", Value::Vec3([0.0, f64::INFINITY, 0.0]), "must be finite"),
+        (
+            "pull.force",
+            Value::Vec3([0.0, f64::INFINITY, 0.0]),
+            "must be finite",
+        ),
     ] {
         let err = sim.set_params(&[(name.into(), value)]).unwrap_err();
         assert!(err.to_string().contains(says), "{name}: {err}");

@@ -5,9 +5,9 @@ pub mod bus;
 pub mod clock;
 pub mod config;
 pub mod drags;
+pub mod node;
 pub mod protocol;
 pub mod record;
-pub mod node;
 pub mod stepper;
 
 pub use node::{Daemon, DaemonConfig, DaemonError, DaemonHandle};

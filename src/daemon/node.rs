@@ -75,6 +75,9 @@ pub struct DaemonHandle {
     alive: Option<LivelinessToken>,
 }
 
+/// The command of a query that takes no payload.
+type MakeCommand = fn() -> Command;
+
 /// How a command is decoded from its payload.
 type Decoder = fn(&[u8], usize) -> Result<Command, Error>;
 
@@ -194,7 +197,7 @@ impl Inlet {
         &self,
         key: String,
         decode: Option<Decoder>,
-        fixed: Option<fn() -> Command>,
+        fixed: Option<MakeCommand>,
         query: Query,
     ) {
         let inlet = self.clone();
@@ -335,7 +338,7 @@ impl Daemon {
                     .map_err(zenoh_error)?,
             );
         }
-        let fixed: [(&str, fn() -> Command); 2] = [
+        let fixed: [(&str, MakeCommand); 2] = [
             (keys.info(), || Command::Info),
             (keys.snapshot(), || Command::Snapshot),
         ];
@@ -540,11 +543,14 @@ impl DaemonHandle {
         // Shutdown jumps the queue's limits: wait for room if it is full.
         let requests = self.requests.clone();
         let _ = tokio::task::spawn_blocking(move || {
-            requests.send(Request {
-                command: Command::Shutdown,
-                key: String::new(),
-                reply: None,
-            })
+            // A send error means the thread has already stopped: nothing to ask.
+            requests
+                .send(Request {
+                    command: Command::Shutdown,
+                    key: String::new(),
+                    reply: None,
+                })
+                .is_ok()
         })
         .await;
         let thread = self.thread.take();

@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use tokio::sync::{mpsc, oneshot};
 
-use super::apply::RecordedCommand;
+use super::apply::{self, param_error, to_value, RecordedCommand};
 use super::clock::{Pacer, QuantileWindow, RtfMeter, SystemClock};
 use super::config::BlowupPolicy;
 use super::drags::Drags;
@@ -24,9 +24,9 @@ use super::protocol::{
     ParamCmd, ParamInfo, ParamKind, Snapshot, Stats, Vec3, WireValue, PROTOCOL_VERSION,
 };
 use super::record::Recorder;
-use crate::sim::force::{UserForceError, UserForceKind};
+use crate::sim::force::UserForceKind;
 use crate::sim::guard::{Blowup, Guard};
-use crate::sim::params::{Kind, Param, ParamError, Value};
+use crate::sim::params::{Kind, Param, Value};
 use crate::sim::{Method, Simulation};
 
 /// Where a query's answer goes: the encoded reply, or the error for `reply_err`.
@@ -701,34 +701,7 @@ impl Stepper {
     }
 
     fn apply_force(&mut self, cmd: &ForceCmd) -> Result<(), Error> {
-        cmd.validate()?;
-        let sim = &mut self.sim;
-        match cmd {
-            ForceCmd::Set {
-                id,
-                particles,
-                force,
-                client,
-            } => sim.set_constant_force(id, particles, *force, client.as_deref()),
-            ForceCmd::Drag {
-                id,
-                particle,
-                target,
-                stiffness,
-                damping_ratio,
-                client,
-            } => sim.set_drag(
-                id,
-                *particle,
-                *target,
-                *stiffness,
-                *damping_ratio,
-                client.as_deref(),
-            ),
-            ForceCmd::Impulse { particles, force } => sim.add_impulse(particles, *force),
-            ForceCmd::Clear { id } => sim.clear_forces(id.as_deref()).map(|_| ()),
-        }
-        .map_err(force_error)
+        apply::apply_force(&mut self.sim, cmd)
     }
 
     /// Sets parameters together: `rtf` (the loop's) and the simulation's. All are checked
@@ -994,16 +967,6 @@ fn rtf_param(rtf: f64) -> Param {
     .at_most(1e6)
 }
 
-fn to_value(w: &WireValue) -> Value {
-    match w {
-        WireValue::Bool(b) => Value::Bool(*b),
-        WireValue::Int(i) => Value::Int(*i),
-        WireValue::Float(x) => Value::Float(*x),
-        WireValue::Str(s) => Value::Str(s.clone()),
-        WireValue::Vec3(v) => Value::Vec3(*v),
-    }
-}
-
 fn to_wire(v: &Value) -> WireValue {
     match v {
         Value::Bool(b) => WireValue::Bool(*b),
@@ -1042,23 +1005,4 @@ fn param_info(p: &Param) -> ParamInfo {
         max: bound(p.max),
         doc,
     }
-}
-
-fn param_error(e: ParamError) -> Error {
-    let code = match e {
-        ParamError::NotFound { .. } => Code::NotFound,
-        ParamError::WrongType { .. } | ParamError::Invalid { .. } => Code::BadRequest,
-        ParamError::NonFinite { .. }
-        | ParamError::OutOfRange { .. }
-        | ParamError::NotAChoice { .. } => Code::OutOfRange,
-    };
-    Error::new(code, e.to_string())
-}
-
-fn force_error(e: UserForceError) -> Error {
-    let code = match e {
-        UserForceError::NoParticle { .. } | UserForceError::NotFound { .. } => Code::NotFound,
-        UserForceError::NonFinite { .. } | UserForceError::OutOfRange { .. } => Code::OutOfRange,
-    };
-    Error::new(code, e.to_string())
 }

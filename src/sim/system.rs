@@ -122,6 +122,17 @@ impl ParticleSystem {
         gather(&p.f, &p.inv_mass, a);
     }
 
+    /// The system's own state, as force objects see it.
+    fn current(&self) -> Eval<'_> {
+        let p = &self.particles;
+        Eval {
+            t: self.t,
+            x: &p.x,
+            v: &p.v,
+            mass: &p.mass,
+        }
+    }
+
     /// An empty matrix with this system's coupling pattern.
     pub fn jacobian_pattern(&self) -> BlockSparse {
         BlockSparse::new(self.len(), &self.edges)
@@ -155,13 +166,7 @@ impl ParticleSystem {
         jv: &mut BlockSparse,
     ) {
         self.counters.jacobians += 1;
-        let p = &self.particles;
-        let s = Eval {
-            t: self.t,
-            x: &p.x,
-            v: &p.v,
-            mass: &p.mass,
-        };
+        let s = self.current();
         assemble(&self.forces, &self.user, &s, mode, jx, jv);
     }
 
@@ -190,12 +195,7 @@ impl ParticleSystem {
     /// (zero on pinned particles).
     pub fn external_forces(&self, out: &mut [Vec3]) {
         let p = &self.particles;
-        let s = Eval {
-            t: self.t,
-            x: &p.x,
-            v: &p.v,
-            mass: &p.mass,
-        };
+        let s = self.current();
         out.fill(Vec3::zeros());
         for named in self.forces.iter().filter(|f| f.force.does_external_work()) {
             named.force.apply(&s, out);
@@ -212,12 +212,7 @@ impl ParticleSystem {
     /// the scale against which an energy error is large or small.
     pub fn energy_magnitude(&self) -> f64 {
         let p = &self.particles;
-        let s = Eval {
-            t: self.t,
-            x: &p.x,
-            v: &p.v,
-            mass: &p.mass,
-        };
+        let s = self.current();
         p.kinetic_energy()
             + self
                 .forces
@@ -228,13 +223,7 @@ impl ParticleSystem {
 
     /// Potential energy of the conservative forces at the current state.
     pub fn potential_energy(&self) -> f64 {
-        let p = &self.particles;
-        let s = Eval {
-            t: self.t,
-            x: &p.x,
-            v: &p.v,
-            mass: &p.mass,
-        };
+        let s = self.current();
         // Pinned particles have no kinetic energy and their potential is a constant:
         // counting it keeps the total comparable across parameter changes.
         self.forces.iter().map(|f| f.force.potential(&s)).sum()

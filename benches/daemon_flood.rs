@@ -3,9 +3,12 @@
 //!
 //! Run: `cargo bench --bench daemon_flood` (add `-- --seconds 10` to change each phase's
 //! length, `-- --client-nice 19` to run the flooding client at a lower priority,
-//! `-- --spin-margin-us N` to change the daemon's `pacing.spin_margin_us`). Three phases, one after the other on the same daemon:
+//! `-- --spin-margin-us N` to change the daemon's `pacing.spin_margin_us`, `-- --priority
+//! realtime` for its `pacing.priority`). Four phases, one after the other on the same daemon:
 //!
 //! - quiet: nothing but the measuring client's subscriptions;
+//! - CPU load: a process that only spins, on one core, for as long as a flood lasts: what any
+//!   busy process on the machine costs the loop, without a message sent;
 //! - drag flood: a second client puts mouse-spring updates for one id (a moving target) as fast
 //!   as its session lets it (`CongestionControl::Block`, so none is dropped on the way);
 //! - drag + param flood: the same client alternates drag updates and `param set`s of
@@ -18,7 +21,8 @@
 //! the ticks and times of the `stats` messages and their arrival), the loop's own `rtf` figure
 //! (median over the phase's `stats`), step lateness (median of the p50 and of the p99 of each
 //! `stats` message's 1024-step window, and the worst p99), missed deadlines, and what came of
-//! the flood: puts sent, `applied` and `rejected` events (the queue-full ones counted apart).
+//! the flood: puts sent, `applied` events, refusals (the queue-full ones counted apart; a
+//! summary event counts for the refusals it reports) and the `rejected` events published.
 
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -26,7 +30,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
-use particled::daemon::config::Settings;
+use particled::daemon::config::{Priority, Settings};
 use particled::daemon::protocol::{self, Event, EventKind, ForceCmd, ParamCmd, Stats, WireValue};
 use particled::daemon::{Daemon, DaemonConfig};
 use particled::headless::load_scene;
@@ -49,6 +53,7 @@ fn sorted(mut v: Vec<f64>) -> Vec<f64> {
 #[derive(Clone, Copy, PartialEq)]
 enum Flood {
     Quiet,
+    CpuLoad,
     Drags,
     DragsAndParams,
 }
@@ -57,6 +62,7 @@ impl Flood {
     fn name(self) -> &'static str {
         match self {
             Flood::Quiet => "quiet",
+            Flood::CpuLoad => "CPU load",
             Flood::Drags => "drag flood",
             Flood::DragsAndParams => "drag + param flood",
         }
@@ -65,6 +71,7 @@ impl Flood {
     fn arg(self) -> &'static str {
         match self {
             Flood::Quiet => "quiet",
+            Flood::CpuLoad => "cpu",
             Flood::Drags => "drags",
             Flood::DragsAndParams => "drags+params",
         }
@@ -72,6 +79,7 @@ impl Flood {
 
     fn from_arg(arg: &str) -> Flood {
         match arg {
+            "cpu" => Flood::CpuLoad,
             "drags" => Flood::Drags,
             "drags+params" => Flood::DragsAndParams,
             _ => Flood::Quiet,
@@ -94,6 +102,7 @@ struct Figures {
     applied: u64,
     rejected_full: u64,
     rejected_other: u64,
+    rejected_events: u64,
 }
 
 #[derive(Default)]
@@ -101,6 +110,7 @@ struct EventCounts {
     applied: AtomicU64,
     rejected_full: AtomicU64,
     rejected_other: AtomicU64,
+    rejected_events: AtomicU64,
 }
 
 fn main() {
@@ -108,6 +118,7 @@ fn main() {
     let mut client = None;
     let mut client_nice = None;
     let mut spin_margin_us = None;
+    let mut priority = Priority::Normal;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
@@ -134,6 +145,14 @@ fn main() {
                         .expect("--spin-margin-us takes a number"),
                 );
             }
+            // The daemon's pacing.priority.
+            "--priority" => {
+                priority = match args.next().as_deref() {
+                    Some("realtime") => Priority::Realtime,
+                    Some("normal") => Priority::Normal,
+                    other => panic!("--priority takes normal or realtime, got {other:?}"),
+                };
+            }
             // The flooding client: `--flood-client PORT SIM MODE`.
             "--flood-client" => {
                 let port: u16 = args.next().and_then(|p| p.parse().ok()).expect("a port");
@@ -150,9 +169,23 @@ fn main() {
         .build()
         .expect("runtime");
     match client {
+        Some((_, _, Flood::CpuLoad)) => burn(seconds),
         Some((port, sim, mode)) => runtime.block_on(flood(port, &sim, mode, seconds)),
-        None => runtime.block_on(run(seconds, client_nice, spin_margin_us)),
+        None => runtime.block_on(run(seconds, client_nice, spin_margin_us, priority)),
     }
+}
+
+/// The CPU load: spins one core for `seconds`, sends nothing (prints 0 puts).
+fn burn(seconds: f64) {
+    let started = Instant::now();
+    let mut x = 0u64;
+    while started.elapsed().as_secs_f64() < seconds {
+        for _ in 0..10_000 {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+    }
+    std::hint::black_box(x);
+    println!("0");
 }
 
 /// The flooding client: sends for `seconds`, then prints how many puts it sent.
@@ -203,7 +236,12 @@ async fn flood(port: u16, sim: &str, mode: Flood, seconds: f64) {
     let _ = session.close().await;
 }
 
-async fn run(seconds: f64, client_nice: Option<i32>, spin_margin_us: Option<u64>) {
+async fn run(
+    seconds: f64,
+    client_nice: Option<i32>,
+    spin_margin_us: Option<u64>,
+    priority: Priority,
+) {
     let scene = load_scene(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/particle_on_line.toml"),
     )
@@ -213,6 +251,7 @@ async fn run(seconds: f64, client_nice: Option<i32>, spin_margin_us: Option<u64>
     if let Some(us) = spin_margin_us {
         settings.pacing.spin_margin_us = us;
     }
+    settings.pacing.priority = priority;
     let spin = settings.pacing.spin_margin_us;
     let (capacity, per_step) = (
         settings.commands.queue_capacity,
@@ -256,25 +295,41 @@ async fn run(seconds: f64, client_nice: Option<i32>, spin_margin_us: Option<u64>
                 .reason
                 .as_deref()
                 .is_some_and(|r| r.contains("queue is full"));
-            let counter = match (event.kind, full) {
-                (EventKind::Applied, _) => &counts_in.applied,
-                (EventKind::Rejected, true) => &counts_in.rejected_full,
-                (EventKind::Rejected, false) => &counts_in.rejected_other,
+            // A summary event stands for the refusals it counts.
+            let refusals = event
+                .detail
+                .as_ref()
+                .and_then(|d| d.get("suppressed"))
+                .and_then(|n| n.as_u64())
+                .unwrap_or(1);
+            let (counter, n) = match (event.kind, full) {
+                (EventKind::Applied, _) => (&counts_in.applied, 1),
+                (EventKind::Rejected, true) => (&counts_in.rejected_full, refusals),
+                (EventKind::Rejected, false) => (&counts_in.rejected_other, refusals),
                 _ => return,
             };
-            counter.fetch_add(1, Ordering::Relaxed);
+            counter.fetch_add(n, Ordering::Relaxed);
+            if event.kind == EventKind::Rejected {
+                counts_in.rejected_events.fetch_add(1, Ordering::Relaxed);
+            }
         })
         .await
         .expect("events subscriber");
     tokio::time::sleep(Duration::from_millis(1500)).await;
 
     let mut results = Vec::new();
-    for flood in [Flood::Quiet, Flood::Drags, Flood::DragsAndParams] {
+    for flood in [
+        Flood::Quiet,
+        Flood::CpuLoad,
+        Flood::Drags,
+        Flood::DragsAndParams,
+    ] {
         stats.lock().unwrap().clear();
         for c in [
             &counts.applied,
             &counts.rejected_full,
             &counts.rejected_other,
+            &counts.rejected_events,
         ] {
             c.store(0, Ordering::Relaxed);
         }
@@ -323,8 +378,8 @@ async fn run(seconds: f64, client_nice: Option<i32>, spin_margin_us: Option<u64>
 
     println!(
         "particle_on_line at {:.0} Hz (dt = {dt} s, rtf target 1), {seconds} s per phase; \
-         queue_capacity {capacity}, max_per_step {per_step}, spin margin {spin} us; \
-         flooding client at nice {}",
+         queue_capacity {capacity}, max_per_step {per_step}, spin margin {spin} us, \
+         priority {priority:?}; flooding client at nice {}",
         1.0 / dt,
         client_nice.unwrap_or(0)
     );
@@ -369,6 +424,9 @@ async fn run(seconds: f64, client_nice: Option<i32>, spin_margin_us: Option<u64>
     row("applied events", &|f| format!("{}", f.applied));
     row("rejected: queue full", &|f| format!("{}", f.rejected_full));
     row("rejected: other", &|f| format!("{}", f.rejected_other));
+    row("rejected events published", &|f| {
+        format!("{}", f.rejected_events)
+    });
 
     let _ = watcher.close().await;
     daemon.shutdown().await.expect("shutdown");
@@ -396,5 +454,6 @@ fn figures(phase: &[(Instant, Stats)], puts: u64, counts: &EventCounts) -> Figur
         applied: counts.applied.load(Ordering::Relaxed),
         rejected_full: counts.rejected_full.load(Ordering::Relaxed),
         rejected_other: counts.rejected_other.load(Ordering::Relaxed),
+        rejected_events: counts.rejected_events.load(Ordering::Relaxed),
     }
 }

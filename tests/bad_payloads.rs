@@ -513,7 +513,11 @@ async fn restore(rig: &Rig, baseline: &Snapshot) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_corpus_of_bad_payloads_is_refused_and_changes_nothing() {
-    let settings = Settings::default();
+    let mut settings = Settings::default();
+    // Every refusal with its own event: the cases follow each other faster than the default
+    // burst of refusals per key and code in a window, past which they would only be counted
+    // (that bound has its own test below).
+    settings.commands.rejection_burst = u32::MAX;
     let limit = settings.commands.max_payload_bytes;
     let rig = Rig::start_with(settings, true).await;
     let (events, _events_sub) = Collected::subscribe(&rig.client, rig.keys.events()).await;
@@ -750,6 +754,145 @@ async fn a_burst_of_drag_updates_is_coalesced_and_the_last_target_wins() {
             .and_then(|c| c["target"][0].as_f64()),
         Some(last),
         "the last applied event echoes the last target"
+    );
+    rig.shutdown().await;
+}
+
+/// With the default per-step bound (64), a mouse stream arriving faster than the loop steps
+/// is still applied at most once per step: a second drag request for the same id at one
+/// boundary waits for the next, and by then carries the newest target.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_mouse_stream_is_applied_at_most_once_per_step() {
+    const PUTS: usize = 20_000;
+    let rig = Rig::start(false).await;
+    let (events, _events_sub) = Collected::subscribe(&rig.client, rig.keys.events()).await;
+    let publisher = within(
+        "declare the mouse publisher",
+        rig.client
+            .declare_publisher(rig.keys.force().to_string())
+            .encoding(msgpack())
+            .congestion_control(CongestionControl::Block),
+    )
+    .await
+    .expect("publisher");
+    let started = Instant::now();
+    for i in 1..=PUTS {
+        let cmd = drag_to(i as f64 * 1e-4);
+        within("put", publisher.put(protocol::encode(&cmd)).into_future())
+            .await
+            .expect("put");
+    }
+    let sent = started.elapsed();
+    let wanted = drag_to(PUTS as f64 * 1e-4);
+    loop {
+        if rig.snapshot().await.forces.contains(&wanted) {
+            break;
+        }
+        assert!(
+            started.elapsed() < sent + TIMEOUT,
+            "the last target was not applied"
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let ticks: Vec<u64> = events
+        .take()
+        .iter()
+        .filter(|e| e.kind == EventKind::Applied)
+        .map(|e| e.tick)
+        .collect();
+    let steps = ticks.last().copied().unwrap_or(0) - ticks.first().copied().unwrap_or(0) + 1;
+    eprintln!(
+        "{PUTS} drag puts in {sent:.1?}: {} applied over {steps} steps",
+        ticks.len()
+    );
+    assert!(!ticks.is_empty());
+    assert!(
+        ticks.windows(2).all(|w| w[0] < w[1]),
+        "two drags of one id applied at one step boundary: ticks {ticks:?}"
+    );
+    rig.shutdown().await;
+}
+
+/// Refusals past the burst are not lost, only summarized: every put is accounted for, as an
+/// `applied` event, a `rejected` event of its own, or one of the summaries' counts.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flood_of_refused_puts_is_counted_exactly_in_summaries() {
+    const PUTS: usize = 5_000;
+    const BURST: u32 = 5;
+    let mut settings = small_queue();
+    settings.commands.rejection_burst = BURST;
+    settings.commands.rejection_window_ms = 50;
+    let rig = Rig::start_with(settings, false).await;
+    let (events, _events_sub) = Collected::subscribe(&rig.client, rig.keys.events()).await;
+    let key = rig.keys.param().to_string();
+    let publisher = within(
+        "declare the param publisher",
+        rig.client
+            .declare_publisher(key.clone())
+            .encoding(msgpack())
+            .congestion_control(CongestionControl::Block),
+    )
+    .await
+    .expect("publisher");
+    let started = Instant::now();
+    for i in 0..PUTS {
+        let set = ParamCmd::Set {
+            values: [(
+                "air.kd".to_string(),
+                WireValue::Float(0.1 + i as f64 * 1e-6),
+            )]
+            .into(),
+        };
+        within("put", publisher.put(protocol::encode(&set)).into_future())
+            .await
+            .expect("put");
+    }
+    let sent = started.elapsed();
+    // Wait until the queue has drained and the last window has closed: no event for 300 ms.
+    let mut seen = Vec::new();
+    loop {
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let more = events.take();
+        if more.is_empty() {
+            break;
+        }
+        seen.extend(more);
+        assert!(started.elapsed() < sent + 4 * TIMEOUT, "events never stop");
+    }
+    let on_key = |e: &&Event| e.key.as_deref() == Some(key.as_str());
+    let applied = seen
+        .iter()
+        .filter(on_key)
+        .filter(|e| e.kind == EventKind::Applied)
+        .count();
+    let rejected: Vec<&Event> = seen
+        .iter()
+        .filter(on_key)
+        .filter(|e| e.kind == EventKind::Rejected)
+        .collect();
+    let suppressed = |e: &Event| {
+        e.detail
+            .as_ref()
+            .and_then(|d| d.get("suppressed"))
+            .and_then(|n| n.as_u64())
+    };
+    let single = rejected.iter().filter(|e| suppressed(e).is_none()).count();
+    let summaries: Vec<u64> = rejected.iter().filter_map(|e| suppressed(e)).collect();
+    let counted: u64 = summaries.iter().sum();
+    eprintln!(
+        "{PUTS} param puts in {sent:.1?} into a queue of 16 taking 1 a step: {applied} applied, \
+         {single} rejected one by one, {counted} counted in {} summaries",
+        summaries.len()
+    );
+    assert!(counted > 0, "the flood should exceed the burst");
+    for e in &rejected {
+        assert_eq!(detail_code(e), Some("incorrect_state"), "{e:?}");
+    }
+    assert_eq!(
+        applied + single + counted as usize,
+        PUTS,
+        "every put is applied, rejected, or counted in a summary"
     );
     rig.shutdown().await;
 }

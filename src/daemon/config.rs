@@ -87,6 +87,11 @@ pub struct Commands {
     pub max_per_step: usize,
     /// Largest accepted payload; a larger one is rejected before decoding.
     pub max_payload_bytes: usize,
+    /// Refusals of one key with one code published one by one within a window; the rest of
+    /// the window's are counted and published as one summary event when it closes.
+    pub rejection_burst: u32,
+    /// That window, in milliseconds.
+    pub rejection_window_ms: u64,
 }
 
 /// How the stepping loop keeps time.
@@ -96,6 +101,22 @@ pub struct Pacing {
     /// How long before a step's deadline the loop stops sleeping and starts spinning, in
     /// microseconds: the OS wakes a sleeper late by up to about this much.
     pub spin_margin_us: u64,
+    /// The stepping thread's scheduling class.
+    pub priority: Priority,
+}
+
+/// How the OS schedules the stepping thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Priority {
+    /// An ordinary thread: it shares the cores with everything else on the machine.
+    #[default]
+    Normal,
+    /// Real-time FIFO scheduling (Linux `SCHED_FIFO`, priority 10): the stepping thread runs
+    /// as soon as it wakes, ahead of ordinary threads, so other processes' load (a flooding
+    /// client on the same cores, a build) does not delay its steps. Needs CAP_SYS_NICE (or
+    /// root); without it the daemon says so and runs at normal priority.
+    Realtime,
 }
 
 impl Default for Settings {
@@ -127,6 +148,8 @@ impl Default for Commands {
             queue_capacity: 1024,
             max_per_step: 64,
             max_payload_bytes: 65536,
+            rejection_burst: 64,
+            rejection_window_ms: 100,
         }
     }
 }
@@ -135,6 +158,7 @@ impl Default for Pacing {
     fn default() -> Self {
         Pacing {
             spin_margin_us: 500,
+            priority: Priority::Normal,
         }
     }
 }
@@ -205,6 +229,15 @@ impl Settings {
             .map_err(|r| invalid("commands.max_per_step", r))?;
         at_least_one(self.commands.max_payload_bytes)
             .map_err(|r| invalid("commands.max_payload_bytes", r))?;
+        if !(1..=60_000).contains(&self.commands.rejection_window_ms) {
+            return Err(invalid(
+                "commands.rejection_window_ms",
+                format!(
+                    "must be 1 to 60000, got {}",
+                    self.commands.rejection_window_ms
+                ),
+            ));
+        }
         if !(self.guard.energy_factor.is_finite() && self.guard.energy_factor >= 0.0) {
             return Err(invalid(
                 "guard.energy_factor",
@@ -234,6 +267,11 @@ impl Settings {
     /// Time between two `P/stats` publications.
     pub fn stats_period(&self) -> Duration {
         Duration::from_secs_f64(1.0 / self.publish.stats_hz)
+    }
+
+    /// [`Commands::rejection_window_ms`] as a duration.
+    pub fn rejection_window(&self) -> Duration {
+        Duration::from_millis(self.commands.rejection_window_ms)
     }
 
     /// [`Pacing::spin_margin_us`] as a duration.

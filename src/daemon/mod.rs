@@ -6,8 +6,10 @@ pub mod clock;
 pub mod config;
 pub mod drags;
 pub mod node;
+pub mod priority;
 pub mod protocol;
 pub mod record;
+pub mod rejections;
 pub mod stepper;
 
 pub use node::{Daemon, DaemonConfig, DaemonError, DaemonHandle};

@@ -22,9 +22,11 @@ use zenoh::Session;
 use super::bus::msgpack;
 use super::config::Settings;
 use super::drags::Scope;
+use super::priority;
 use super::protocol::{
     self, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace, ParamCmd, ProtocolError,
 };
+use super::rejections::Rejections;
 use super::stepper::{lock, Command, Request, Shared, Stepper, StepperOptions};
 use crate::sim::Scene;
 
@@ -106,6 +108,7 @@ struct Inlet {
     requests: SyncSender<Request>,
     events: mpsc::Sender<Event>,
     shared: Arc<Shared>,
+    rejections: Arc<Rejections>,
     max_payload: usize,
     runtime: tokio::runtime::Handle,
 }
@@ -125,8 +128,15 @@ impl Inlet {
         }
     }
 
-    /// A put that could not be taken: published as a `rejected` event.
+    /// A put that could not be taken: published as a `rejected` event, or counted into the
+    /// next summary when its key and code are past their burst.
     fn reject_put(&self, key: &str, e: &Error) {
+        if !self
+            .rejections
+            .admit(key, e.code, &e.message, std::time::Instant::now())
+        {
+            return;
+        }
         let (tick, t) = {
             let frame = lock(&self.shared.frame);
             (frame.tick, frame.t)
@@ -299,10 +309,15 @@ impl Daemon {
         };
 
         let session = zenoh::open(zconfig).await.map_err(zenoh_error)?;
+        let rejections = Arc::new(Rejections::new(
+            settings.commands.rejection_burst,
+            settings.rejection_window(),
+        ));
         let inlet = Inlet {
             requests: requests.clone(),
             events: events_tx,
             shared: shared.clone(),
+            rejections: rejections.clone(),
             max_payload: settings.commands.max_payload_bytes,
             runtime: tokio::runtime::Handle::current(),
         };
@@ -387,9 +402,15 @@ impl Daemon {
                 .map_err(zenoh_error)?,
         );
 
+        let priority = settings.pacing.priority;
         let thread = std::thread::Builder::new()
             .name(format!("step-{name}"))
-            .spawn(move || stepper.run())
+            .spawn(move || {
+                if let Err(e) = priority::apply_to_current_thread(priority) {
+                    tracing::warn!("stepping thread at normal priority: {e}");
+                }
+                stepper.run()
+            })
             .map_err(DaemonError::Thread)?;
 
         let tasks = vec![
@@ -404,7 +425,12 @@ impl Daemon {
                 shared.clone(),
                 settings.stats_period(),
             )),
-            tokio::spawn(publish_events(events, events_rx)),
+            tokio::spawn(publish_events(
+                events,
+                events_rx,
+                rejections,
+                shared.clone(),
+            )),
         ];
 
         // Declared last, so that whoever sees it can use every other key at once.
@@ -514,10 +540,37 @@ async fn publish_stats(publisher: Publisher<'static>, shared: Arc<Shared>, perio
 }
 
 /// Publishes events in order as the stepping thread and the inlets produce them.
-async fn publish_events(publisher: Publisher<'static>, mut events: mpsc::Receiver<Event>) {
-    while let Some(event) = events.recv().await {
-        if let Err(e) = publisher.put(protocol::encode(&event)).await {
-            tracing::warn!("event not published: {e}");
+/// Publishes events in order, and the summaries of counted refusals as their windows close.
+async fn publish_events(
+    publisher: Publisher<'static>,
+    mut events: mpsc::Receiver<Event>,
+    rejections: Arc<Rejections>,
+    shared: Arc<Shared>,
+) {
+    let mut windows = tokio::time::interval(rejections.window());
+    windows.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        let batch = tokio::select! {
+            event = events.recv() => match event {
+                Some(event) => vec![event],
+                None => break,
+            },
+            _ = windows.tick() => {
+                let closed = rejections.flush(std::time::Instant::now());
+                if closed.is_empty() {
+                    continue;
+                }
+                let (tick, t) = {
+                    let frame = lock(&shared.frame);
+                    (frame.tick, frame.t)
+                };
+                closed.iter().map(|s| s.event(tick, t)).collect()
+            }
+        };
+        for event in batch {
+            if let Err(e) = publisher.put(protocol::encode(&event)).await {
+                tracing::warn!("event not published: {e}");
+            }
         }
     }
 }

@@ -215,6 +215,10 @@ pub struct Stepper {
     halvings: u32,
     /// Where applied commands and states are recorded, if anywhere.
     recorder: Option<Recorder>,
+    /// A drag request held over to the next boundary: its id was already dragged at this one.
+    carry: Option<Request>,
+    /// The ids dragged at the current boundary.
+    dragged: Vec<String>,
 }
 
 impl Stepper {
@@ -274,6 +278,8 @@ impl Stepper {
             stepping: None,
             until: None,
             stop: false,
+            carry: None,
+            dragged: Vec::new(),
         };
         stepper.publish_frame();
         Ok((stepper, shared))
@@ -296,6 +302,9 @@ impl Stepper {
     pub fn run(mut self) {
         while !self.stop {
             if self.paused && self.stepping.is_none() {
+                if self.carry.is_some() {
+                    self.drain();
+                }
                 match self.rx.recv_timeout(PAUSED_POLL) {
                     Ok(request) => {
                         self.handle(request);
@@ -328,7 +337,7 @@ impl Stepper {
         if let Some(u) = self.until.take() {
             reply(u.reply, Err(stopped()));
         }
-        while let Ok(request) = self.rx.try_recv() {
+        for request in self.carry.take().into_iter().chain(self.rx.try_iter()) {
             reply(request.reply, Err(stopped()));
         }
         if let Some(mut recorder) = self.recorder.take() {
@@ -340,17 +349,32 @@ impl Stepper {
         }
     }
 
-    /// Applies up to `max_per_step` queued commands.
+    /// Applies up to `max_per_step` queued commands, and at most one drag per force id: a
+    /// second drag request for an id already dragged at this boundary waits for the next one
+    /// (by then it carries the newest target), so a mouse stream costs one application and one
+    /// `applied` event per step however fast it arrives.
     fn drain(&mut self) {
+        self.dragged.clear();
         for _ in 0..self.opts.max_per_step {
-            match self.rx.try_recv() {
-                Ok(request) => self.handle(request),
-                Err(TryRecvError::Empty) => break,
-                Err(TryRecvError::Disconnected) => {
-                    self.stop = true;
+            let request = match self.carry.take() {
+                Some(request) => request,
+                None => match self.rx.try_recv() {
+                    Ok(request) => request,
+                    Err(TryRecvError::Empty) => break,
+                    Err(TryRecvError::Disconnected) => {
+                        self.stop = true;
+                        break;
+                    }
+                },
+            };
+            if let Command::Drag { id, .. } = &request.command {
+                if self.dragged.iter().any(|d| d == id) {
+                    self.carry = Some(request);
                     break;
                 }
+                self.dragged.push(id.clone());
             }
+            self.handle(request);
             if self.stop {
                 break;
             }

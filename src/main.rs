@@ -202,8 +202,8 @@ struct SimulateArgs {
     /// Scene file (TOML).
     #[arg(long)]
     scene: PathBuf,
-    /// Integrator (euler, symplectic_euler, midpoint, rk4, dopri5, implicit_euler);
-    /// the scene's when absent.
+    /// Integrator (euler, symplectic_euler, midpoint, rk4, dopri5, implicit_euler,
+    /// implicit_midpoint); the scene's when absent.
     #[arg(long)]
     integrator: Option<Method>,
     /// Step size in seconds; the scene's when absent.

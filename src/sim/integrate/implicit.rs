@@ -1,5 +1,6 @@
-//! Implicit (backward) Euler by Newton's method on a block-sparse system solved by CG; the
-//! first Newton iterate is Baraff & Witkin's linearized step.
+//! The implicit integrators, backward Euler and second-order BDF2, by Newton's method on a
+//! block-sparse system solved by CG; the first Newton iterate is the linearized (Baraff &
+//! Witkin) step.
 
 use super::cg::{Cg, CgError, CgReport};
 use super::{Settings, StepError, StepReport};
@@ -39,7 +40,104 @@ use crate::sim::{Mat3, Vec3};
 ///
 /// Pinned particles are filtered out of every solve, so they never move.
 #[derive(Clone, Debug)]
-pub struct ImplicitEuler {
+pub struct ImplicitEuler(Newton);
+
+impl ImplicitEuler {
+    pub fn new(system: &ParticleSystem) -> Self {
+        ImplicitEuler(Newton::new(system, false))
+    }
+
+    /// The report of the last CG solve (the last Newton iteration's).
+    pub fn last_cg(&self) -> CgReport {
+        self.0.last
+    }
+
+    pub fn step(
+        &mut self,
+        sys: &mut ParticleSystem,
+        h: f64,
+        settings: &Settings,
+    ) -> Result<StepReport, StepError> {
+        self.0.step(sys, h, settings)
+    }
+}
+
+/// The second-order implicit integrator (protocol name `implicit_midpoint`): the two-step
+/// backward differentiation formula BDF2, as Choi & Ko use it for cloth,
+///
+///   x1 = x0 + (x0 - x_1) / 3 + (2h/3) v1,   M (v1 - v0) = M (v0 - v_1) / 3 + (2h/3) f(t + h, x1, v1),
+///
+/// where (x_1, v_1) is the state a step before (x0, v0). With v1 = v0 + dv and g = 2h/3 the
+/// residual is R(dv) = M dv - M (v0 - v_1) / 3 - g f(t + h, x0 + o + g dv, v0 + dv), with
+/// o = (x0 - x_1) / 3 + g v0, and its Newton matrix is M - g df/dv - g^2 df/dx: implicit
+/// Euler's with h replaced by 2h/3. It is solved exactly as [`ImplicitEuler`] solves
+/// backward Euler: the first iterate is the linearized step
+/// (M - g Jv - g^2 Jx) dv = M (v0 - v_1) / 3 + g (f0 + Jx o), then Newton corrections with
+/// the same acceptance test (the impulse scale and floor taken with g), fallback and
+/// failure.
+///
+/// The first step, and any step whose start is not the state this integrator left (a
+/// contact, a reset, a command that moved particles, a restored snapshot) or whose h differs
+/// from the last one, has no valid history and is one backward Euler step; BDF2 continues
+/// from there. The history is two state copies made when the integrator is built.
+///
+/// Why BDF2. It is second order and L-stable: like backward Euler it damps the modes far
+/// past h (the spring vibrations of a stiff chain or cloth at 60 Hz) instead of keeping
+/// them, so it stays bounded where the explicit limits are exceeded many times over. The
+/// implicit midpoint rule (the trapezoidal step the linearized form gives) is second order
+/// too and more accurate on the resolved motion, but it keeps the energy of unresolved stiff
+/// modes: on the 20-particle ks = 1e6 chain at h = 1/60 its Newton iterations stop
+/// converging and the energy reaches megajoules. The README's integrator section has the
+/// measured errors and costs.
+///
+/// Pinned particles are filtered out of every solve, so they never move.
+#[derive(Clone, Debug)]
+pub struct ImplicitMidpoint(Newton);
+
+impl ImplicitMidpoint {
+    pub fn new(system: &ParticleSystem) -> Self {
+        ImplicitMidpoint(Newton::new(system, true))
+    }
+
+    /// The report of the last CG solve (the last Newton iteration's).
+    pub fn last_cg(&self) -> CgReport {
+        self.0.last
+    }
+
+    pub fn step(
+        &mut self,
+        sys: &mut ParticleSystem,
+        h: f64,
+        settings: &Settings,
+    ) -> Result<StepReport, StepError> {
+        self.0.step(sys, h, settings)
+    }
+
+    /// Forgets the previous state: the next step starts BDF2 afresh with a backward Euler
+    /// step.
+    pub fn restart(&mut self) {
+        self.0.history_h = f64::NAN;
+    }
+}
+
+/// The Newton solver both share. A step is either one backward Euler step or, with a valid
+/// history and `two_step`, one BDF2 step.
+#[derive(Clone, Debug)]
+struct Newton {
+    /// BDF2 when the history allows it (else backward Euler every step).
+    two_step: bool,
+    /// Whether the current step is a BDF2 step.
+    bdf2: bool,
+    /// The state one step before the one this integrator left, and that one.
+    prev_x: Vec<Vec3>,
+    prev_v: Vec<Vec3>,
+    left_x: Vec<Vec3>,
+    left_v: Vec<Vec3>,
+    /// The step size that produced `left_*` from `prev_*`; NaN when there is no history.
+    history_h: f64,
+    /// BDF2's o = (x0 - x_1) / 3 + g v0 and M (v0 - v_1) / 3, per particle.
+    offset: Vec<Vec3>,
+    memory: Vec<Vec3>,
     jx: BlockSparse,
     jv: BlockSparse,
     a: BlockSparse,
@@ -54,11 +152,22 @@ pub struct ImplicitEuler {
     last: CgReport,
 }
 
-impl ImplicitEuler {
-    pub fn new(system: &ParticleSystem) -> Self {
+impl Newton {
+    fn new(system: &ParticleSystem, two_step: bool) -> Self {
         let n = system.len();
         let z = vec![Vec3::zeros(); n];
-        ImplicitEuler {
+        // Only BDF2 keeps a history: implicit Euler's buffers stay empty.
+        let history = if two_step { z.clone() } else { Vec::new() };
+        Newton {
+            two_step,
+            bdf2: false,
+            prev_x: history.clone(),
+            prev_v: history.clone(),
+            left_x: history.clone(),
+            left_v: history.clone(),
+            history_h: f64::NAN,
+            offset: history.clone(),
+            memory: history,
             jx: system.jacobian_pattern(),
             jv: system.jacobian_pattern(),
             a: system.jacobian_pattern(),
@@ -73,26 +182,47 @@ impl ImplicitEuler {
         }
     }
 
-    /// The report of the last CG solve (the last Newton iteration's).
-    pub fn last_cg(&self) -> CgReport {
-        self.last
+    /// True when the system is exactly where this integrator left it, after a step of h.
+    fn history_valid(&self, sys: &ParticleSystem, h: f64) -> bool {
+        let p = &sys.particles;
+        self.history_h == h && p.x == self.left_x && p.v == self.left_v
     }
 
-    pub fn step(
+    fn step(
         &mut self,
         sys: &mut ParticleSystem,
         h: f64,
         settings: &Settings,
     ) -> Result<StepReport, StepError> {
+        self.bdf2 = self.two_step && self.history_valid(sys, h);
+        // The impulse coefficient: h for backward Euler, 2h/3 for BDF2.
+        let g = if self.bdf2 { 2.0 * h / 3.0 } else { h };
         // The linearized step at (t, x0, v0). f0 is left in the accumulators by derivEval.
         sys.derive_current(&mut self.accel);
         sys.jacobian_current(JacobianMode::Solver, &mut self.jx, &mut self.jv);
-        self.assemble(sys, h);
+        self.assemble(sys, g);
         let p = &sys.particles;
-        // rhs = h (f0 + h df/dx v0)
-        self.jx.mul(&p.v, &mut self.rhs);
-        for (r, f) in self.rhs.iter_mut().zip(&p.f) {
-            *r = h * (f + h * *r);
+        if self.bdf2 {
+            for i in 0..p.len() {
+                if p.pinned[i] {
+                    self.offset[i] = Vec3::zeros();
+                    self.memory[i] = Vec3::zeros();
+                } else {
+                    self.offset[i] = (p.x[i] - self.prev_x[i]) / 3.0 + g * p.v[i];
+                    self.memory[i] = p.mass[i] * (p.v[i] - self.prev_v[i]) / 3.0;
+                }
+            }
+            // rhs = M (v0 - v_1) / 3 + g (f0 + df/dx o)
+            self.jx.mul(&self.offset, &mut self.rhs);
+            for ((r, f), m) in self.rhs.iter_mut().zip(&p.f).zip(&self.memory) {
+                *r = m + g * (f + *r);
+            }
+        } else {
+            // rhs = h (f0 + h df/dx v0)
+            self.jx.mul(&p.v, &mut self.rhs);
+            for (r, f) in self.rhs.iter_mut().zip(&p.f) {
+                *r = h * (f + h * *r);
+            }
         }
         let mut cg = self.cg.solve(
             &self.a,
@@ -112,7 +242,7 @@ impl ImplicitEuler {
         };
         if settings.newton_max_iter > 1 {
             let b = free_norm(&self.rhs, &p.pinned);
-            let floor = self.rounding_floor(sys, h);
+            let floor = self.rounding_floor(sys, g);
             let t1 = sys.t + h;
             let (mut r, hf) = self.evaluate(sys, h, t1);
             report.deriv_evals += 1;
@@ -140,7 +270,7 @@ impl ImplicitEuler {
                 let mut mode = JacobianMode::Symmetric;
                 cg = loop {
                     sys.jacobian(t1, &self.x1, &self.v1, mode, &mut self.jx, &mut self.jv);
-                    self.assemble(sys, h);
+                    self.assemble(sys, g);
                     let pinned = &sys.particles.pinned;
                     match self.cg.solve(
                         &self.a,
@@ -171,31 +301,46 @@ impl ImplicitEuler {
             }
         }
         self.last = cg;
+        if self.two_step {
+            self.prev_x.copy_from_slice(&sys.particles.x);
+            self.prev_v.copy_from_slice(&sys.particles.v);
+        }
         // The same arithmetic as `evaluate`, so the state is the iterate the residual judged.
         let p = &mut sys.particles;
-        for (((x, v), dv), &pinned) in
-            p.x.iter_mut()
-                .zip(p.v.iter_mut())
-                .zip(&self.dv)
-                .zip(&p.pinned)
-        {
-            if !pinned {
+        for (i, ((x, v), dv)) in p.x.iter_mut().zip(p.v.iter_mut()).zip(&self.dv).enumerate() {
+            if p.pinned[i] {
+                continue;
+            }
+            if self.bdf2 {
+                *x += self.offset[i] + g * dv;
+                *v += dv;
+            } else {
                 *v += dv;
                 *x += h * *v;
             }
         }
+        if self.two_step {
+            self.left_x.copy_from_slice(&p.x);
+            self.left_v.copy_from_slice(&p.v);
+            self.history_h = h;
+        }
         Ok(report)
     }
 
-    /// Evaluates the residual at the current iterate: x1 = x0 + h (v0 + dv), v1 = v0 + dv,
-    /// one derivEval there, then rhs = -R = h f - M dv on the free rows (zero on the pinned
-    /// ones). Returns (|R|, |h f|).
+    /// Evaluates the residual at the current iterate: v1 = v0 + dv and x1 = x0 + h v1
+    /// (backward Euler) or x1 = x0 + o + g dv (BDF2), one derivEval there, then
+    /// rhs = -R = g f - M dv (+ M (v0 - v_1) / 3 for BDF2) on the free rows (zero on the
+    /// pinned ones). Returns (|R|, |g f|).
     fn evaluate(&mut self, sys: &mut ParticleSystem, h: f64, t1: f64) -> (f64, f64) {
+        let g = if self.bdf2 { 2.0 * h / 3.0 } else { h };
         let p = &sys.particles;
         for i in 0..p.len() {
             if p.pinned[i] {
                 self.v1[i] = p.v[i];
                 self.x1[i] = p.x[i];
+            } else if self.bdf2 {
+                self.v1[i] = p.v[i] + self.dv[i];
+                self.x1[i] = p.x[i] + (self.offset[i] + g * self.dv[i]);
             } else {
                 self.v1[i] = p.v[i] + self.dv[i];
                 self.x1[i] = p.x[i] + h * self.v1[i];
@@ -209,8 +354,11 @@ impl ImplicitEuler {
                 self.rhs[i] = Vec3::zeros();
                 continue;
             }
-            let hf = h * p.f[i];
+            let hf = g * p.f[i];
             self.rhs[i] = hf - p.mass[i] * self.dv[i];
+            if self.bdf2 {
+                self.rhs[i] += self.memory[i];
+            }
             r2 += self.rhs[i].norm_squared();
             hf2 += hf.norm_squared();
         }

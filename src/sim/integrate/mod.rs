@@ -12,7 +12,7 @@ mod implicit;
 pub use cg::{Cg, CgError, CgReport};
 pub use dopri5::Dopri5;
 pub use explicit::{Euler, Midpoint, Rk4, SymplecticEuler};
-pub use implicit::ImplicitEuler;
+pub use implicit::{ImplicitEuler, ImplicitMidpoint};
 
 use super::system::ParticleSystem;
 use super::Vec3;
@@ -29,16 +29,18 @@ pub enum Method {
     Rk4,
     Dopri5,
     ImplicitEuler,
+    ImplicitMidpoint,
 }
 
 impl Method {
-    pub const ALL: [Method; 6] = [
+    pub const ALL: [Method; 7] = [
         Method::Euler,
         Method::SymplecticEuler,
         Method::Midpoint,
         Method::Rk4,
         Method::Dopri5,
         Method::ImplicitEuler,
+        Method::ImplicitMidpoint,
     ];
 
     pub fn name(self) -> &'static str {
@@ -49,6 +51,7 @@ impl Method {
             Method::Rk4 => "rk4",
             Method::Dopri5 => "dopri5",
             Method::ImplicitEuler => "implicit_euler",
+            Method::ImplicitMidpoint => "implicit_midpoint",
         }
     }
 
@@ -60,14 +63,14 @@ impl Method {
     pub fn order(self) -> u32 {
         match self {
             Method::Euler | Method::SymplecticEuler | Method::ImplicitEuler => 1,
-            Method::Midpoint => 2,
+            Method::Midpoint | Method::ImplicitMidpoint => 2,
             Method::Rk4 => 4,
             Method::Dopri5 => 5,
         }
     }
 
     pub fn is_implicit(self) -> bool {
-        matches!(self, Method::ImplicitEuler)
+        matches!(self, Method::ImplicitEuler | Method::ImplicitMidpoint)
     }
 
     pub fn is_adaptive(self) -> bool {
@@ -83,7 +86,7 @@ impl fmt::Display for Method {
 
 /// An unknown integrator name.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("unknown integrator '{0}' (known: euler, symplectic_euler, midpoint, rk4, dopri5, implicit_euler)")]
+#[error("unknown integrator '{0}' (known: euler, symplectic_euler, midpoint, rk4, dopri5, implicit_euler, implicit_midpoint)")]
 pub struct UnknownMethod(pub String);
 
 impl FromStr for Method {
@@ -107,8 +110,8 @@ pub struct Settings {
     pub cg_tol: f64,
     /// Conjugate-gradient iteration cap; reaching it is a failed step.
     pub cg_max_iter: u32,
-    /// Implicit Euler's Newton tolerance: an iterate is accepted when its residual
-    /// |M dv - h f(x1, v1)| is at most this fraction of the step's impulse scale (see
+    /// The implicit integrators' Newton tolerance: an iterate is accepted when its residual
+    /// |M dv - h f| is at most this fraction of the step's impulse scale (see
     /// [`ImplicitEuler`]). Keep it above `cg_tol`, which bounds what one solve achieves.
     pub newton_tol: f64,
     /// Most Newton iterates (linear solves) per implicit step; a residual still above the
@@ -161,7 +164,7 @@ pub enum StepError {
     StepSizeUnderflow { t: f64, h: f64 },
     #[error("adaptive integrator needed more than {limit} substeps for one step")]
     TooManySubsteps { limit: u32 },
-    /// Implicit Euler's residual, relative to the step's impulse, was still above
+    /// An implicit integrator's residual, relative to the step's impulse, was still above
     /// `newton_tol` after `iters` Newton iterates.
     #[error(
         "Newton's method did not converge in {iters} iterates (relative residual {residual:e})"
@@ -181,6 +184,8 @@ pub enum Integrator {
     Dopri5(Dopri5),
     /// Boxed: its matrices and Newton buffers make it several times the others' size.
     ImplicitEuler(Box<ImplicitEuler>),
+    /// Boxed, as implicit Euler.
+    ImplicitMidpoint(Box<ImplicitMidpoint>),
 }
 
 impl Integrator {
@@ -196,6 +201,9 @@ impl Integrator {
             Method::ImplicitEuler => {
                 Integrator::ImplicitEuler(Box::new(ImplicitEuler::new(system)))
             }
+            Method::ImplicitMidpoint => {
+                Integrator::ImplicitMidpoint(Box::new(ImplicitMidpoint::new(system)))
+            }
         }
     }
 
@@ -207,6 +215,7 @@ impl Integrator {
             Integrator::Rk4(_) => Method::Rk4,
             Integrator::Dopri5(_) => Method::Dopri5,
             Integrator::ImplicitEuler(_) => Method::ImplicitEuler,
+            Integrator::ImplicitMidpoint(_) => Method::ImplicitMidpoint,
         }
     }
 
@@ -224,15 +233,18 @@ impl Integrator {
             Integrator::Rk4(i) => Ok(i.step(system, h)),
             Integrator::Dopri5(i) => i.step(system, h, settings),
             Integrator::ImplicitEuler(i) => i.step(system, h, settings),
+            Integrator::ImplicitMidpoint(i) => i.step(system, h, settings),
         }
     }
 
     /// Forgets what the integrator carried between steps (Dormand-Prince's last stage and
-    /// step size), after anything outside the ODE changed the system: a collision, a
+    /// step size, BDF2's previous state), after anything outside the ODE changed the system: a collision, a
     /// command, a parameter change.
     pub fn restart(&mut self) {
-        if let Integrator::Dopri5(i) = self {
-            i.restart();
+        match self {
+            Integrator::Dopri5(i) => i.restart(),
+            Integrator::ImplicitMidpoint(i) => i.restart(),
+            _ => {}
         }
     }
 
@@ -240,6 +252,7 @@ impl Integrator {
     pub fn last_cg(&self) -> Option<CgReport> {
         match self {
             Integrator::ImplicitEuler(i) => Some(i.last_cg()),
+            Integrator::ImplicitMidpoint(i) => Some(i.last_cg()),
             _ => None,
         }
     }

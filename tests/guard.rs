@@ -1,8 +1,10 @@
-//! The blow-up guard: explosions are caught by their energy growth long before any NaN, and
-//! stable runs of the shipped scenes (with external work from pulls and wind) never trip it.
+//! The blow-up guard: stable runs of the shipped scenes (with external work from pulls and
+//! wind) never trip it, and explicit Euler's growth on an undamped spring is caught at the
+//! step its energy passes the allowance. (Explosions past the step limits, caught before any
+//! NaN, are in tests/hard_cases.rs.)
 
 use particled::headless::load_scene;
-use particled::sim::guard::{Blowup, Guard};
+use particled::sim::guard::Guard;
 use particled::sim::params::Value;
 use particled::sim::{Method, Scene};
 use std::path::Path;
@@ -15,84 +17,59 @@ fn scene(name: &str) -> Scene {
 const FACTOR: f64 = 100.0;
 
 #[test]
-fn an_explicit_integrator_past_its_limit_is_caught_before_any_nan() {
-    // particle_on_line with k = 1e6 and a large pull: w = 1000 rad/s, and every explicit
-    // method is far past its limit at h = 1/60.
-    for method in [
-        Method::Euler,
-        Method::SymplecticEuler,
-        Method::Midpoint,
-        Method::Rk4,
-    ] {
-        let mut sim = scene("particle_on_line").build_with(Some(method), Some(1.0 / 60.0));
-        sim.set_params(&[
-            ("penalty.k".into(), Value::Float(1e6)),
-            ("pull.force".into(), Value::Vec3([0.0, 1e3, 0.0])),
-        ])
-        .unwrap();
-        let mut guard = Guard::new(&sim, FACTOR);
-        let mut caught = None;
-        for _ in 0..10_000 {
-            sim.step().unwrap();
-            if let Err(b) = guard.check(&sim, sim.dt()) {
-                caught = Some(b);
-                break;
-            }
-        }
-        match caught {
-            Some(Blowup::EnergyGrowth { tick, energy, .. }) => {
-                assert!(energy.is_finite() && energy < 1e12, "{method}: {energy}");
-                assert!(tick < 100, "{method}: caught only at tick {tick}");
-            }
-            other => panic!("{method}: {other:?}"),
-        }
-        assert_eq!(guard.history().len().min(16), guard.history().len());
-    }
-}
-
-#[test]
-fn implicit_euler_on_the_same_case_stays_within_f_over_k_and_never_trips() {
-    let mut sim =
-        scene("particle_on_line").build_with(Some(Method::ImplicitEuler), Some(1.0 / 60.0));
-    let (k, f) = (1e6, 1e3);
-    sim.set_params(&[
-        ("penalty.k".into(), Value::Float(k)),
-        ("pull.force".into(), Value::Vec3([0.0, f, 0.0])),
-    ])
-    .unwrap();
-    let mut guard = Guard::new(&sim, FACTOR);
-    for _ in 0..600 {
-        sim.step().unwrap();
-        guard.check(&sim, sim.dt()).unwrap();
-        assert!(sim.x()[0].y.abs() <= 1.1 * f / k, "y = {}", sim.x()[0].y);
-    }
-}
-
-#[test]
 fn stable_runs_of_the_shipped_scenes_never_trip_the_guard() {
     use Method::*;
     let cases: [(&str, &[Method], Option<f64>); 7] = [
         (
             "particle_on_line",
-            &[Euler, SymplecticEuler, Midpoint, Rk4, Dopri5, ImplicitEuler],
+            &[
+                Euler,
+                SymplecticEuler,
+                Midpoint,
+                Rk4,
+                Dopri5,
+                ImplicitEuler,
+                ImplicitMidpoint,
+            ],
             None,
         ),
         (
             "bouncing",
-            &[SymplecticEuler, Midpoint, Rk4, Dopri5, ImplicitEuler],
+            &[
+                SymplecticEuler,
+                Midpoint,
+                Rk4,
+                Dopri5,
+                ImplicitEuler,
+                ImplicitMidpoint,
+            ],
             None,
         ),
-        ("chain", &[Dopri5, ImplicitEuler], None),
+        ("chain", &[Dopri5, ImplicitEuler, ImplicitMidpoint], None),
         ("chain", &[Rk4, Midpoint], Some(5e-4)),
-        ("cloth", &[ImplicitEuler, Dopri5], None),
+        ("cloth", &[ImplicitEuler, ImplicitMidpoint, Dopri5], None),
         (
             "oscillator",
-            &[SymplecticEuler, Midpoint, Rk4, Dopri5, ImplicitEuler],
+            &[
+                SymplecticEuler,
+                Midpoint,
+                Rk4,
+                Dopri5,
+                ImplicitEuler,
+                ImplicitMidpoint,
+            ],
             None,
         ),
         (
             "rotation",
-            &[SymplecticEuler, Midpoint, Rk4, Dopri5, ImplicitEuler],
+            &[
+                SymplecticEuler,
+                Midpoint,
+                Rk4,
+                Dopri5,
+                ImplicitEuler,
+                ImplicitMidpoint,
+            ],
             None,
         ),
     ];

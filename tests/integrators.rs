@@ -1,6 +1,6 @@
 //! Integrators against known answers: convergence orders, exact per-step energy factors,
-//! stability of explicit Euler on a linear decay, adaptive tolerance, and the course notes'
-//! rotation system.
+//! stability of explicit Euler on a linear decay, adaptive tolerance, and stability
+//! regions. (The course notes' rotation system is in tests/hard_cases.rs.)
 
 mod common;
 
@@ -81,6 +81,16 @@ fn convergence_order_rk4_is_4() {
     // h w from 0.16 down to 0.02: errors from ~1e-5 to ~1e-9, far above round-off.
     let steps = [50, 100, 200, 400];
     check_order(Method::Rk4, &steps, Settings::default(), 4.0, 0.2);
+}
+
+#[test]
+fn convergence_order_implicit_midpoint_is_2() {
+    let settings = Settings {
+        cg_tol: 1e-13,
+        ..Settings::default()
+    };
+    let steps = [500, 1_000, 2_000, 4_000, 8_000];
+    check_order(Method::ImplicitMidpoint, &steps, settings, 2.0, 0.1);
 }
 
 #[test]
@@ -317,59 +327,6 @@ fn dopri5_rejects_steps_on_a_stiff_oscillator_and_still_meets_tolerance() {
     println!("dopri5 stiff: error {err:.3e}, substeps {accepted}, rejected {rejected}");
     assert!(rejected > 0, "no rejections in {accepted} substeps");
     assert!(err <= 10.0 * tol, "error {err:e}");
-}
-
-// ---------------------------------------------------------------------------------------
-// The course notes' rotation system x' = [[0, 1], [-1, 0]] x: x'' = -x, unit mass and stiffness.
-
-fn rotation_energies(method: Method, h: f64, steps: usize) -> Vec<f64> {
-    let mut sim = simulation(oscillator(1.0, 0.0, 1.0, 0.0), method, h);
-    let mut e = vec![sim.x()[0].x.powi(2) + sim.v()[0].x.powi(2)];
-    for _ in 0..steps {
-        sim.step().unwrap();
-        e.push(sim.x()[0].x.powi(2) + sim.v()[0].x.powi(2));
-    }
-    e
-}
-
-#[test]
-fn rotation_symplectic_euler_energy_is_bounded_without_trend() {
-    let (h, steps) = (0.1, 100_000);
-    let e = rotation_energies(Method::SymplecticEuler, h, steps);
-    let tenth = steps / 10;
-    let max_of = |s: &[f64]| s.iter().copied().fold(f64::MIN, f64::max);
-    let min_of = |s: &[f64]| s.iter().copied().fold(f64::MAX, f64::min);
-    let (first, last) = (&e[..tenth], &e[steps - tenth..]);
-    let drift_max = (max_of(last) - max_of(first)).abs() / max_of(first);
-    let drift_min = (min_of(last) - min_of(first)).abs() / min_of(first);
-    println!(
-        "rotation symplectic: E in [{:.6}, {:.6}], drift of max {drift_max:.2e}, of min {drift_min:.2e}",
-        min_of(&e),
-        max_of(&e)
-    );
-    assert!(drift_max < 1e-4 && drift_min < 1e-4);
-    // I = x^2 + v^2 - h x v is conserved, so E stays within [I / (1 + h/2), I / (1 - h/2)].
-    let i0 = e[0]; // x v = 0 at the start
-    assert!(max_of(&e) <= i0 / (1.0 - h / 2.0) * (1.0 + 1e-9));
-    assert!(min_of(&e) >= i0 / (1.0 + h / 2.0) * (1.0 - 1e-9));
-}
-
-#[test]
-fn rotation_explicit_euler_spirals_out() {
-    let e = rotation_energies(Method::Euler, 0.1, 2_000);
-    for w in e.windows(2) {
-        assert!(w[1] > w[0], "energy did not grow: {w:?}");
-    }
-    assert!(e[2_000] > 1e8 * e[0]); // (1.01)^2000 = 4.4e8
-}
-
-#[test]
-fn rotation_implicit_euler_spirals_in() {
-    let e = rotation_energies(Method::ImplicitEuler, 0.1, 2_000);
-    for w in e.windows(2) {
-        assert!(w[1] < w[0], "energy did not fall: {w:?}");
-    }
-    assert!(e[2_000] < 1e-8 * e[0]);
 }
 
 // ---------------------------------------------------------------------------------------

@@ -1,7 +1,9 @@
 //! The per-step path allocates nothing: every integrator, on scenes with springs, fields,
-//! user forces and planes, steps with zero heap allocations once built.
+//! user forces and planes, steps with zero heap allocations once built; the second-order
+//! implicit integrator on both its starting and its two-step path.
 
 use particled::headless::load_scene;
+use particled::sim::params::Value;
 use particled::sim::Method;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -68,5 +70,41 @@ fn stepping_allocates_nothing() {
                 scene.name
             );
         }
+    }
+}
+
+/// The second-order implicit integrator on both of its paths: the backward Euler step that
+/// starts it (at the beginning, and again after a reset, which drops its history) and the
+/// BDF2 steps that follow (also across a stiffness change, and the comparison with the state
+/// it left that every step makes), with Newton iterating (the 60 Hz cloth takes several
+/// iterates a step). No step allocates.
+#[test]
+fn implicit_midpoint_allocates_nothing_on_either_path() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes");
+    for (scene, dt) in [("chain", 1e-3), ("cloth", 1.0 / 60.0)] {
+        let scene = load_scene(&dir.join(format!("{scene}.toml"))).unwrap();
+        let mut sim = scene.build_with(Some(Method::ImplicitMidpoint), Some(dt));
+        let mut during = 0;
+        let mut newton = 0;
+        for round in 0..3 {
+            match round {
+                1 => {
+                    let ks = format!("{}.ks", scene.name);
+                    sim.set_params(&[(ks, Value::Float(400.0))]).unwrap()
+                }
+                2 => sim.reset(),
+                _ => {}
+            }
+            for _ in 0..20 {
+                let before = allocations();
+                let report = sim
+                    .step()
+                    .unwrap_or_else(|e| panic!("{} round {round}: {e}", scene.name));
+                during += allocations() - before;
+                newton = newton.max(report.newton_iters);
+            }
+        }
+        assert!(newton >= 2, "{}: Newton never iterated", scene.name);
+        assert_eq!(during, 0, "{}: {during} allocations in 60 steps", scene.name);
     }
 }

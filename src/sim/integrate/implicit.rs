@@ -79,7 +79,16 @@ impl ImplicitEuler {
 /// The first step, and any step whose start is not the state this integrator left (a
 /// contact, a reset, a command that moved particles, a restored snapshot) or whose h differs
 /// from the last one, has no valid history and is one backward Euler step; BDF2 continues
-/// from there. The history is two state copies made when the integrator is built.
+/// from there. The history is two state copies made when the integrator is built. A change
+/// of parameters or forces that leaves the state alone keeps the history: the previous state
+/// is still a state of the trajectory, and BDF2 goes on with the new forces (restarting
+/// there, with a backward Euler step from a state BDF2 left, is also where Newton can
+/// stall: on the 60 Hz cloth it did). A BDF2
+/// step whose Newton iterations do not converge within `newton_max_iter` is retaken as a
+/// backward Euler step (its report counts both attempts, so its Newton iterates exceed the
+/// cap): BDF2 damps less, so a folding cloth keeps more compressed springs, where Newton
+/// falls back to the clamped stiffness and converges only linearly. Such a step is first
+/// order, and no less robust than implicit Euler's.
 ///
 /// Why BDF2. It is second order and L-stable: like backward Euler it damps the modes far
 /// past h (the spring vibrations of a stiff chain or cloth at 60 Hz) instead of keeping
@@ -112,12 +121,6 @@ impl ImplicitMidpoint {
     ) -> Result<StepReport, StepError> {
         self.0.step(sys, h, settings)
     }
-
-    /// Forgets the previous state: the next step starts BDF2 afresh with a backward Euler
-    /// step.
-    pub fn restart(&mut self) {
-        self.0.history_h = f64::NAN;
-    }
 }
 
 /// The Newton solver both share. A step is either one backward Euler step or, with a valid
@@ -128,6 +131,8 @@ struct Newton {
     two_step: bool,
     /// Whether the current step is a BDF2 step.
     bdf2: bool,
+    /// What a BDF2 attempt that did not converge spent.
+    spent: StepReport,
     /// The state one step before the one this integrator left, and that one.
     prev_x: Vec<Vec3>,
     prev_v: Vec<Vec3>,
@@ -161,6 +166,7 @@ impl Newton {
         Newton {
             two_step,
             bdf2: false,
+            spent: StepReport::default(),
             prev_x: history.clone(),
             prev_v: history.clone(),
             left_x: history.clone(),
@@ -188,13 +194,39 @@ impl Newton {
         self.history_h == h && p.x == self.left_x && p.v == self.left_v
     }
 
+    /// One step: BDF2 where the history allows it, retaken as backward Euler when Newton does
+    /// not converge on the BDF2 residual (the report then counts both attempts, so its
+    /// Newton iterates exceed `newton_max_iter`); otherwise backward Euler.
     fn step(
         &mut self,
         sys: &mut ParticleSystem,
         h: f64,
         settings: &Settings,
     ) -> Result<StepReport, StepError> {
-        self.bdf2 = self.two_step && self.history_valid(sys, h);
+        let bdf2 = self.two_step && self.history_valid(sys, h);
+        match self.attempt(sys, h, settings, bdf2) {
+            Err(StepError::NewtonNoConvergence { .. }) if bdf2 => {
+                let spent = self.spent;
+                let mut report = self.attempt(sys, h, settings, false)?;
+                report.deriv_evals += spent.deriv_evals;
+                report.newton_iters += spent.newton_iters;
+                report.cg_iters += spent.cg_iters;
+                Ok(report)
+            }
+            other => other,
+        }
+    }
+
+    /// One backward Euler (`bdf2` false) or BDF2 step; on `NewtonNoConvergence` what it
+    /// spent is left in `self.spent`.
+    fn attempt(
+        &mut self,
+        sys: &mut ParticleSystem,
+        h: f64,
+        settings: &Settings,
+        bdf2: bool,
+    ) -> Result<StepReport, StepError> {
+        self.bdf2 = bdf2;
         // The impulse coefficient: h for backward Euler, 2h/3 for BDF2.
         let g = if self.bdf2 { 2.0 * h / 3.0 } else { h };
         // The linearized step at (t, x0, v0). f0 is left in the accumulators by derivEval.
@@ -255,6 +287,7 @@ impl Newton {
                     break;
                 }
                 if report.newton_iters >= settings.newton_max_iter {
+                    self.spent = report;
                     return Err(StepError::NewtonNoConvergence {
                         iters: report.newton_iters,
                         residual: if scale > 0.0 {

@@ -238,13 +238,13 @@ impl Integrator {
     }
 
     /// Forgets what the integrator carried between steps (Dormand-Prince's last stage and
-    /// step size, BDF2's previous state), after anything outside the ODE changed the system: a collision, a
+    /// step size), after anything outside the ODE changed the system: a collision, a
     /// command, a parameter change.
     pub fn restart(&mut self) {
-        match self {
-            Integrator::Dopri5(i) => i.restart(),
-            Integrator::ImplicitMidpoint(i) => i.restart(),
-            _ => {}
+        // BDF2 (`ImplicitMidpoint`) needs no restart: it checks at every step that it starts
+        // from the state it left, which covers a collision, a reset or a restore.
+        if let Integrator::Dopri5(i) = self {
+            i.restart();
         }
     }
 

@@ -40,8 +40,15 @@ fn assert_caught(what: &str, sim: &Simulation, caught: Option<(usize, Blowup)>) 
     match caught {
         Some((n, Blowup::EnergyGrowth { energy, .. })) => {
             assert!(energy.is_finite(), "{what}: energy {energy} at step {n}");
-            let finite = sim.x().iter().chain(sim.v()).all(|p| p.iter().all(|c| c.is_finite()));
-            assert!(finite, "{what}: the state was already non-finite at step {n}");
+            let finite = sim
+                .x()
+                .iter()
+                .chain(sim.v())
+                .all(|p| p.iter().all(|c| c.is_finite()));
+            assert!(
+                finite,
+                "{what}: the state was already non-finite at step {n}"
+            );
             n
         }
         other => panic!("{what}: expected the guard to flag energy growth, got {other:?}"),
@@ -49,6 +56,9 @@ fn assert_caught(what: &str, sim: &Simulation, caught: Option<(usize, Blowup)>) 
 }
 
 const RELEASE: &str = "released from horizontal";
+
+/// Builds a simulation of one system with the given integrator.
+type Build<'a> = dyn Fn(Method) -> Simulation + 'a;
 
 /// The 20-particle chain scene (released from horizontal, kd 0.1) with spring stiffness `ks`.
 fn chain(method: Method, h: f64, ks: f64) -> Simulation {
@@ -94,9 +104,15 @@ fn rk4_on_decay_decays_at_hk_2_78_and_grows_past_1e3_at_hk_2_79() {
         let end = sim.v()[0].x;
         println!("rk4 decay at h k = {hk}: R = {r:.6}, x(1000) / x(0) = {end:.4e}");
         if decays {
-            assert!(end < 1e-3, "h k = {hk}: x(1000) = {end:e}, expected below 1e-3");
+            assert!(
+                end < 1e-3,
+                "h k = {hk}: x(1000) = {end:e}, expected below 1e-3"
+            );
         } else {
-            assert!(end > 1e3, "h k = {hk}: x(1000) = {end:e}, expected past 1e3");
+            assert!(
+                end > 1e3,
+                "h k = {hk}: x(1000) = {end:e}, expected past 1e3"
+            );
         }
     }
 }
@@ -132,11 +148,18 @@ fn stiff_spring_symplectic_euler_and_rk4_limits_and_explicit_euler_growth() {
         "h = {h}: |x| reached {peak}, bound {bound} (tolerance 1e-9 relative)"
     );
     let mut sim = simulation(spring(), Method::SymplecticEuler, 0.019);
-    assert_eq!(guarded_run(&mut sim, steps(0.019)), None, "h = 0.019 flagged");
+    assert_eq!(
+        guarded_run(&mut sim, steps(0.019)),
+        None,
+        "h = 0.019 flagged"
+    );
     let mut sim = simulation(spring(), Method::SymplecticEuler, 0.021);
     let caught = guarded_run(&mut sim, steps(0.021));
     let n = assert_caught("symplectic euler h = 0.021", &sim, caught);
-    println!("symplectic euler h = 0.021: flagged at step {n} of {}", steps(0.021));
+    println!(
+        "symplectic euler h = 0.021: flagged at step {n} of {}",
+        steps(0.021)
+    );
 
     // RK4.
     let h = 0.028;
@@ -154,7 +177,11 @@ fn stiff_spring_symplectic_euler_and_rk4_limits_and_explicit_euler_growth() {
     }
     println!("rk4 h = {h}: E(10 s) / E0 = {:.3e}", prev / e0);
     let mut sim = simulation(spring(), Method::Rk4, 0.028);
-    assert_eq!(guarded_run(&mut sim, steps(0.028)), None, "h = 0.028 flagged");
+    assert_eq!(
+        guarded_run(&mut sim, steps(0.028)),
+        None,
+        "h = 0.028 flagged"
+    );
     let mut sim = simulation(spring(), Method::Rk4, 0.029);
     let caught = guarded_run(&mut sim, steps(0.029));
     let n = assert_caught("rk4 h = 0.029", &sim, caught);
@@ -203,7 +230,11 @@ fn implicit_euler_on_the_very_stiff_chain_never_gains_energy_at_large_steps() {
                 .step()
                 .unwrap_or_else(|e| panic!("h = {h}, step {n} failed: {e}"));
             most_newton = most_newton.max(r.newton_iters);
-            let finite = sim.x().iter().chain(sim.v()).all(|p| p.iter().all(|c| c.is_finite()));
+            let finite = sim
+                .x()
+                .iter()
+                .chain(sim.v())
+                .all(|p| p.iter().all(|c| c.is_finite()));
             assert!(finite, "h = {h}, step {n}: non-finite state");
             let e = sim.energy().total;
             assert!(
@@ -255,7 +286,10 @@ fn particle_on_line_stiff_penalty_implicit_holds_and_explicit_is_caught() {
                 1.1 * f / k
             );
         }
-        println!("{method}: |y| at most {farthest:.4e} m (f / k = {:.1e} m)", f / k);
+        println!(
+            "{method}: |y| at most {farthest:.4e} m (f / k = {:.1e} m)",
+            f / k
+        );
     }
     for method in [
         Method::Euler,
@@ -267,7 +301,10 @@ fn particle_on_line_stiff_penalty_implicit_holds_and_explicit_is_caught() {
         let caught = guarded_run(&mut sim, 10_000);
         let n = assert_caught(&format!("{method} on particle_on_line"), &sim, caught);
         println!("{method}: flagged at step {n}");
-        assert!(n < 100, "{method}: flagged only at step {n} (expected within 100)");
+        assert!(
+            n < 100,
+            "{method}: flagged only at step {n} (expected within 100)"
+        );
     }
 }
 
@@ -316,15 +353,24 @@ fn rotation_symplectic_euler_bounded_explicit_spirals_out_implicit_spirals_in() 
     for w in out.windows(2) {
         assert!(w[1] > w[0], "explicit euler: energy did not grow: {w:?}");
     }
-    println!("rotation explicit euler: E(2000) / E0 = {:.3e}", out[2_000] / out[0]);
+    println!(
+        "rotation explicit euler: E(2000) / E0 = {:.3e}",
+        out[2_000] / out[0]
+    );
     assert!(out[2_000] > 1e8 * out[0], "1.01^2000 = 4.4e8 expected");
 
     let inward = energies(Method::ImplicitEuler, 2_000);
     for w in inward.windows(2) {
         assert!(w[1] < w[0], "implicit euler: energy did not fall: {w:?}");
     }
-    println!("rotation implicit euler: E(2000) / E0 = {:.3e}", inward[2_000] / inward[0]);
-    assert!(inward[2_000] < 1e-8 * inward[0], "1.01^-2000 = 2.3e-9 expected");
+    println!(
+        "rotation implicit euler: E(2000) / E0 = {:.3e}",
+        inward[2_000] / inward[0]
+    );
+    assert!(
+        inward[2_000] < 1e-8 * inward[0],
+        "1.01^-2000 = 2.3e-9 expected"
+    );
 }
 
 /// Work against precision on the damped oscillator (w = 2, zeta = 0.1, 4 s, analytic
@@ -355,9 +401,7 @@ fn work_precision_error_falls_with_work_at_each_methods_order() {
     };
     for method in Method::ALL {
         let points: Vec<(f64, f64)> = match method {
-            Method::Dopri5 => (4..=9)
-                .map(|e| run(method, 4, 10f64.powi(-e)))
-                .collect(),
+            Method::Dopri5 => (4..=9).map(|e| run(method, 4, 10f64.powi(-e))).collect(),
             Method::Rk4 => [50, 100, 200, 400]
                 .iter()
                 .map(|&n| run(method, n, 1e-6))
@@ -418,13 +462,17 @@ fn sixty_hz_implicit_bounded_on_stiff_chain_and_cloth_explicit_caught() {
         sim.settings.newton_max_iter = 30;
         sim
     };
-    let cases: [(&str, &dyn Fn(Method) -> Simulation, f64, f64); 2] = [
+    let cases: [(&str, &Build<'_>, f64, f64); 2] = [
         ("chain ks 1e6", &|m| chain(m, h, 1e6), 1e6, CHAIN_MASS),
         ("cloth ks 1e4", &cloth, 1e4, 0.01),
     ];
     for (name, build, ks, mass) in cases {
         let w_lower = (2.0 * ks / mass).sqrt();
-        assert!(h * w_lower > 2.83, "{name}: h w_max >= {} only", h * w_lower);
+        assert!(
+            h * w_lower > 2.83,
+            "{name}: h w_max >= {} only",
+            h * w_lower
+        );
         for method in [Method::ImplicitEuler, Method::ImplicitMidpoint] {
             let mut sim = build(method);
             let pinned: Vec<(usize, Vec3)> = (0..sim.system.len())
@@ -494,7 +542,11 @@ fn second_order_implicit_error_at_least_4x_below_implicit_euler_on_the_very_stif
         sim.x().to_vec()
     };
     let rms = |a: &[Vec3], b: &[Vec3]| {
-        (a.iter().zip(b).map(|(x, y)| (x - y).norm_squared()).sum::<f64>() / a.len() as f64)
+        (a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).norm_squared())
+            .sum::<f64>()
+            / a.len() as f64)
             .sqrt()
     };
     let x_ref = reference(1e-12);

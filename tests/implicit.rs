@@ -779,22 +779,26 @@ fn implicit_midpoint_is_bdf2_started_by_backward_euler() {
     };
     let close = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).abs().max((a.1 - b.1).abs());
     // Steps `steps` times, the first from `prev` (None: a backward Euler step expected).
-    let check = |sim: &mut Simulation, w: f64, mut prev: Option<(f64, f64)>, steps: usize, what: &str| {
-        for n in 0..steps {
-            let now = state(sim);
-            sim.step().unwrap();
-            let (expect, other) = match prev {
-                Some(p) => (bdf2(w, p, now), euler(w, now)),
-                None => (euler(w, now), bdf2(w, now, now)),
-            };
-            let err = close(state(sim), expect);
-            assert!(err <= 1e-12, "{what}: step {n} off its formula by {err:e}");
-            let apart = close(state(sim), other);
-            assert!(apart > 1e-9, "{what}: step {n} also fits the other formula ({apart:e})");
-            prev = Some(now);
-        }
-        prev
-    };
+    let check =
+        |sim: &mut Simulation, w: f64, mut prev: Option<(f64, f64)>, steps: usize, what: &str| {
+            for n in 0..steps {
+                let now = state(sim);
+                sim.step().unwrap();
+                let (expect, other) = match prev {
+                    Some(p) => (bdf2(w, p, now), euler(w, now)),
+                    None => (euler(w, now), bdf2(w, now, now)),
+                };
+                let err = close(state(sim), expect);
+                assert!(err <= 1e-12, "{what}: step {n} off its formula by {err:e}");
+                let apart = close(state(sim), other);
+                assert!(
+                    apart > 1e-9,
+                    "{what}: step {n} also fits the other formula ({apart:e})"
+                );
+                prev = Some(now);
+            }
+            prev
+        };
     let mut prev = check(&mut sim, 3.0, None, 100, "from the start");
     let last = state(&sim);
     sim.set_params(&[("hold.k".into(), Value::Float(16.0))])

@@ -105,6 +105,10 @@ fn implicit_midpoint_allocates_nothing_on_either_path() {
             }
         }
         assert!(newton >= 2, "{}: Newton never iterated", scene.name);
-        assert_eq!(during, 0, "{}: {during} allocations in 60 steps", scene.name);
+        assert_eq!(
+            during, 0,
+            "{}: {during} allocations in 60 steps",
+            scene.name
+        );
     }
 }

@@ -81,23 +81,26 @@ impl ImplicitEuler {
 /// from the last one, has no valid history and is one backward Euler step; BDF2 continues
 /// from there. The history is two state copies made when the integrator is built. A change
 /// of parameters or forces that leaves the state alone keeps the history: the previous state
-/// is still a state of the trajectory, and BDF2 goes on with the new forces (restarting
-/// there, with a backward Euler step from a state BDF2 left, is also where Newton can
-/// stall: on the 60 Hz cloth it did). A BDF2
-/// step whose Newton iterations do not converge within `newton_max_iter` is retaken as a
-/// backward Euler step (its report counts both attempts, so its Newton iterates exceed the
-/// cap): BDF2 damps less, so a folding cloth keeps more compressed springs, where Newton
-/// falls back to the clamped stiffness and converges only linearly. Such a step is first
-/// order, and no less robust than implicit Euler's.
+/// is still a state of the trajectory, and BDF2 goes on with the new forces. (Restarting
+/// there costs accuracy, and on the 60 Hz cloth the backward Euler step from a state BDF2
+/// had left was one where Newton stalled.) A BDF2 step whose Newton iterations do not
+/// converge within `newton_max_iter` is retaken as a backward Euler step; its report counts
+/// both attempts, so its Newton iterates exceed the cap. That step is first order, and it
+/// can fail too: BDF2's Newton needs more iterates than backward Euler's on a folding
+/// cloth (up to 17 against 7 on the ks = 1e4 cloth at 60 Hz, which needs a cap of 30).
 ///
 /// Why BDF2. It is second order and L-stable: like backward Euler it damps the modes far
 /// past h (the spring vibrations of a stiff chain or cloth at 60 Hz) instead of keeping
-/// them, so it stays bounded where the explicit limits are exceeded many times over. The
-/// implicit midpoint rule (the trapezoidal step the linearized form gives) is second order
-/// too and more accurate on the resolved motion, but it keeps the energy of unresolved stiff
-/// modes: on the 20-particle ks = 1e6 chain at h = 1/60 its Newton iterations stop
-/// converging and the energy reaches megajoules. The README's integrator section has the
-/// measured errors and costs.
+/// them, so it stays bounded where the explicit limits are exceeded many times over. On the
+/// 20-particle chain of ks = 1e6 released from horizontal, its RMS position error at 1 s
+/// (against dopri5 at 1e-12) is 2.7e-5 m at h = 1e-4, 4.1e-4 m at 3e-4 and 2.0e-3 m at 1e-3,
+/// against backward Euler's 6.0e-3, 1.7e-2 and 4.2e-2 m, for no more CG iterations. The
+/// implicit midpoint rule (whose linearized step is the trapezoidal
+/// (M - h/2 Jv - h^2/4 Jx) dv = h (f0 + h/2 Jx v0)) is second order too and was more
+/// accurate there (3.6e-6 m at h = 1e-4), but it keeps the energy of the modes h does not
+/// resolve: on the same chain at h = 1/60 its Newton iterations stopped converging within
+/// 10 iterates, and with 100 allowed the energy reached 3.6e6 J. The README's integrator
+/// section has the table.
 ///
 /// Pinned particles are filtered out of every solve, so they never move.
 #[derive(Clone, Debug)]

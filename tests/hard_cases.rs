@@ -448,8 +448,8 @@ fn work_precision_error_falls_with_work_at_each_methods_order() {
 ///
 /// Both implicit integrators run 10 s of each without a failed step, with the pinned
 /// particles fixed to the bit, and the guard never flags them. The cloth's Newton cap is
-/// raised to 30 iterates: BDF2 takes up to 17 there, and at the default 10 its step 48 fails
-/// (and so does the backward Euler step it is retaken as). Every fixed-step
+/// raised to 30 iterates: BDF2 takes up to 17 there, and at the default 10 its step 48 fails.
+/// Every fixed-step
 /// explicit integrator is flagged by the guard, by its energy growth with a finite state,
 /// within 60 steps.
 #[test]
@@ -483,8 +483,6 @@ fn sixty_hz_implicit_bounded_on_stiff_chain_and_cloth_explicit_caught() {
             let mut guard = Guard::new(&sim, FACTOR);
             let e0 = sim.energy().total;
             let (mut most_newton, mut most_cg, mut highest) = (0, 0, f64::NEG_INFINITY);
-            // Steps retaken as backward Euler count more Newton iterates than the cap.
-            let mut retaken = 0;
             for n in 1..=600 {
                 let r = sim
                     .step()
@@ -498,14 +496,10 @@ fn sixty_hz_implicit_bounded_on_stiff_chain_and_cloth_explicit_caught() {
                 most_newton = most_newton.max(r.newton_iters);
                 most_cg = most_cg.max(r.cg_iters);
                 highest = highest.max(sim.energy().total);
-                if r.newton_iters > sim.settings.newton_max_iter {
-                    retaken += 1;
-                }
             }
             println!(
                 "{name} {method} at 60 Hz (h w_max >= {:.1}): E0 {e0:.4}, highest {highest:.4}, \
-                 E(10 s) {:.4} J; at most {most_newton} Newton iterates, {most_cg} CG iterations a step; \
-                 {retaken} steps retaken as backward Euler",
+                 E(10 s) {:.4} J; at most {most_newton} Newton iterates, {most_cg} CG iterations a step",
                 h * w_lower,
                 sim.energy().total
             );

@@ -83,11 +83,11 @@ impl ImplicitEuler {
 /// of parameters or forces that leaves the state alone keeps the history: the previous state
 /// is still a state of the trajectory, and BDF2 goes on with the new forces. (Restarting
 /// there costs accuracy, and on the 60 Hz cloth the backward Euler step from a state BDF2
-/// had left was one where Newton stalled.) A BDF2 step whose Newton iterations do not
-/// converge within `newton_max_iter` is retaken as a backward Euler step; its report counts
-/// both attempts, so its Newton iterates exceed the cap. That step is first order, and it
-/// can fail too: BDF2's Newton needs more iterates than backward Euler's on a folding
-/// cloth (up to 17 against 7 on the ks = 1e4 cloth at 60 Hz, which needs a cap of 30).
+/// had left was one where Newton stalled.) A step whose Newton iterations do not converge
+/// within `newton_max_iter` fails as implicit Euler's does. BDF2's Newton needs more iterates
+/// than backward Euler's on a folding cloth: up to 17 against 7 on the ks = 1e4 cloth at
+/// 60 Hz, which needs a cap of 30 (retaking such a step as backward Euler did not help: where
+/// BDF2 stalled on that cloth, so did backward Euler from the same state).
 ///
 /// Why BDF2. It is second order and L-stable: like backward Euler it damps the modes far
 /// past h (the spring vibrations of a stiff chain or cloth at 60 Hz) instead of keeping
@@ -134,8 +134,6 @@ struct Newton {
     two_step: bool,
     /// Whether the current step is a BDF2 step.
     bdf2: bool,
-    /// What a BDF2 attempt that did not converge spent.
-    spent: StepReport,
     /// The state one step before the one this integrator left, and that one.
     prev_x: Vec<Vec3>,
     prev_v: Vec<Vec3>,
@@ -169,7 +167,6 @@ impl Newton {
         Newton {
             two_step,
             bdf2: false,
-            spent: StepReport::default(),
             prev_x: history.clone(),
             prev_v: history.clone(),
             left_x: history.clone(),
@@ -197,39 +194,14 @@ impl Newton {
         self.history_h == h && p.x == self.left_x && p.v == self.left_v
     }
 
-    /// One step: BDF2 where the history allows it, retaken as backward Euler when Newton does
-    /// not converge on the BDF2 residual (the report then counts both attempts, so its
-    /// Newton iterates exceed `newton_max_iter`); otherwise backward Euler.
+    /// One step: BDF2 where the history allows it, otherwise backward Euler.
     fn step(
         &mut self,
         sys: &mut ParticleSystem,
         h: f64,
         settings: &Settings,
     ) -> Result<StepReport, StepError> {
-        let bdf2 = self.two_step && self.history_valid(sys, h);
-        match self.attempt(sys, h, settings, bdf2) {
-            Err(StepError::NewtonNoConvergence { .. }) if bdf2 => {
-                let spent = self.spent;
-                let mut report = self.attempt(sys, h, settings, false)?;
-                report.deriv_evals += spent.deriv_evals;
-                report.newton_iters += spent.newton_iters;
-                report.cg_iters += spent.cg_iters;
-                Ok(report)
-            }
-            other => other,
-        }
-    }
-
-    /// One backward Euler (`bdf2` false) or BDF2 step; on `NewtonNoConvergence` what it
-    /// spent is left in `self.spent`.
-    fn attempt(
-        &mut self,
-        sys: &mut ParticleSystem,
-        h: f64,
-        settings: &Settings,
-        bdf2: bool,
-    ) -> Result<StepReport, StepError> {
-        self.bdf2 = bdf2;
+        self.bdf2 = self.two_step && self.history_valid(sys, h);
         // The impulse coefficient: h for backward Euler, 2h/3 for BDF2.
         let g = if self.bdf2 { 2.0 * h / 3.0 } else { h };
         // The linearized step at (t, x0, v0). f0 is left in the accumulators by derivEval.
@@ -290,7 +262,6 @@ impl Newton {
                     break;
                 }
                 if report.newton_iters >= settings.newton_max_iter {
-                    self.spent = report;
                     return Err(StepError::NewtonNoConvergence {
                         iters: report.newton_iters,
                         residual: if scale > 0.0 {

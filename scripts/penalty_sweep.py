@@ -82,7 +82,7 @@ def spectral_radius(method, h, k, c, m):
         tr, det = m11 + m22, m11 * m22 - m12 * m21
         d = cmath.sqrt(complex(tr * tr / 4.0 - det))
         return max(abs(tr / 2.0 + d), abs(tr / 2.0 - d))
-    if method in ("implicit_euler", "implicit_midpoint"):
+    if method in ("implicit_euler", "bdf2"):
         return 0.0  # backward Euler and BDF2: A-stable
     return None
 
@@ -90,7 +90,7 @@ def spectral_radius(method, h, k, c, m):
 def theory_hmax(method, k, c, m):
     """Largest h with spectral radius <= 1 (first crossing from h = 0); inf if never
     unstable, 0 if unstable at any h, None for methods without a fixed step map."""
-    if method in ("implicit_euler", "implicit_midpoint"):
+    if method in ("implicit_euler", "bdf2"):
         return math.inf
     if spectral_radius(method, 1e-9, k, c, m) is None:
         return None
@@ -170,7 +170,7 @@ def parse_args():
     b = p.add_argument_group("stability search")
     b.add_argument("--integrator", default=None,
                    help="integrator for the stability search (euler, symplectic_euler, "
-                   "midpoint, rk4, dopri5, implicit_euler, implicit_midpoint; default: the daemon's "
+                   "midpoint, rk4, dopri5, implicit_euler, bdf2; default: the daemon's "
                    "current)")
     b.add_argument("--dt-lo", type=pc.positive_float, default=1e-4,
                    help="lower end of the bisection (default 1e-4 s)")

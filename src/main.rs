@@ -203,7 +203,7 @@ struct SimulateArgs {
     #[arg(long)]
     scene: PathBuf,
     /// Integrator (euler, symplectic_euler, midpoint, rk4, dopri5, implicit_euler,
-    /// implicit_midpoint); the scene's when absent.
+    /// bdf2); the scene's when absent.
     #[arg(long)]
     integrator: Option<Method>,
     /// Step size in seconds; the scene's when absent.

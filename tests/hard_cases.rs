@@ -269,7 +269,7 @@ fn particle_on_line_stiff_penalty_implicit_holds_and_explicit_is_caught() {
         .unwrap();
         sim
     };
-    for method in [Method::ImplicitEuler, Method::ImplicitMidpoint] {
+    for method in [Method::ImplicitEuler, Method::Bdf2] {
         let mut sim = setup(method);
         let mut guard = Guard::new(&sim, FACTOR);
         let mut farthest: f64 = 0.0;
@@ -406,7 +406,7 @@ fn work_precision_error_falls_with_work_at_each_methods_order() {
                 .iter()
                 .map(|&n| run(method, n, 1e-6))
                 .collect(),
-            Method::Midpoint | Method::ImplicitMidpoint => [500, 1_000, 2_000, 4_000]
+            Method::Midpoint | Method::Bdf2 => [500, 1_000, 2_000, 4_000]
                 .iter()
                 .map(|&n| run(method, n, 1e-6))
                 .collect(),
@@ -473,7 +473,7 @@ fn sixty_hz_implicit_bounded_on_stiff_chain_and_cloth_explicit_caught() {
             "{name}: h w_max >= {} only",
             h * w_lower
         );
-        for method in [Method::ImplicitEuler, Method::ImplicitMidpoint] {
+        for method in [Method::ImplicitEuler, Method::Bdf2] {
             let mut sim = build(method);
             let pinned: Vec<(usize, Vec3)> = (0..sim.system.len())
                 .filter(|&i| sim.system.particles.pinned[i])
@@ -549,10 +549,7 @@ fn second_order_implicit_error_at_least_4x_below_implicit_euler_on_the_very_stif
     assert!(check < 1e-11, "reference not converged: {check:e} m");
     for h in [1e-4, 3e-4, 1e-3] {
         let mut errors = [0.0; 2];
-        for (e, method) in errors
-            .iter_mut()
-            .zip([Method::ImplicitEuler, Method::ImplicitMidpoint])
-        {
+        for (e, method) in errors.iter_mut().zip([Method::ImplicitEuler, Method::Bdf2]) {
             let mut sim = chain(method, h, 1e6);
             let (mut cg, mut newton) = (0u64, 0u64);
             for _ in 0..(t / h).round() as usize {
@@ -567,7 +564,7 @@ fn second_order_implicit_error_at_least_4x_below_implicit_euler_on_the_very_stif
             );
         }
         let ratio = errors[0] / errors[1];
-        println!("h = {h:.0e}: implicit_euler / implicit_midpoint = {ratio:.1}");
+        println!("h = {h:.0e}: implicit_euler / bdf2 = {ratio:.1}");
         assert!(
             ratio >= 4.0,
             "h = {h:e}: implicit euler {:.3e} m, implicit midpoint {:.3e} m: ratio {ratio:.2} below 4",

@@ -749,7 +749,7 @@ fn half_length_spring_solves_at_large_steps() {
     }
 }
 
-/// `implicit_midpoint` is BDF2 started by one backward Euler step, on the undamped
+/// `bdf2` is BDF2 started by one backward Euler step, on the undamped
 /// oscillator x'' = -w^2 x (linear, so the solver Jacobian is exact and every step is one
 /// linear solve). With g = 2h/3, X = (4 x_n - x_{n-1}) / 3 and V = (4 v_n - v_{n-1}) / 3,
 /// BDF2's step is v_{n+1} = (V - g w^2 X) / (1 + g^2 w^2), x_{n+1} = X + g v_{n+1}; backward
@@ -758,14 +758,14 @@ fn half_length_spring_solves_at_large_steps() {
 /// stiffness (the state is untouched) BDF2 goes on with the new w; after a reset (the state
 /// changes) it starts again with one backward Euler step.
 #[test]
-fn implicit_midpoint_is_bdf2_started_by_backward_euler() {
+fn bdf2_is_bdf2_started_by_backward_euler() {
     let h = 0.02;
     let settings = Settings {
         cg_tol: 1e-15,
         ..Settings::default()
     };
     let sys = common::oscillator(3.0, 0.0, 0.7, -1.1);
-    let mut sim = Simulation::new(sys, Method::ImplicitMidpoint, h, settings);
+    let mut sim = Simulation::new(sys, Method::Bdf2, h, settings);
     let state = |s: &Simulation| (s.x()[0].x, s.v()[0].x);
     let euler = |w: f64, (x, v): (f64, f64)| {
         let v1 = (v - h * w * w * x) / (1.0 + h * h * w * w);

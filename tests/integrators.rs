@@ -84,13 +84,13 @@ fn convergence_order_rk4_is_4() {
 }
 
 #[test]
-fn convergence_order_implicit_midpoint_is_2() {
+fn convergence_order_bdf2_is_2() {
     let settings = Settings {
         cg_tol: 1e-13,
         ..Settings::default()
     };
     let steps = [500, 1_000, 2_000, 4_000, 8_000];
-    check_order(Method::ImplicitMidpoint, &steps, settings, 2.0, 0.1);
+    check_order(Method::Bdf2, &steps, settings, 2.0, 0.1);
 }
 
 #[test]

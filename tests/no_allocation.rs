@@ -79,11 +79,11 @@ fn stepping_allocates_nothing() {
 /// it left that every step makes), with Newton iterating (the 60 Hz cloth takes several
 /// iterates a step). No step allocates.
 #[test]
-fn implicit_midpoint_allocates_nothing_on_either_path() {
+fn bdf2_allocates_nothing_on_either_path() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes");
     for (scene, dt) in [("chain", 1e-3), ("cloth", 1.0 / 60.0)] {
         let scene = load_scene(&dir.join(format!("{scene}.toml"))).unwrap();
-        let mut sim = scene.build_with(Some(Method::ImplicitMidpoint), Some(dt));
+        let mut sim = scene.build_with(Some(Method::Bdf2), Some(dt));
         let mut during = 0;
         let mut newton = 0;
         for round in 0..3 {

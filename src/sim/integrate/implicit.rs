@@ -62,7 +62,7 @@ impl ImplicitEuler {
     }
 }
 
-/// The second-order implicit integrator (protocol name `implicit_midpoint`): the two-step
+/// The second-order implicit integrator (protocol name `bdf2`): the two-step
 /// backward differentiation formula BDF2, as Choi & Ko use it for cloth,
 ///
 ///   x1 = x0 + (x0 - x_1) / 3 + (2h/3) v1,   M (v1 - v0) = M (v0 - v_1) / 3 + (2h/3) f(t + h, x1, v1),
@@ -104,11 +104,11 @@ impl ImplicitEuler {
 ///
 /// Pinned particles are filtered out of every solve, so they never move.
 #[derive(Clone, Debug)]
-pub struct ImplicitMidpoint(Newton);
+pub struct Bdf2(Newton);
 
-impl ImplicitMidpoint {
+impl Bdf2 {
     pub fn new(system: &ParticleSystem) -> Self {
-        ImplicitMidpoint(Newton::new(system, true))
+        Bdf2(Newton::new(system, true))
     }
 
     /// The report of the last CG solve (the last Newton iteration's).

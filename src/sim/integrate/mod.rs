@@ -12,7 +12,7 @@ mod implicit;
 pub use cg::{Cg, CgError, CgReport};
 pub use dopri5::Dopri5;
 pub use explicit::{Euler, Midpoint, Rk4, SymplecticEuler};
-pub use implicit::{ImplicitEuler, ImplicitMidpoint};
+pub use implicit::{Bdf2, ImplicitEuler};
 
 use super::system::ParticleSystem;
 use super::Vec3;
@@ -29,7 +29,7 @@ pub enum Method {
     Rk4,
     Dopri5,
     ImplicitEuler,
-    ImplicitMidpoint,
+    Bdf2,
 }
 
 impl Method {
@@ -40,7 +40,7 @@ impl Method {
         Method::Rk4,
         Method::Dopri5,
         Method::ImplicitEuler,
-        Method::ImplicitMidpoint,
+        Method::Bdf2,
     ];
 
     pub fn name(self) -> &'static str {
@@ -51,7 +51,7 @@ impl Method {
             Method::Rk4 => "rk4",
             Method::Dopri5 => "dopri5",
             Method::ImplicitEuler => "implicit_euler",
-            Method::ImplicitMidpoint => "implicit_midpoint",
+            Method::Bdf2 => "bdf2",
         }
     }
 
@@ -63,14 +63,14 @@ impl Method {
     pub fn order(self) -> u32 {
         match self {
             Method::Euler | Method::SymplecticEuler | Method::ImplicitEuler => 1,
-            Method::Midpoint | Method::ImplicitMidpoint => 2,
+            Method::Midpoint | Method::Bdf2 => 2,
             Method::Rk4 => 4,
             Method::Dopri5 => 5,
         }
     }
 
     pub fn is_implicit(self) -> bool {
-        matches!(self, Method::ImplicitEuler | Method::ImplicitMidpoint)
+        matches!(self, Method::ImplicitEuler | Method::Bdf2)
     }
 
     pub fn is_adaptive(self) -> bool {
@@ -86,7 +86,7 @@ impl fmt::Display for Method {
 
 /// An unknown integrator name.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("unknown integrator '{0}' (known: euler, symplectic_euler, midpoint, rk4, dopri5, implicit_euler, implicit_midpoint)")]
+#[error("unknown integrator '{0}' (known: euler, symplectic_euler, midpoint, rk4, dopri5, implicit_euler, bdf2)")]
 pub struct UnknownMethod(pub String);
 
 impl FromStr for Method {
@@ -185,7 +185,7 @@ pub enum Integrator {
     /// Boxed: its matrices and Newton buffers make it several times the others' size.
     ImplicitEuler(Box<ImplicitEuler>),
     /// Boxed, as implicit Euler.
-    ImplicitMidpoint(Box<ImplicitMidpoint>),
+    Bdf2(Box<Bdf2>),
 }
 
 impl Integrator {
@@ -201,9 +201,7 @@ impl Integrator {
             Method::ImplicitEuler => {
                 Integrator::ImplicitEuler(Box::new(ImplicitEuler::new(system)))
             }
-            Method::ImplicitMidpoint => {
-                Integrator::ImplicitMidpoint(Box::new(ImplicitMidpoint::new(system)))
-            }
+            Method::Bdf2 => Integrator::Bdf2(Box::new(Bdf2::new(system))),
         }
     }
 
@@ -215,7 +213,7 @@ impl Integrator {
             Integrator::Rk4(_) => Method::Rk4,
             Integrator::Dopri5(_) => Method::Dopri5,
             Integrator::ImplicitEuler(_) => Method::ImplicitEuler,
-            Integrator::ImplicitMidpoint(_) => Method::ImplicitMidpoint,
+            Integrator::Bdf2(_) => Method::Bdf2,
         }
     }
 
@@ -233,7 +231,7 @@ impl Integrator {
             Integrator::Rk4(i) => Ok(i.step(system, h)),
             Integrator::Dopri5(i) => i.step(system, h, settings),
             Integrator::ImplicitEuler(i) => i.step(system, h, settings),
-            Integrator::ImplicitMidpoint(i) => i.step(system, h, settings),
+            Integrator::Bdf2(i) => i.step(system, h, settings),
         }
     }
 
@@ -241,7 +239,7 @@ impl Integrator {
     /// step size), after anything outside the ODE changed the system: a collision, a
     /// command, a parameter change.
     pub fn restart(&mut self) {
-        // BDF2 (`ImplicitMidpoint`) needs no restart: it checks at every step that it starts
+        // BDF2 (`Bdf2`) needs no restart: it checks at every step that it starts
         // from the state it left, which covers a collision, a reset or a restore.
         if let Integrator::Dopri5(i) = self {
             i.restart();
@@ -252,7 +250,7 @@ impl Integrator {
     pub fn last_cg(&self) -> Option<CgReport> {
         match self {
             Integrator::ImplicitEuler(i) => Some(i.last_cg()),
-            Integrator::ImplicitMidpoint(i) => Some(i.last_cg()),
+            Integrator::Bdf2(i) => Some(i.last_cg()),
             _ => None,
         }
     }

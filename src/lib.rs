@@ -8,6 +8,7 @@
 //! - `daemon`: fixed-rate stepping over Zenoh; owns time and the bus, has no numerics.
 //! - [`client`]: talking to a running daemon (the CLI's `info`, `watch`, `force`, `param`, `ctl`).
 
+pub mod bench;
 pub mod client;
 pub mod daemon;
 pub mod headless;

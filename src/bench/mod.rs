@@ -1,0 +1,4 @@
+//! Benchmark runners: stability maps and the penalty experiment.
+
+pub mod penalty;
+pub mod stability;

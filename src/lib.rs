@@ -5,6 +5,7 @@
 //! - [`sim`]: the numerical core (particles, forces, collisions, integrators, scenes),
 //!   with no I/O and no async.
 //! - [`headless`]: scene files in, trajectories out, without the daemon.
+//! - [`bench`]: measurement runners over [`sim`]: stability maps, the penalty experiment.
 //! - `daemon`: fixed-rate stepping over Zenoh; owns time and the bus, has no numerics.
 //! - [`client`]: talking to a running daemon (the CLI's `info`, `watch`, `force`, `param`, `ctl`).
 

@@ -414,7 +414,7 @@ fn report(exp: &Experiment, table: &[(Case, Vec<Row>)]) -> String {
         s,
         "\n## Cost of one simulated second at that step\n\nSteps / derivative evaluations \
          (/ CG iterations for implicit methods) / wall time, the median of {REPEATS} runs \
-         (min-max) in ms, on this machine.\n"
+         (min-max) in us, on this machine.\n"
     );
     header(&mut s, "eps, f_max");
     for (case, rows) in table {
@@ -428,12 +428,12 @@ fn report(exp: &Experiment, table: &[(Case, Vec<Row>)]) -> String {
                         String::new()
                     };
                     format!(
-                        "{} / {}{cg} / {:.3} ({:.3}-{:.3})",
+                        "{} / {}{cg} / {:.1} ({:.1}-{:.1})",
                         c.steps,
                         c.deriv_evals,
-                        med * 1e3,
-                        lo * 1e3,
-                        hi * 1e3
+                        med * 1e6,
+                        lo * 1e6,
+                        hi * 1e6
                     )
                 }
                 _ => "no step holds".to_string(),

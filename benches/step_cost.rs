@@ -1,0 +1,188 @@
+//! Cost of one step per integrator on square cloths from 10 x 10 to 100 x 100 particles, and
+//! of derivEval alone, as ns per particle-step.
+//!
+//! The cloth is config/scenes/cloth.toml (structural and shear springs, gravity, wind, two
+//! corners pinned) with its grid resized. Criterion reports each benchmark's throughput in
+//! particles per second (`Throughput::Elements`): ns per particle-step = 1e9 / that figure.
+//! After criterion, a plain timing pass prints the same figure directly, with derivative
+//! evaluations and CG iterations per step.
+//!
+//! Steps: a fixed-step explicit method's cost does not depend on h, so they run at h = 1e-4,
+//! small enough that none of them leaves a sane state between resets; implicit Euler runs at
+//! the scene's own h = 1/60, where its cost (Newton iterates, CG iterations) is what a user
+//! pays; dopri5 runs at h = 1e-3 with its default tolerances (rtol 1e-6, atol 1e-9). Every
+//! run goes back to the scene's start every [`RESET`] steps, outside the timed region.
+
+use criterion::{BenchmarkId, Criterion, Throughput};
+use particled::sim::{Method, Scene, Simulation, Vec3};
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+const CLOTH: &str = include_str!("../config/scenes/cloth.toml");
+const SIDES: [usize; 4] = [10, 32, 64, 100];
+/// Steps between resets to the scene's start.
+const RESET: u64 = 200;
+
+/// The shipped cloth with an n x n grid, pinned at its first row's two ends.
+fn cloth(n: usize) -> Scene {
+    let mut table: toml::Table = toml::from_str(CLOTH).expect("cloth.toml parses");
+    let grid = table["grids"]
+        .as_array_mut()
+        .and_then(|g| g.first_mut())
+        .and_then(|g| g.as_table_mut())
+        .expect("cloth.toml has a grid");
+    let n = n as i64;
+    grid.insert("rows".into(), n.into());
+    grid.insert("cols".into(), n.into());
+    let pinned = toml::Value::Array(vec![
+        toml::Value::Array(vec![0.into(), 0.into()]),
+        toml::Value::Array(vec![0.into(), (n - 1).into()]),
+    ]);
+    grid.insert("pinned".into(), pinned);
+    let text = toml::to_string(&table).expect("the table serializes");
+    Scene::parse(&text, "cloth.toml").expect("the resized cloth is valid")
+}
+
+/// The step each method is timed at (see the module comment).
+fn step_for(method: Method, scene: &Scene) -> f64 {
+    if method.is_implicit() {
+        scene.dt
+    } else if method.is_adaptive() {
+        1e-3
+    } else {
+        1e-4
+    }
+}
+
+fn assert_sane(sim: &Simulation) {
+    assert!(
+        sim.x().iter().all(|x| x.iter().all(|c| c.is_finite())),
+        "{} left a finite state at tick {}",
+        sim.method(),
+        sim.tick()
+    );
+}
+
+/// Times `steps` steps, resetting every [`RESET`] steps outside the timed region.
+fn time_steps(sim: &mut Simulation, steps: u64) -> Duration {
+    let mut total = Duration::ZERO;
+    let mut left = steps;
+    while left > 0 {
+        if sim.tick() >= RESET {
+            assert_sane(sim);
+            sim.reset();
+        }
+        let chunk = left.min(RESET - sim.tick());
+        let start = Instant::now();
+        for _ in 0..chunk {
+            black_box(sim.step().expect("a step fails"));
+        }
+        total += start.elapsed();
+        left -= chunk;
+    }
+    total
+}
+
+fn step_cost(c: &mut Criterion) {
+    for method in Method::ALL {
+        let mut group = c.benchmark_group(format!("step/{method}"));
+        group
+            .sample_size(10)
+            .warm_up_time(Duration::from_millis(500))
+            .measurement_time(Duration::from_secs(2));
+        for n in SIDES {
+            let scene = cloth(n);
+            let particles = scene.system().len() as u64;
+            group.throughput(Throughput::Elements(particles));
+            let mut sim = scene.build_with(Some(method), Some(step_for(method, &scene)));
+            group.bench_function(BenchmarkId::from_parameter(format!("{n}x{n}")), |b| {
+                b.iter_custom(|iters| time_steps(&mut sim, iters))
+            });
+        }
+        group.finish();
+    }
+    let mut group = c.benchmark_group("derive");
+    group
+        .sample_size(20)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(1));
+    for n in SIDES {
+        let scene = cloth(n);
+        let mut system = scene.system().clone();
+        let mut a = vec![Vec3::zeros(); system.len()];
+        group.throughput(Throughput::Elements(system.len() as u64));
+        group.bench_function(BenchmarkId::from_parameter(format!("{n}x{n}")), |b| {
+            b.iter(|| {
+                system.derive_current(&mut a);
+                black_box(&a);
+            })
+        });
+    }
+    group.finish();
+}
+
+/// A plain pass: each case for about `budget`, ns per particle-step printed as a table.
+fn summary(budget: Duration) {
+    println!("\nns per particle-step (plain timing, about {budget:?} per case):\n");
+    println!("| case | grid | particles | h (s) | ns/step | ns/particle-step | derivEvals/step | CG iters/step |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for method in Method::ALL {
+        for n in SIDES {
+            let scene = cloth(n);
+            let h = step_for(method, &scene);
+            let mut sim = scene.build_with(Some(method), Some(h));
+            time_steps(&mut sim, 3); // warm-up
+            sim.reset();
+            let derive_before = sim.system.counters.derive;
+            let (mut steps, mut cg, mut elapsed) = (0u64, 0u64, Duration::ZERO);
+            while elapsed < budget || steps < 5 {
+                if sim.tick() >= RESET {
+                    sim.reset();
+                }
+                let start = Instant::now();
+                let report = sim.step().expect("a step fails");
+                elapsed += start.elapsed();
+                cg += u64::from(report.cg_iters);
+                steps += 1;
+            }
+            let derives = sim.system.counters.derive - derive_before;
+            let per_step = elapsed.as_secs_f64() * 1e9 / steps as f64;
+            let particles = sim.system.len();
+            println!(
+                "| {method} | {n}x{n} | {particles} | {h:.3e} | {per_step:.0} | {:.1} | {:.2} | {:.1} |",
+                per_step / particles as f64,
+                derives as f64 / steps as f64,
+                cg as f64 / steps as f64
+            );
+        }
+    }
+    for n in SIDES {
+        let scene = cloth(n);
+        let mut system = scene.system().clone();
+        let mut a = vec![Vec3::zeros(); system.len()];
+        let (mut calls, start) = (0u64, Instant::now());
+        while start.elapsed() < budget {
+            for _ in 0..10 {
+                system.derive_current(&mut a);
+                black_box(&a);
+            }
+            calls += 10;
+        }
+        let per_call = start.elapsed().as_secs_f64() * 1e9 / calls as f64;
+        println!(
+            "| derive | {n}x{n} | {} | - | {per_call:.0} | {:.1} | 1 | - |",
+            system.len(),
+            per_call / system.len() as f64
+        );
+    }
+}
+
+fn main() {
+    let mut c = Criterion::default().configure_from_args();
+    step_cost(&mut c);
+    c.final_summary();
+    // Only under `cargo bench` (criterion's test mode runs each case once and stops).
+    if std::env::args().any(|a| a == "--bench") {
+        summary(Duration::from_millis(300));
+    }
+}

@@ -10,8 +10,11 @@
 //! Steps: a fixed-step explicit method's cost does not depend on h, so they run at h = 1e-4,
 //! small enough that none of them leaves a sane state between resets; implicit Euler runs at
 //! the scene's own h = 1/60, where its cost (Newton iterates, CG iterations) is what a user
-//! pays; dopri5 runs at h = 1e-3 with its default tolerances (rtol 1e-6, atol 1e-9). Every
-//! run goes back to the scene's start every [`RESET`] steps, outside the timed region.
+//! pays, as the linearized Baraff-Witkin step (`newton_max_iter = 1`: one CG solve per step;
+//! with the default Newton iteration to 1e-6 it fails to converge in 10 iterates on the
+//! 32 x 32 cloth at this step); dopri5 runs at h = 1e-3 with its default tolerances (rtol
+//! 1e-6, atol 1e-9). Every run goes back to the scene's start every [`RESET`] steps, outside
+//! the timed region.
 
 use criterion::{BenchmarkId, Criterion, Throughput};
 use particled::sim::{Method, Scene, Simulation, Vec3};
@@ -54,6 +57,15 @@ fn step_for(method: Method, scene: &Scene) -> f64 {
     }
 }
 
+/// The cloth stepped by `method` at its benchmark step and settings.
+fn simulation(scene: &Scene, method: Method) -> Simulation {
+    let mut sim = scene.build_with(Some(method), Some(step_for(method, scene)));
+    if method.is_implicit() {
+        sim.settings.newton_max_iter = 1;
+    }
+    sim
+}
+
 fn assert_sane(sim: &Simulation) {
     assert!(
         sim.x().iter().all(|x| x.iter().all(|c| c.is_finite())),
@@ -94,7 +106,7 @@ fn step_cost(c: &mut Criterion) {
             let scene = cloth(n);
             let particles = scene.system().len() as u64;
             group.throughput(Throughput::Elements(particles));
-            let mut sim = scene.build_with(Some(method), Some(step_for(method, &scene)));
+            let mut sim = simulation(&scene, method);
             group.bench_function(BenchmarkId::from_parameter(format!("{n}x{n}")), |b| {
                 b.iter_custom(|iters| time_steps(&mut sim, iters))
             });
@@ -130,7 +142,7 @@ fn summary(budget: Duration) {
         for n in SIDES {
             let scene = cloth(n);
             let h = step_for(method, &scene);
-            let mut sim = scene.build_with(Some(method), Some(h));
+            let mut sim = simulation(&scene, method);
             time_steps(&mut sim, 3); // warm-up
             sim.reset();
             let derive_before = sim.system.counters.derive;

@@ -97,7 +97,9 @@ fn both_runners_in_full_mode() {
         &s.files,
         &["stability_oscillator.svg", "stability_decay.svg"],
     );
+    println!("{}", s.markdown);
     let p = penalty::write(&out, &penalty::Options { quick: false }, &progress).unwrap();
+    println!("{}", p.markdown);
     check_files(&p.files, &["penalty.md", "penalty.svg"]);
     let quick_runs = stability::runs(&stability::Options { quick: true });
     assert!(stability::runs(&stability::Options { quick: false }) > quick_runs);

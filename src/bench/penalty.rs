@@ -205,7 +205,7 @@ impl Experiment {
             let y = sim.x()[0].y.abs();
             out.final_drift = y;
             out.max_drift = out.max_drift.max(y);
-            if !(y <= bound) {
+            if y.is_nan() || y > bound {
                 return Ok(out);
             }
         }
@@ -356,8 +356,9 @@ const EXPLANATION: &str = "\
 To hold a particle within eps of its line against a pull f_max, a penalty force needs \
 k >= f_max / eps: really big k. The constraint direction then oscillates at \
 w = sqrt(k / m), and every explicit integrator is stable only below a constant over w \
-(2 for symplectic Euler, about 2.8 for RK4 on a lightly damped mode; explicit Euler and \
-midpoint only survive on the mode's damping, here h < about (kd + air) / k): really small h. \
+(2 for symplectic Euler, about 2.8 for RK4 on a lightly damped mode), or, for explicit Euler, \
+only as long as the mode's damping outweighs its growth, h < about (kd + air) / k, a margin \
+that shrinks like 1 / k (midpoint's shrinks too): really small h. \
 Ten times less drift or ten times more pull is ten times k, and so a step sqrt(10) times \
 smaller and a second sqrt(10) times dearer. Implicit Euler escapes: it holds the drift at \
 the largest step tried and at display rates, because it damps the fast mode instead of \

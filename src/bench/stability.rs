@@ -278,8 +278,7 @@ pub fn classify(method: Method, mode: Mode, k: f64, h: f64) -> Cell {
         }
         let (x, v) = (&sim.x()[0], &sim.v()[0]);
         a = mode.amplitude(k, x, v);
-        // Written so that NaN counts as blown.
-        if !(a <= BLOWN * a0) {
+        if a.is_nan() || a > BLOWN * a0 {
             blown = true;
             break;
         }
@@ -396,13 +395,8 @@ fn resolution(opts: &Options) -> usize {
     }
 }
 
-/// |eigenvalue| at which the bisection runs, per mode.
-fn bisection_rate(mode: Mode) -> f64 {
-    match mode {
-        Mode::Oscillator => 100.0,
-        Mode::Decay => 100.0,
-    }
-}
+/// |eigenvalue| at which the bisection runs (rad/s).
+const BISECTION_RATE: f64 = 100.0;
 
 /// `n` points evenly spaced in log between `lo` and `hi`.
 fn log_points(lo: f64, hi: f64, n: usize) -> Vec<f64> {
@@ -445,7 +439,7 @@ pub fn write(out: &Path, opts: &Options, progress: &ProgressBar) -> anyhow::Resu
                     progress.inc(1);
                 }
             }
-            let bound = largest_bounded_hw(method, mode, bisection_rate(mode), rel);
+            let bound = largest_bounded_hw(method, mode, BISECTION_RATE, rel);
             progress.inc(1);
             panels.push((method, cells, bound));
         }

@@ -497,7 +497,7 @@ fn markdown(maps: &[Map], n: usize) -> String {
     );
     let _ = writeln!(
         s,
-        "The lines on the maps are the theoretical limits h = c / w (and, dashed, the onset \
+        "The lines on the maps are the theoretical limits h = c / w (and, in grey, the onset \
          of oscillation h = 1 / w for the Euler methods on the decay). The table gives the \
          largest h w that is not exploding, from a bisection on h at w = 100 with the same \
          classification, beside the theoretical constant.\n"

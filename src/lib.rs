@@ -5,9 +5,11 @@
 //! - [`sim`]: the numerical core (particles, forces, collisions, integrators, scenes),
 //!   with no I/O and no async.
 //! - [`headless`]: scene files in, trajectories out, without the daemon.
+//! - [`bench`]: the work-precision report (`particled bench`): sweeps, references, plots.
 //! - `daemon`: fixed-rate stepping over Zenoh; owns time and the bus, has no numerics.
 //! - [`client`]: talking to a running daemon (the CLI's `info`, `watch`, `force`, `param`, `ctl`).
 
+pub mod bench;
 pub mod client;
 pub mod daemon;
 pub mod headless;

@@ -33,6 +33,8 @@ enum Command {
     Run(RunArgs),
     /// Run a scene headless and write its trajectory.
     Simulate(SimulateArgs),
+    /// Measure every integrator's error against its cost and write the report.
+    Bench(BenchArgs),
     /// Re-run a recording (particled run --record) and check its states bit for bit.
     Replay(ReplayArgs),
     /// Show what a running daemon simulates: integrator, keys, and every parameter.
@@ -266,11 +268,48 @@ fn simulate(args: SimulateArgs) -> Result<()> {
     Ok(())
 }
 
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// Output folder.
+    #[arg(long, default_value = "report")]
+    out: PathBuf,
+    /// Fewer, coarser points (a smoke run of under a minute).
+    #[arg(long)]
+    quick: bool,
+    /// Timed runs per point after the warm-up (their median is reported).
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
+    repeats: u64,
+    /// Only these scenes, comma-separated (oscillator, particle_on_line, chain_1e4,
+    /// chain_1e6, cloth, bouncing).
+    #[arg(long, value_delimiter = ',')]
+    scenes: Option<Vec<String>>,
+}
+
+fn bench(args: BenchArgs) -> Result<()> {
+    let command_line = std::env::args()
+        .enumerate()
+        .map(|(i, a)| if i == 0 { "particled".to_string() } else { a })
+        .collect::<Vec<_>>()
+        .join(" ");
+    let opts = particled::bench::Options {
+        out: args.out,
+        quick: args.quick,
+        repeats: args.repeats as usize,
+        scenes: args.scenes,
+        command_line,
+    };
+    let files = particled::bench::run(&opts)?;
+    for f in files {
+        println!("{}", f.display());
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     // The client verbs report their own errors; Zenoh's connection warnings would repeat them.
     let default_filter = match cli.command {
-        Command::Run(_) | Command::Simulate(_) => "info,zenoh=warn",
+        Command::Run(_) | Command::Simulate(_) | Command::Bench(_) => "info,zenoh=warn",
         _ => "warn,zenoh=error",
     };
     tracing_subscriber::fmt()
@@ -284,6 +323,7 @@ fn main() -> Result<()> {
         Command::Run(args) => run(args),
         Command::Replay(args) => replay(args),
         Command::Simulate(args) => simulate(args),
+        Command::Bench(args) => bench(args),
         Command::Info(args) => client_verb(args.conn, Verb::Info),
         Command::Watch(args) => client_verb(
             args.conn,

@@ -1,0 +1,649 @@
+//! `particled bench`: the work-precision report. Runs every integrator of `Method::ALL` (and
+//! ode_solvers' as a peer) over the suite's step sizes and tolerances, measures error
+//! against a reference and cost, and writes the CSV, the plots and index.md.
+//!
+//! - [`suite`]: the scenes and their sweeps.
+//! - [`run`]: one measured point, and the references.
+//! - [`peer`]: ode_solvers on the same problems (feature `peer`).
+//! - [`metrics`]: errors, quantiles, the cost of reaching an error level, ratios.
+//! - [`plot`]: SVG plots.
+//! - [`stability`], [`penalty`]: stability maps and the penalty-stiffness report.
+
+pub mod metrics;
+#[cfg(feature = "peer")]
+pub mod peer;
+pub mod penalty;
+pub mod plot;
+pub mod run;
+pub mod stability;
+pub mod suite;
+
+use crate::sim::Method;
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use metrics::Reach;
+use run::{Point, Reference};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::time::Instant;
+use suite::BenchScene;
+
+/// What `particled bench` runs and where it writes.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Output folder (created if missing).
+    pub out: PathBuf,
+    /// Fewer, coarser points: a smoke run.
+    pub quick: bool,
+    /// Timed repeats per point after the warm-up.
+    pub repeats: usize,
+    /// Only these scenes (all when None).
+    pub scenes: Option<Vec<String>>,
+    /// The command line, for index.md.
+    pub command_line: String,
+}
+
+/// Error levels of the "fastest to reach" table.
+pub const FASTEST_LEVELS: [f64; 3] = [1e-2, 1e-4, 1e-6];
+/// Error levels at which particled's best is compared with the peer's best.
+pub const RATIO_LEVELS: [f64; 7] = [1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8];
+
+/// The CSV header, one column per field of [`Point`] plus the reference's error.
+pub const CSV_HEADER: &str = "scene,solver,library,implicit,param,value,final_error,\
+series_error,wall_median_s,wall_min_s,wall_max_s,repeats,deriv_evals,cg_iters,blew_up,\
+status,reference_final_error,reference_series_error";
+
+/// Seconds a point's warm-up may be predicted to take before the sweep stops refining.
+fn budget(quick: bool) -> f64 {
+    if quick {
+        0.02
+    } else {
+        0.4
+    }
+}
+
+/// A scene's results.
+pub struct SceneReport {
+    pub scene: BenchScene,
+    pub reference: Reference,
+    pub points: Vec<Point>,
+    /// Seconds the scene took, reference included.
+    pub seconds: f64,
+}
+
+/// The scenes chosen by `opts.scenes`, in suite order.
+pub fn chosen_scenes(opts: &Options) -> Result<Vec<BenchScene>> {
+    let all = suite::suite(opts.quick);
+    let Some(names) = &opts.scenes else {
+        return Ok(all);
+    };
+    for n in names {
+        if !all.iter().any(|s| s.name == n) {
+            let known: Vec<&str> = all.iter().map(|s| s.name).collect();
+            bail!("unknown bench scene '{n}' (known: {})", known.join(", "));
+        }
+    }
+    Ok(all
+        .into_iter()
+        .filter(|s| names.iter().any(|n| n == s.name))
+        .collect())
+}
+
+/// Runs the report and writes it into `opts.out`; returns the files written.
+pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
+    let started = Instant::now();
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("cannot create {}", opts.out.display()))?;
+    let scenes = chosen_scenes(opts)?;
+    let stab_opts = stability::Options { quick: opts.quick };
+    let pen_opts = penalty::Options { quick: opts.quick };
+    let own: u64 = scenes.iter().map(|s| s.points() as u64 + 1).sum();
+    let total = own + stability::runs(&stab_opts) + penalty::runs(&pen_opts);
+    let progress = ProgressBar::new(total);
+    progress.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} {msg}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    let mut files = Vec::new();
+    let mut reports = Vec::new();
+    for bs in scenes {
+        let scene_started = Instant::now();
+        progress.set_message(format!("{}: reference", bs.name));
+        let reference = run::reference(&bs)?;
+        progress.inc(1);
+        let points = sweep_scene(&bs, &reference, opts, &progress);
+        let svg = opts.out.join(format!("work_precision_{}.svg", bs.name));
+        plot::work_precision(&svg, bs.name, &points)?;
+        files.push(svg);
+        reports.push(SceneReport {
+            scene: bs,
+            reference,
+            points,
+            seconds: scene_started.elapsed().as_secs_f64(),
+        });
+    }
+    let csv = opts.out.join("work_precision.csv");
+    std::fs::write(&csv, csv_text(&reports))
+        .with_context(|| format!("cannot write {}", csv.display()))?;
+    files.push(csv);
+    let own_seconds = started.elapsed().as_secs_f64();
+    let stab = stability::write(&opts.out, &stab_opts, &progress)?;
+    let pen = penalty::write(&opts.out, &pen_opts, &progress)?;
+    progress.finish_and_clear();
+    files.extend(stab.files.iter().cloned());
+    files.extend(pen.files.iter().cloned());
+    let index = opts.out.join("index.md");
+    let text = index_text(
+        opts,
+        &reports,
+        &[&stab.markdown, &pen.markdown],
+        own_seconds,
+        started.elapsed().as_secs_f64(),
+    );
+    std::fs::write(&index, text).with_context(|| format!("cannot write {}", index.display()))?;
+    files.push(index);
+    Ok(files)
+}
+
+/// Every solver's sweep on one scene, coarse to fine. A sweep stops refining (the rest of
+/// its points are written as skipped) once the next run is predicted to exceed the budget,
+/// or once its error is below the reference's own.
+fn sweep_scene(
+    bs: &BenchScene,
+    reference: &Reference,
+    opts: &Options,
+    progress: &ProgressBar,
+) -> Vec<Point> {
+    let floor = 1e-11f64.max(reference.error.0);
+    let mut points = Vec::new();
+    for method in Method::ALL {
+        progress.set_message(format!("{}: {}", bs.name, method.name()));
+        let mut stop: Option<&str> = None;
+        for value in bs.sweep(method) {
+            let point = match stop {
+                Some(why) => Point::skipped(
+                    bs,
+                    method.name(),
+                    "particled",
+                    method.is_implicit(),
+                    if method.is_adaptive() { "tol" } else { "dt" },
+                    value,
+                    why,
+                ),
+                None => run::particled_point(bs, reference, method, value, opts.repeats),
+            };
+            stop = stop.or_else(|| next_stop(&point, floor, budget(opts.quick)));
+            points.push(point);
+            progress.inc(1);
+        }
+    }
+    #[cfg(feature = "peer")]
+    if bs.peer {
+        for solver in peer::Solver::ALL {
+            progress.set_message(format!("{}: {}", bs.name, solver.name()));
+            let values = if solver.is_adaptive() {
+                bs.tolerances.clone()
+            } else {
+                bs.sweep(Method::Rk4)
+            };
+            let mut stop: Option<&str> = None;
+            let dim = bs.scene.system().particles.dim() as f64;
+            for value in values {
+                // Rk4 keeps every step's state: bound that memory.
+                let stored = dim * 8.0 * bs.duration / value;
+                let why = stop.or((!solver.is_adaptive() && stored > 2e8)
+                    .then_some("ode_solvers::Rk4 would store over 200 MB of states"));
+                let point = match why {
+                    Some(why) => Point::skipped(
+                        bs,
+                        solver.name(),
+                        "ode_solvers",
+                        false,
+                        if solver.is_adaptive() { "tol" } else { "dt" },
+                        value,
+                        why,
+                    ),
+                    None => peer::point(bs, reference, solver, value, opts.repeats),
+                };
+                stop = stop.or_else(|| next_stop(&point, floor, budget(opts.quick)));
+                points.push(point);
+                progress.inc(1);
+            }
+        }
+    }
+    points
+}
+
+/// Whether a sweep stops after `point`, and why.
+fn next_stop(point: &Point, floor: f64, budget: f64) -> Option<&'static str> {
+    if point.is_ok() && point.final_error <= floor {
+        Some("error already below the reference's own")
+    } else if point.warmup * 2.0 > budget {
+        Some("over the time budget")
+    } else {
+        None
+    }
+}
+
+/// A number for the CSV: shortest round-trip form, empty for NaN.
+fn num(x: f64) -> String {
+    if x.is_nan() {
+        String::new()
+    } else {
+        format!("{x:e}")
+    }
+}
+
+fn quoted(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\"").replace('\n', " "))
+    } else {
+        s.to_string()
+    }
+}
+
+/// work_precision.csv: one row per configured point.
+pub fn csv_text(reports: &[SceneReport]) -> String {
+    let mut out = String::from(CSV_HEADER);
+    out.push('\n');
+    for r in reports {
+        for p in &r.points {
+            let (med, min, max) =
+                p.wall
+                    .map(|w| (w.median, w.min, w.max))
+                    .unwrap_or((f64::NAN, f64::NAN, f64::NAN));
+            let _ = writeln!(
+                out,
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                p.scene,
+                p.solver,
+                p.library,
+                p.implicit,
+                p.param,
+                num(p.value),
+                num(p.final_error),
+                num(p.series_error),
+                num(med),
+                num(min),
+                num(max),
+                p.repeats,
+                p.deriv_evals,
+                p.cg_iters,
+                p.blew_up,
+                quoted(&p.status),
+                num(r.reference.error.0),
+                num(r.reference.error.1),
+            );
+        }
+    }
+    out
+}
+
+/// One solver's (final error, median wall time) curve, in sweep order, measured points
+/// only.
+fn curve(points: &[Point], solver: &str) -> Vec<(f64, f64)> {
+    points
+        .iter()
+        .filter(|p| p.solver == solver && p.is_ok())
+        .filter_map(|p| p.wall.map(|w| (p.final_error, w.median)))
+        .collect()
+}
+
+fn solvers<'a>(points: &'a [Point], keep: impl Fn(&Point) -> bool) -> Vec<&'a str> {
+    let mut out: Vec<&str> = Vec::new();
+    for p in points.iter().filter(|p| keep(p)) {
+        if !out.contains(&p.solver.as_str()) {
+            out.push(&p.solver);
+        }
+    }
+    out
+}
+
+/// The fastest of the solvers `keep` selects at `level`: (solver, reach).
+pub fn fastest<'a>(
+    points: &'a [Point],
+    level: f64,
+    keep: impl Fn(&Point) -> bool,
+) -> Option<(&'a str, Reach)> {
+    let names = solvers(points, keep);
+    let curves: Vec<Vec<(f64, f64)>> = names.iter().map(|n| curve(points, n)).collect();
+    metrics::best(curves.iter().map(|c| c.as_slice()), level).map(|(k, r)| (names[k], r))
+}
+
+fn time_text(r: Reach) -> String {
+    let t = r.cost;
+    let s = if t < 1e-3 {
+        format!("{:.1} us", t * 1e6)
+    } else if t < 1.0 {
+        format!("{:.2} ms", t * 1e3)
+    } else {
+        format!("{t:.2} s")
+    };
+    if r.upper_bound {
+        format!("<= {s}")
+    } else {
+        s
+    }
+}
+
+/// Half-decade levels from 1 down to 1e-8, for the crossover search.
+fn crossover_levels() -> Vec<f64> {
+    (0..=16).map(|k| 10f64.powf(-(k as f64) / 2.0)).collect()
+}
+
+/// The crossover between implicit and explicit integrators on one scene, from the data:
+/// at each level, which family reaches it faster. Returns the table and a sentence.
+pub fn crossover(points: &[Point]) -> (String, String) {
+    let mut table =
+        String::from("| final error | fastest implicit | fastest explicit | faster family |\n");
+    table.push_str("|---|---|---|---|\n");
+    // Implicit wins at the loose levels, if anywhere: find the tightest level from which
+    // upward implicit always wins.
+    let mut implicit_wins_down_to: Option<f64> = None;
+    let mut still_winning = true;
+    let mut any_implicit = false;
+    for level in crossover_levels() {
+        let imp = fastest(points, level, |p| p.implicit);
+        let exp = fastest(points, level, |p| !p.implicit);
+        let cell = |x: Option<(&str, Reach)>| match x {
+            Some((n, r)) => format!("{n} {}", time_text(r)),
+            None => "not reached".into(),
+        };
+        let winner = match (imp, exp) {
+            (Some(i), Some(e)) if i.1.cost < e.1.cost => "implicit",
+            (Some(_), None) => "implicit",
+            (None, None) => "neither",
+            _ => "explicit",
+        };
+        if winner == "implicit" {
+            any_implicit = true;
+            if still_winning {
+                implicit_wins_down_to = Some(level);
+            }
+        } else {
+            still_winning = false;
+        }
+        let _ = writeln!(
+            table,
+            "| {level:.0e} | {} | {} | {winner} |",
+            cell(imp),
+            cell(exp)
+        );
+    }
+    let sentence = match implicit_wins_down_to {
+        Some(level) => format!(
+            "Implicit Euler is the faster family at final errors of {level:.0e} and looser; \
+             below that an explicit integrator (at a step inside its stability limit) is \
+             faster. Implicit Euler buys stability at large steps, where explicit methods \
+             blow up, but its first-order error and numerical damping make every digit of \
+             accuracy expensive."
+        ),
+        None if any_implicit => "Implicit Euler wins only at isolated levels (see the table), \
+             not over a whole range: no clean crossover."
+            .to_string(),
+        None => "Implicit Euler never overtakes the explicit integrators at errors from 1 to \
+             1e-8: the explicit ones run at steps inside their stability limit and are already \
+             more accurate there than implicit Euler at any affordable step. Implicit Euler \
+             buys stability at large steps, not accuracy."
+            .to_string(),
+    };
+    (table, sentence)
+}
+
+/// Machine, date and commit, for index.md.
+fn machine() -> (String, usize, String, String) {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let commit = std::process::Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "unknown".into());
+    (cpu, cores, utc_date(secs), commit)
+}
+
+/// "YYYY-MM-DD HH:MM UTC" from Unix seconds (days to civil date, proleptic Gregorian).
+pub fn utc_date(secs: u64) -> String {
+    let days = (secs / 86_400) as i64;
+    let rem = secs % 86_400;
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02} {:02}:{:02} UTC",
+        rem / 3600,
+        (rem % 3600) / 60
+    )
+}
+
+/// The per-scene summary tables (also what the README quotes).
+pub fn summary_text(reports: &[SceneReport]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "Fastest integrator to reach each final error (cost read off each curve by log-log \
+         interpolation between the two measured points around the level; `<=` marks a level \
+         already met by the curve's cheapest point, whose time is then an upper bound):\n"
+    );
+    let _ = writeln!(s, "| scene | 1e-2 | 1e-4 | 1e-6 |");
+    let _ = writeln!(s, "|---|---|---|---|");
+    for r in reports {
+        let cells: Vec<String> = FASTEST_LEVELS
+            .iter()
+            .map(|&l| match fastest(&r.points, l, |_| true) {
+                Some((n, reach)) => format!("{n} {}", time_text(reach)),
+                None => "not reached".into(),
+            })
+            .collect();
+        let _ = writeln!(s, "| {} | {} |", r.scene.name, cells.join(" | "));
+    }
+    let peers: Vec<&SceneReport> = reports
+        .iter()
+        .filter(|r| r.points.iter().any(|p| p.library == "ode_solvers"))
+        .collect();
+    if !peers.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nparticled's best against ode_solvers' best at the same final error \
+             (ratio = particled time / ode_solvers time; below 1, particled is faster):\n"
+        );
+        let _ = writeln!(
+            s,
+            "| scene | {} |",
+            RATIO_LEVELS
+                .iter()
+                .map(|l| format!("{l:.0e}"))
+                .collect::<Vec<_>>()
+                .join(" | ")
+        );
+        let _ = writeln!(s, "|---|{}", "---|".repeat(RATIO_LEVELS.len()));
+        for r in peers {
+            let cells: Vec<String> = RATIO_LEVELS
+                .iter()
+                .map(|&l| {
+                    let ours = fastest(&r.points, l, |p| p.library == "particled");
+                    let theirs = fastest(&r.points, l, |p| p.library == "ode_solvers");
+                    match metrics::cost_ratio(ours.map(|o| o.1), theirs.map(|t| t.1)) {
+                        Some(ratio) => format!("{ratio:.2}"),
+                        None => "-".into(),
+                    }
+                })
+                .collect();
+            let _ = writeln!(s, "| {} | {} |", r.scene.name, cells.join(" | "));
+        }
+    }
+    s
+}
+
+fn index_text(
+    opts: &Options,
+    reports: &[SceneReport],
+    sections: &[&str],
+    own_seconds: f64,
+    total_seconds: f64,
+) -> String {
+    let (cpu, cores, date, commit) = machine();
+    let mut s = String::from("# Speed against error\n\n");
+    let _ = writeln!(s, "- command: `{}`", opts.command_line);
+    let _ = writeln!(s, "- machine: {cpu}, {cores} cores available");
+    let _ = writeln!(s, "- date: {date}; commit: {commit}");
+    let _ = writeln!(
+        s,
+        "- timing: one warm-up run (which also checks for blow-up and measures the error), \
+         then the median of {} timed runs (min and max in the CSV); wall time covers the \
+         stepping alone, not building the system",
+        opts.repeats
+    );
+    let _ = writeln!(
+        s,
+        "- error: RMS over free particles of |x_i(T) - x_ref_i(T)| at the final time; the \
+         time-series error is the RMS of that over the sample times (CSV)"
+    );
+    let _ = writeln!(
+        s,
+        "- ran in {own_seconds:.1} s (work-precision), {total_seconds:.1} s in all\n"
+    );
+    let _ = writeln!(s, "## Summary\n\n{}", summary_text(reports));
+    let _ = writeln!(s, "## References\n");
+    let _ = writeln!(
+        s,
+        "| scene | reference | checked against | est. final error | est. series error | \
+         reference time | scene time |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    for r in reports {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.1e} | {:.1e} | {:.1} s | {:.1} s |",
+            r.scene.name,
+            r.reference.method,
+            r.reference.check,
+            r.reference.error.0,
+            r.reference.error.1,
+            r.reference.wall,
+            r.seconds
+        );
+    }
+    let _ = writeln!(s);
+    for r in reports {
+        let _ = writeln!(s, "## {}\n", r.scene.name);
+        let _ = writeln!(
+            s,
+            "{} ({} particles, T = {} s). Reference: {}.\n",
+            r.scene.scene.description,
+            r.scene.scene.system().len(),
+            r.scene.duration,
+            r.scene.note
+        );
+        let _ = writeln!(
+            s,
+            "![work-precision {0}](work_precision_{0}.svg)\n",
+            r.scene.name
+        );
+        let ok = r.points.iter().filter(|p| p.is_ok()).count();
+        let blown = r.points.iter().filter(|p| p.blew_up).count();
+        let failed = r
+            .points
+            .iter()
+            .filter(|p| p.status.starts_with("failed"))
+            .count();
+        let skipped = r
+            .points
+            .iter()
+            .filter(|p| p.status.starts_with("skipped"))
+            .count();
+        let _ = writeln!(
+            s,
+            "{} points: {ok} measured, {blown} blew up, {failed} failed, {skipped} skipped.\n",
+            r.points.len()
+        );
+        let _ = writeln!(s, "| final error | fastest | time |");
+        let _ = writeln!(s, "|---|---|---|");
+        for level in FASTEST_LEVELS {
+            match fastest(&r.points, level, |_| true) {
+                Some((n, reach)) => {
+                    let _ = writeln!(s, "| {level:.0e} | {n} | {} |", time_text(reach));
+                }
+                None => {
+                    let _ = writeln!(s, "| {level:.0e} | not reached | |");
+                }
+            }
+        }
+        let _ = writeln!(s);
+        if r.points.iter().any(|p| p.library == "ode_solvers") {
+            let _ = writeln!(
+                s,
+                "| final error | particled best | ode_solvers best | ratio |\n|---|---|---|---|"
+            );
+            for level in RATIO_LEVELS {
+                let ours = fastest(&r.points, level, |p| p.library == "particled");
+                let theirs = fastest(&r.points, level, |p| p.library == "ode_solvers");
+                let cell = |x: Option<(&str, Reach)>| match x {
+                    Some((n, reach)) => format!("{n} {}", time_text(reach)),
+                    None => "not reached".into(),
+                };
+                let ratio = metrics::cost_ratio(ours.map(|o| o.1), theirs.map(|t| t.1))
+                    .map(|x| format!("{x:.2}"))
+                    .unwrap_or_else(|| "-".into());
+                let _ = writeln!(
+                    s,
+                    "| {level:.0e} | {} | {} | {ratio} |",
+                    cell(ours),
+                    cell(theirs)
+                );
+            }
+            let _ = writeln!(s);
+        }
+        if r.scene.stiff {
+            let (table, sentence) = crossover(&r.points);
+            let _ = writeln!(s, "Implicit against explicit:\n\n{table}\n{sentence}\n");
+        }
+    }
+    for section in sections.iter().filter(|m| !m.trim().is_empty()) {
+        let _ = writeln!(s, "{section}\n");
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_date_of_known_instants() {
+        assert_eq!(utc_date(0), "1970-01-01 00:00 UTC");
+        // 2000-02-29 12:34 UTC: a leap day in a century year divisible by 400.
+        assert_eq!(utc_date(951_827_640), "2000-02-29 12:34 UTC");
+    }
+
+    #[test]
+    fn csv_quotes_fields_with_commas() {
+        assert_eq!(quoted("ok"), "ok");
+        assert_eq!(quoted("failed: a, b"), "\"failed: a, b\"");
+        assert_eq!(num(f64::NAN), "");
+        assert_eq!(num(0.001), "1e-3");
+    }
+}

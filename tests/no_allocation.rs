@@ -70,3 +70,24 @@ fn stepping_allocates_nothing() {
         }
     }
 }
+
+/// The bench's timed loop (`bench::run::drive`, guard included) allocates nothing either,
+/// so its wall times measure stepping, not the allocator.
+#[test]
+fn bench_drive_allocates_nothing() {
+    use particled::bench::run::{build, drive, Samples, GUARD_FACTOR};
+    use particled::sim::guard::Guard;
+    for bs in particled::bench::suite::suite(true) {
+        for method in Method::ALL {
+            let value = bs.sweep(method)[0];
+            let (mut sim, ticks) = build(&bs, method, value);
+            let ticks = ticks.min(40);
+            let mut out = Samples::zeros(ticks, sim.system.len());
+            let mut guard = Guard::new(&sim, GUARD_FACTOR);
+            let before = allocations();
+            let _ = drive(&mut sim, ticks, 1, &mut out, Some(&mut guard));
+            let during = allocations() - before;
+            assert_eq!(during, 0, "{} with {method}: {during} allocations", bs.name);
+        }
+    }
+}

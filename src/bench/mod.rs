@@ -58,7 +58,7 @@ fn budget(quick: bool) -> f64 {
     if quick {
         0.02
     } else {
-        0.4
+        0.8
     }
 }
 
@@ -290,7 +290,7 @@ fn curve(points: &[Point], solver: &str) -> Vec<(f64, f64)> {
         .collect()
 }
 
-fn solvers<'a>(points: &'a [Point], keep: impl Fn(&Point) -> bool) -> Vec<&'a str> {
+fn solvers(points: &[Point], keep: impl Fn(&Point) -> bool) -> Vec<&str> {
     let mut out: Vec<&str> = Vec::new();
     for p in points.iter().filter(|p| keep(p)) {
         if !out.contains(&p.solver.as_str()) {
@@ -301,11 +301,11 @@ fn solvers<'a>(points: &'a [Point], keep: impl Fn(&Point) -> bool) -> Vec<&'a st
 }
 
 /// The fastest of the solvers `keep` selects at `level`: (solver, reach).
-pub fn fastest<'a>(
-    points: &'a [Point],
+pub fn fastest(
+    points: &[Point],
     level: f64,
     keep: impl Fn(&Point) -> bool,
-) -> Option<(&'a str, Reach)> {
+) -> Option<(&str, Reach)> {
     let names = solvers(points, keep);
     let curves: Vec<Vec<(f64, f64)>> = names.iter().map(|n| curve(points, n)).collect();
     metrics::best(curves.iter().map(|c| c.as_slice()), level).map(|(k, r)| (names[k], r))
@@ -338,11 +338,8 @@ pub fn crossover(points: &[Point]) -> (String, String) {
     let mut table =
         String::from("| final error | fastest implicit | fastest explicit | faster family |\n");
     table.push_str("|---|---|---|---|\n");
-    // Implicit wins at the loose levels, if anywhere: find the tightest level from which
-    // upward implicit always wins.
-    let mut implicit_wins_down_to: Option<f64> = None;
-    let mut still_winning = true;
-    let mut any_implicit = false;
+    // Going from loose to tight: the levels at which each family is faster.
+    let mut winners: Vec<(f64, &str)> = Vec::new();
     for level in crossover_levels() {
         let imp = fastest(points, level, |p| p.implicit);
         let exp = fastest(points, level, |p| !p.implicit);
@@ -356,14 +353,7 @@ pub fn crossover(points: &[Point]) -> (String, String) {
             (None, None) => "neither",
             _ => "explicit",
         };
-        if winner == "implicit" {
-            any_implicit = true;
-            if still_winning {
-                implicit_wins_down_to = Some(level);
-            }
-        } else {
-            still_winning = false;
-        }
+        winners.push((level, winner));
         let _ = writeln!(
             table,
             "| {level:.0e} | {} | {} | {winner} |",
@@ -371,22 +361,37 @@ pub fn crossover(points: &[Point]) -> (String, String) {
             cell(exp)
         );
     }
-    let sentence = match implicit_wins_down_to {
-        Some(level) => format!(
-            "Implicit Euler is the faster family at final errors of {level:.0e} and looser; \
-             below that an explicit integrator (at a step inside its stability limit) is \
-             faster. Implicit Euler buys stability at large steps, where explicit methods \
-             blow up, but its first-order error and numerical damping make every digit of \
-             accuracy expensive."
+    let tightest = |who: &str| {
+        winners
+            .iter()
+            .filter(|w| w.1 == who)
+            .map(|w| w.0)
+            .reduce(f64::min)
+    };
+    let loosest = |who: &str| winners.iter().find(|w| w.1 == who).map(|w| w.0);
+    let why = "Implicit Euler buys stability at large steps, where the explicit methods blow \
+               up, not accuracy: its error is first order and it damps the motion, so each \
+               further digit costs it ten times the steps.";
+    let sentence = match (tightest("implicit"), loosest("explicit")) {
+        (None, Some(_)) => format!(
+            "Implicit Euler never overtakes the explicit integrators at final errors from 1 \
+             to 1e-8: at steps inside their stability limits the explicit ones are already \
+             more accurate than implicit Euler at any step it can afford. {why}"
         ),
-        None if any_implicit => "Implicit Euler wins only at isolated levels (see the table), \
-             not over a whole range: no clean crossover."
-            .to_string(),
-        None => "Implicit Euler never overtakes the explicit integrators at errors from 1 to \
-             1e-8: the explicit ones run at steps inside their stability limit and are already \
-             more accurate there than implicit Euler at any affordable step. Implicit Euler \
-             buys stability at large steps, not accuracy."
-            .to_string(),
+        (None, None) => "Neither family reaches an error of 1 or below here.".to_string(),
+        (Some(imp), None) => format!(
+            "Only implicit Euler reaches these levels (down to {imp:.0e}): every explicit \
+             run that fits the budget blows up. {why}"
+        ),
+        (Some(imp), Some(exp)) if imp > exp => format!(
+            "Implicit Euler is the faster family at final errors of {imp:.0e} and looser; \
+             from {exp:.0e} down an explicit integrator, at a step inside its stability \
+             limit, is faster. The crossover is between {imp:.0e} and {exp:.0e}. {why}"
+        ),
+        (Some(imp), Some(exp)) => format!(
+            "The families alternate (implicit faster down to {imp:.0e}, explicit from \
+             {exp:.0e}; see the table): no single crossover. {why}"
+        ),
     };
     (table, sentence)
 }

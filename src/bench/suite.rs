@@ -188,7 +188,7 @@ pub fn suite(quick: bool) -> Vec<BenchScene> {
                 "config/bench/cloth.toml",
             ),
             duration: 0.5,
-            samples: 10,
+            samples: 5,
             steps: doubling(15, count(10, 5)),
             tolerances: decades(2, if quick { 6 } else { 10 }),
             adaptive_ticks: 10,

@@ -369,24 +369,33 @@ pub fn crossover(points: &[Point]) -> (String, String) {
             .reduce(f64::min)
     };
     let loosest = |who: &str| winners.iter().find(|w| w.1 == who).map(|w| w.0);
-    let why = "Implicit Euler buys stability at large steps, where the explicit methods blow \
-               up, not accuracy: its error is first order and it damps the motion, so each \
-               further digit costs it ten times the steps.";
+    let implicit: Vec<&str> = Method::ALL
+        .iter()
+        .filter(|m| m.is_implicit())
+        .map(|m| m.name())
+        .collect();
+    let family = format!("The implicit integrators ({})", implicit.join(", "));
+    let why = "They buy stability at large steps, where the explicit methods blow up, not \
+               accuracy: implicit Euler's error is first order and it damps the motion, so \
+               each further digit costs it ten times the steps; BDF2 is second order, but \
+               each of its steps is a Newton solve of several CG iterations, so at the steps \
+               an explicit method can take, the explicit method reaches the same error for \
+               less.";
     let sentence = match (tightest("implicit"), loosest("explicit")) {
         (None, Some(_)) => format!(
-            "Implicit Euler never overtakes the explicit integrators at final errors from 1 \
-             to 1e-8: at steps inside their stability limits the explicit ones are already \
-             more accurate than implicit Euler at any step it can afford. {why}"
+            "{family} never overtake the explicit ones at final errors from 1 to 1e-8: at \
+             steps inside their stability limits the explicit integrators are already more \
+             accurate than the implicit ones at any step they can afford. {why}"
         ),
         (None, None) => "Neither family reaches an error of 1 or below here.".to_string(),
         (Some(imp), None) => format!(
-            "Only implicit Euler reaches these levels (down to {imp:.0e}): every explicit \
-             run that fits the budget blows up. {why}"
+            "Only the implicit integrators reach these levels (down to {imp:.0e}): every \
+             explicit run that fits the budget blows up. {why}"
         ),
         (Some(imp), Some(exp)) if imp > exp => format!(
-            "Implicit Euler is the faster family at final errors of {imp:.0e} and looser; \
-             from {exp:.0e} down an explicit integrator, at a step inside its stability \
-             limit, is faster. The crossover is between {imp:.0e} and {exp:.0e}. {why}"
+            "{family} are the faster family at final errors of {imp:.0e} and looser; from \
+             {exp:.0e} down an explicit integrator, at a step inside its stability limit, is \
+             faster. The crossover is between {imp:.0e} and {exp:.0e}. {why}"
         ),
         (Some(imp), Some(exp)) => format!(
             "The families alternate (implicit faster down to {imp:.0e}, explicit from \

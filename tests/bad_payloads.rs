@@ -671,6 +671,20 @@ async fn a_corpus_of_bad_payloads_is_refused_and_changes_nothing() {
     rig.shutdown().await;
 }
 
+/// A publisher on `key` that waits for room rather than letting Zenoh drop a put, so that a
+/// flood arrives whole.
+async fn blocking_publisher(session: &Session, key: &str) -> zenoh::pubsub::Publisher<'static> {
+    within(
+        "declare a blocking publisher",
+        session
+            .declare_publisher(key.to_string())
+            .encoding(msgpack())
+            .congestion_control(CongestionControl::Block),
+    )
+    .await
+    .expect("publisher")
+}
+
 /// The queue is kept tiny, so that queueing every update would overflow it many times over.
 fn small_queue() -> Settings {
     let mut settings = Settings::default();
@@ -695,15 +709,7 @@ async fn a_burst_of_drag_updates_is_coalesced_and_the_last_target_wins() {
     const PUTS: usize = 10_000;
     let rig = Rig::start_with(small_queue(), false).await;
     let (events, _events_sub) = Collected::subscribe(&rig.client, rig.keys.events()).await;
-    let publisher = within(
-        "declare the mouse publisher",
-        rig.client
-            .declare_publisher(rig.keys.force().to_string())
-            .encoding(msgpack())
-            .congestion_control(CongestionControl::Block),
-    )
-    .await
-    .expect("publisher");
+    let publisher = blocking_publisher(&rig.client, rig.keys.force()).await;
     let last = PUTS as f64 * 1e-4;
     let started = Instant::now();
     for i in 1..=PUTS {
@@ -766,15 +772,7 @@ async fn a_mouse_stream_is_applied_at_most_once_per_step() {
     const PUTS: usize = 20_000;
     let rig = Rig::start(false).await;
     let (events, _events_sub) = Collected::subscribe(&rig.client, rig.keys.events()).await;
-    let publisher = within(
-        "declare the mouse publisher",
-        rig.client
-            .declare_publisher(rig.keys.force().to_string())
-            .encoding(msgpack())
-            .congestion_control(CongestionControl::Block),
-    )
-    .await
-    .expect("publisher");
+    let publisher = blocking_publisher(&rig.client, rig.keys.force()).await;
     let started = Instant::now();
     for i in 1..=PUTS {
         let cmd = drag_to(i as f64 * 1e-4);
@@ -826,15 +824,7 @@ async fn a_flood_of_refused_puts_is_counted_exactly_in_summaries() {
     let rig = Rig::start_with(settings, false).await;
     let (events, _events_sub) = Collected::subscribe(&rig.client, rig.keys.events()).await;
     let key = rig.keys.param().to_string();
-    let publisher = within(
-        "declare the param publisher",
-        rig.client
-            .declare_publisher(key.clone())
-            .encoding(msgpack())
-            .congestion_control(CongestionControl::Block),
-    )
-    .await
-    .expect("publisher");
+    let publisher = blocking_publisher(&rig.client, &key).await;
     let started = Instant::now();
     for i in 0..PUTS {
         let set = ParamCmd::Set {

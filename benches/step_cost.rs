@@ -8,11 +8,13 @@
 //! evaluations and CG iterations per step.
 //!
 //! Steps: a fixed-step explicit method's cost does not depend on h, so they run at h = 1e-4,
-//! small enough that none of them leaves a sane state between resets; implicit Euler runs at
-//! the scene's own h = 1/60, where its cost (Newton iterates, CG iterations) is what a user
-//! pays, as the linearized Baraff-Witkin step (`newton_max_iter = 1`: one CG solve per step;
-//! with the default Newton iteration to 1e-6 it fails to converge in 10 iterates on the
-//! 32 x 32 cloth at this step); dopri5 runs at h = 1e-3 with its default tolerances (rtol
+//! small enough that every one of them keeps a sane state between resets; the implicit
+//! methods run at the scene's own h = 1/60, the step an interactive user takes, with one
+//! linear solve per step (`newton_max_iter = 1`): implicit Euler as the linearized
+//! Baraff-Witkin step, bdf2 as its linearized BDF2 step. With the default Newton iteration
+//! to 1e-6 neither converges in 10 iterates on the 32 x 32 cloth at this step, so a fully
+//! converged step costs several times these figures (up to ~80 iterates for implicit Euler,
+//! ~40 for bdf2 there); dopri5 runs at h = 1e-3 with its default tolerances (rtol
 //! 1e-6, atol 1e-9). Every run goes back to the scene's start every [`RESET`] steps, outside
 //! the timed region.
 

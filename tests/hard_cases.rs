@@ -124,7 +124,7 @@ fn rk4_on_decay_decays_at_hk_2_78_and_grows_past_1e3_at_hk_2_79() {
 /// |R(i h w)|^2 = 0.866 and the energy never rises (to 1e-9 relative); at h = 0.029,
 /// |R|^2 = 1.42 and the guard flags it. Explicit Euler multiplies w^2 x^2 + v^2 by exactly
 /// 1 + h^2 w^2 every step (to 1e-9 relative) at every h tried, from 1e-4 (a growth of 1e-4 a
-/// step, 10 % over the run) to 0.021.
+/// step) to 0.021.
 #[test]
 fn stiff_spring_symplectic_euler_and_rk4_limits_and_explicit_euler_growth() {
     let (m, k): (f64, f64) = (1.0, 1e4);
@@ -462,11 +462,22 @@ fn sixty_hz_implicit_bounded_on_stiff_chain_and_cloth_explicit_caught() {
         sim.settings.newton_max_iter = 30;
         sim
     };
-    let cases: [(&str, &Build<'_>, f64, f64); 2] = [
-        ("chain ks 1e6", &|m| chain(m, h, 1e6), 1e6, CHAIN_MASS),
-        ("cloth ks 1e4", &cloth, 1e4, 0.01),
+    let cases: [(&str, &Build<'_>, &str); 2] = [
+        ("chain ks 1e6", &|m| chain(m, h, 1e6), "chain.ks"),
+        ("cloth ks 1e4", &cloth, "cloth.ks"),
     ];
-    for (name, build, ks, mass) in cases {
+    for (name, build, ks_param) in cases {
+        // The stiffness and the heaviest free particle of the system as built.
+        let built = build(Method::ImplicitEuler);
+        let ks = match built.get_param(ks_param) {
+            Ok(Value::Float(ks)) => ks,
+            other => panic!("{name}: {ks_param} is {other:?}"),
+        };
+        let p = &built.system.particles;
+        let mass = (0..p.len())
+            .filter(|&i| !p.pinned[i])
+            .map(|i| p.mass[i])
+            .fold(0.0, f64::max);
         let w_lower = (2.0 * ks / mass).sqrt();
         assert!(
             h * w_lower > 2.83,
@@ -567,7 +578,7 @@ fn second_order_implicit_error_at_least_4x_below_implicit_euler_on_the_very_stif
         println!("h = {h:.0e}: implicit_euler / bdf2 = {ratio:.1}");
         assert!(
             ratio >= 4.0,
-            "h = {h:e}: implicit euler {:.3e} m, implicit midpoint {:.3e} m: ratio {ratio:.2} below 4",
+            "h = {h:e}: implicit euler {:.3e} m, bdf2 {:.3e} m: ratio {ratio:.2} below 4",
             errors[0],
             errors[1]
         );

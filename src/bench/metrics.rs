@@ -117,12 +117,26 @@ pub fn best<'a>(
         .min_by(|a, b| a.1.cost.total_cmp(&b.1.cost))
 }
 
-/// How many times ours costs theirs at the same level: below 1, ours is faster. None unless
-/// both reach it.
-pub fn cost_ratio(ours: Option<Reach>, theirs: Option<Reach>) -> Option<f64> {
+/// How many times ours costs theirs at the same level (below 1, ours is faster), as a
+/// [`Reach`]: `upper_bound` when our cost is itself only a bound. None unless both reach the
+/// level, and None when their cost is only a bound (their true cost may be anything below
+/// it, so the ratio is not known).
+pub fn cost_ratio(ours: Option<Reach>, theirs: Option<Reach>) -> Option<Reach> {
     match (ours, theirs) {
-        (Some(a), Some(b)) if b.cost > 0.0 => Some(a.cost / b.cost),
+        (Some(a), Some(b)) if b.cost > 0.0 && !b.upper_bound => Some(Reach {
+            cost: a.cost / b.cost,
+            upper_bound: a.upper_bound,
+        }),
         _ => None,
+    }
+}
+
+/// A ratio as a table cell: "0.35", "<= 0.35" for a bound, "-" when unknown.
+pub fn ratio_text(ratio: Option<Reach>) -> String {
+    match ratio {
+        Some(r) if r.upper_bound => format!("<= {:.2}", r.cost),
+        Some(r) => format!("{:.2}", r.cost),
+        None => "-".into(),
     }
 }
 
@@ -189,7 +203,22 @@ mod tests {
         assert_eq!((k, r.cost), (1, 2.0));
         let ours = reach(&fast, 1e-6);
         let theirs = reach(&slow, 1e-6);
-        assert_eq!(cost_ratio(ours, theirs), Some(0.05));
+        let ratio = cost_ratio(ours, theirs).unwrap();
+        assert_eq!((ratio.cost, ratio.upper_bound), (0.05, false));
+        assert_eq!(ratio_text(Some(ratio)), "0.05");
         assert_eq!(cost_ratio(ours, reach(&slow, 1e-9)), None);
+        // Ours met the level at its cheapest point: the ratio is a bound.
+        let loose = reach(&fast, 1e-1).unwrap();
+        assert!(loose.upper_bound);
+        let theirs_loose = Some(Reach {
+            cost: 4.0,
+            upper_bound: false,
+        });
+        let ratio = cost_ratio(Some(loose), theirs_loose).unwrap();
+        assert_eq!((ratio.cost, ratio.upper_bound), (0.25, true));
+        assert_eq!(ratio_text(Some(ratio)), "<= 0.25");
+        // Theirs is only a bound: unknown.
+        assert_eq!(cost_ratio(theirs_loose, Some(loose)), None);
+        assert_eq!(ratio_text(None), "-");
     }
 }

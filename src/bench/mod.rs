@@ -347,11 +347,16 @@ pub fn crossover(points: &[Point]) -> (String, String) {
             Some((n, r)) => format!("{n} {}", time_text(r)),
             None => "not reached".into(),
         };
+        // A bound (`<=`) wins only when it is below the other side's cost; a bound above
+        // an interpolated cost, or two bounds, decide nothing.
+        let beats = |a: Reach, b: Reach| a.cost < b.cost && !b.upper_bound;
         let winner = match (imp, exp) {
-            (Some(i), Some(e)) if i.1.cost < e.1.cost => "implicit",
+            (Some(i), Some(e)) if beats(i.1, e.1) => "implicit",
+            (Some(i), Some(e)) if beats(e.1, i.1) => "explicit",
+            (Some(_), Some(_)) => "undecided",
             (Some(_), None) => "implicit",
+            (None, Some(_)) => "explicit",
             (None, None) => "neither",
-            _ => "explicit",
         };
         winners.push((level, winner));
         let _ = writeln!(
@@ -380,17 +385,17 @@ pub fn crossover(points: &[Point]) -> (String, String) {
                each further digit costs it ten times the steps; BDF2 is second order, but \
                each of its steps is a Newton solve of several CG iterations, so at the steps \
                an explicit method can take, the explicit method reaches the same error for \
-               less.";
+               less time.";
+    let explicit_blowups = points.iter().filter(|p| !p.implicit && p.blew_up).count();
     let sentence = match (tightest("implicit"), loosest("explicit")) {
         (None, Some(_)) => format!(
-            "{family} never overtake the explicit ones at final errors from 1 to 1e-8: at \
-             steps inside their stability limits the explicit integrators are already more \
-             accurate than the implicit ones at any step they can afford. {why}"
+            "{family} are never the faster family at final errors from 1 to 1e-8 (levels \
+             marked undecided compare two bounds). {why}"
         ),
-        (None, None) => "Neither family reaches an error of 1 or below here.".to_string(),
+        (None, None) => "Neither family is decidedly faster at any level here.".to_string(),
         (Some(imp), None) => format!(
-            "Only the implicit integrators reach these levels (down to {imp:.0e}): every \
-             explicit run that fits the budget blows up. {why}"
+            "Only the implicit integrators are decidedly faster here (down to {imp:.0e}); \
+             {explicit_blowups} explicit runs of the sweep blew up."
         ),
         (Some(imp), Some(exp)) if imp > exp => format!(
             "{family} are the faster family at final errors of {imp:.0e} and looser; from \
@@ -399,7 +404,7 @@ pub fn crossover(points: &[Point]) -> (String, String) {
         ),
         (Some(imp), Some(exp)) => format!(
             "The families alternate (implicit faster down to {imp:.0e}, explicit from \
-             {exp:.0e}; see the table): no single crossover. {why}"
+             {exp:.0e}; see the table): no single crossover."
         ),
     };
     (table, sentence)
@@ -482,7 +487,9 @@ pub fn summary_text(reports: &[SceneReport]) -> String {
         let _ = writeln!(
             s,
             "\nparticled's best against ode_solvers' best at the same final error \
-             (ratio = particled time / ode_solvers time; below 1, particled is faster):\n"
+             (ratio = particled time / ode_solvers time; below 1, particled is faster; `<=` \
+             where particled's time is itself a bound, `-` where ode_solvers' is, since its \
+             true cost may be anything below it):\n"
         );
         let _ = writeln!(
             s,
@@ -500,10 +507,7 @@ pub fn summary_text(reports: &[SceneReport]) -> String {
                 .map(|&l| {
                     let ours = fastest(&r.points, l, |p| p.library == "particled");
                     let theirs = fastest(&r.points, l, |p| p.library == "ode_solvers");
-                    match metrics::cost_ratio(ours.map(|o| o.1), theirs.map(|t| t.1)) {
-                        Some(ratio) => format!("{ratio:.2}"),
-                        None => "-".into(),
-                    }
+                    metrics::ratio_text(metrics::cost_ratio(ours.map(|o| o.1), theirs.map(|t| t.1)))
                 })
                 .collect();
             let _ = writeln!(s, "| {} | {} |", r.scene.name, cells.join(" | "));
@@ -619,9 +623,10 @@ fn index_text(
                     Some((n, reach)) => format!("{n} {}", time_text(reach)),
                     None => "not reached".into(),
                 };
-                let ratio = metrics::cost_ratio(ours.map(|o| o.1), theirs.map(|t| t.1))
-                    .map(|x| format!("{x:.2}"))
-                    .unwrap_or_else(|| "-".into());
+                let ratio = metrics::ratio_text(metrics::cost_ratio(
+                    ours.map(|o| o.1),
+                    theirs.map(|t| t.1),
+                ));
                 let _ = writeln!(
                     s,
                     "| {level:.0e} | {} | {} | {ratio} |",

@@ -360,10 +360,32 @@ w = sqrt(k / m), and every explicit integrator is stable only below a constant o
 only as long as the mode's damping outweighs its growth, h < about (kd + air) / k, a margin \
 that shrinks like 1 / k (midpoint's shrinks too): really small h. \
 Ten times less drift or ten times more pull is ten times k, and so a step sqrt(10) times \
-smaller and a second sqrt(10) times dearer. Implicit Euler escapes: it holds the drift at \
-the largest step tried and at display rates, because it damps the fast mode instead of \
-resolving it; what it loses is the oscillation itself (the settling it reports is not the \
-underdamped ringing of the exact motion).";
+smaller and a second sqrt(10) times dearer. An implicit integrator can escape, because it \
+damps the fast mode instead of resolving it; what it loses is the oscillation itself (the \
+settling it reports is not the underdamped ringing of the exact motion).";
+
+/// The methods that held at the cap for every case, as a sentence from the data.
+fn at_cap(table: &[(Case, Vec<Row>)]) -> String {
+    let held: Vec<&str> = Method::ALL
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| {
+            !table.is_empty()
+                && table.iter().all(|(_, rows)| {
+                    matches!(rows.get(*i).and_then(|r| r.bound), Some(Bound::AtLeast(_)))
+                })
+        })
+        .map(|(_, m)| m.name())
+        .collect();
+    if held.is_empty() {
+        format!("No integrator held at the largest step tried ({H_CAP} s) for every k here.")
+    } else {
+        format!(
+            "Here {} held at the largest step tried, {H_CAP} s, for every k.",
+            held.join(" and ")
+        )
+    }
+}
 
 fn header(s: &mut String, first: &str) {
     let _ = write!(s, "| {first} |");
@@ -397,7 +419,7 @@ fn h_table(s: &mut String, exp: &Experiment, table: &[(Case, Vec<Row>)]) {
 fn report(exp: &Experiment, table: &[(Case, Vec<Row>)]) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# Penalty versus step size: particle-on-line\n");
-    let _ = writeln!(s, "{EXPLANATION}\n");
+    let _ = writeln!(s, "{EXPLANATION} {}\n", at_cap(table));
     let _ = writeln!(
         s,
         "Scene: config/scenes/particle_on_line.toml (m = {} kg, penalty damping and air drag \
@@ -474,7 +496,8 @@ fn report(exp: &Experiment, table: &[(Case, Vec<Row>)]) -> String {
     let _ = writeln!(
         s,
         "\nPlot: [penalty.svg](penalty.svg): the largest step that holds against k, log-log, \
-         with the lines h = 2 / w and h = 2.785 / w."
+         with the lines h = 2 / w and h = 2.8284 / w (the undamped limits of symplectic Euler \
+         and RK4; the penalty mode is lightly damped)."
     );
     s
 }
@@ -487,9 +510,9 @@ fn index_section(exp: &Experiment, table: &[(Case, Vec<Row>)]) -> String {
         "Particle-on-line held within eps of its line against a pull f_max needs \
          k = f_max / eps. The table gives each integrator's largest step that holds one \
          second (no blow-up, |y| within {DRIFT_BOUND} f_max / k), and h w in brackets. \
-         Explicit methods need h ~ 1 / w; implicit Euler holds at the largest step tried, \
-         {H_CAP} s, damping the fast mode. Costs, display-rate runs and the full \
-         explanation: [penalty.md](penalty.md); plot: [penalty.svg](penalty.svg).\n"
+         Explicit methods need h ~ 1 / w. {} Costs, display-rate runs and the full \
+         explanation: [penalty.md](penalty.md); plot: [penalty.svg](penalty.svg).\n",
+        at_cap(table)
     );
     h_table(&mut s, exp, table);
     s
@@ -556,7 +579,7 @@ mod plot {
             .draw()?;
         for (c, grey) in [
             (2.0, RGBColor(60, 60, 60)),
-            (2.785, RGBColor(150, 150, 150)),
+            (2.8284, RGBColor(150, 150, 150)),
         ] {
             let line: Vec<(f64, f64)> = (0..=100)
                 .map(|i| k_lo * (k_hi / k_lo).powf(i as f64 / 100.0))

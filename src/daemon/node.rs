@@ -539,7 +539,6 @@ async fn publish_stats(publisher: Publisher<'static>, shared: Arc<Shared>, perio
     }
 }
 
-/// Publishes events in order as the stepping thread and the inlets produce them.
 /// Publishes events in order, and the summaries of counted refusals as their windows close.
 async fn publish_events(
     publisher: Publisher<'static>,
@@ -550,7 +549,9 @@ async fn publish_events(
     let mut windows = tokio::time::interval(rejections.window());
     windows.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
+        // Queued events first: a summary never overtakes the refusals admitted before it.
         let batch = tokio::select! {
+            biased;
             event = events.recv() => match event {
                 Some(event) => vec![event],
                 None => break,

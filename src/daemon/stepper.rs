@@ -217,8 +217,9 @@ pub struct Stepper {
     recorder: Option<Recorder>,
     /// A drag request held over to the next boundary: its id was already dragged at this one.
     carry: Option<Request>,
-    /// The ids dragged at the current boundary.
+    /// The ids dragged at the current boundary: the first `n_dragged` slots.
     dragged: Vec<String>,
+    n_dragged: usize,
 }
 
 impl Stepper {
@@ -280,6 +281,7 @@ impl Stepper {
             stop: false,
             carry: None,
             dragged: Vec::new(),
+            n_dragged: 0,
         };
         stepper.publish_frame();
         Ok((stepper, shared))
@@ -354,7 +356,7 @@ impl Stepper {
     /// (by then it carries the newest target), so a mouse stream costs one application and one
     /// `applied` event per step however fast it arrives.
     fn drain(&mut self) {
-        self.dragged.clear();
+        self.n_dragged = 0;
         for _ in 0..self.opts.max_per_step {
             let request = match self.carry.take() {
                 Some(request) => request,
@@ -368,11 +370,18 @@ impl Stepper {
                 },
             };
             if let Command::Drag { id, .. } = &request.command {
-                if self.dragged.iter().any(|d| d == id) {
+                // While paused no step follows to coalesce for: apply it now, in order.
+                let stepping = !self.paused || self.stepping.is_some();
+                if stepping && self.dragged[..self.n_dragged].iter().any(|d| d == id) {
                     self.carry = Some(request);
                     break;
                 }
-                self.dragged.push(id.clone());
+                // Reuse the slots' strings: no allocation once an id has been seen.
+                match self.dragged.get_mut(self.n_dragged) {
+                    Some(slot) => slot.clone_from(id),
+                    None => self.dragged.push(id.clone()),
+                }
+                self.n_dragged += 1;
             }
             self.handle(request);
             if self.stop {

@@ -685,6 +685,16 @@ async fn blocking_publisher(session: &Session, key: &str) -> zenoh::pubsub::Publ
     .expect("publisher")
 }
 
+/// Puts drag targets 1e-4, 2e-4, ... n 1e-4 for the id "mouse", one after the other.
+async fn put_drags(publisher: &zenoh::pubsub::Publisher<'static>, n: usize) {
+    for i in 1..=n {
+        let cmd = drag_to(i as f64 * 1e-4);
+        within("put", publisher.put(protocol::encode(&cmd)).into_future())
+            .await
+            .expect("put");
+    }
+}
+
 /// The queue is kept tiny, so that queueing every update would overflow it many times over.
 fn small_queue() -> Settings {
     let mut settings = Settings::default();
@@ -712,12 +722,7 @@ async fn a_burst_of_drag_updates_is_coalesced_and_the_last_target_wins() {
     let publisher = blocking_publisher(&rig.client, rig.keys.force()).await;
     let last = PUTS as f64 * 1e-4;
     let started = Instant::now();
-    for i in 1..=PUTS {
-        let cmd = drag_to(i as f64 * 1e-4);
-        within("put", publisher.put(protocol::encode(&cmd)).into_future())
-            .await
-            .expect("put");
-    }
+    put_drags(&publisher, PUTS).await;
     let sent = started.elapsed();
     // The last target is the one in force.
     let wanted = drag_to(last);
@@ -774,12 +779,7 @@ async fn a_mouse_stream_is_applied_at_most_once_per_step() {
     let (events, _events_sub) = Collected::subscribe(&rig.client, rig.keys.events()).await;
     let publisher = blocking_publisher(&rig.client, rig.keys.force()).await;
     let started = Instant::now();
-    for i in 1..=PUTS {
-        let cmd = drag_to(i as f64 * 1e-4);
-        within("put", publisher.put(protocol::encode(&cmd)).into_future())
-            .await
-            .expect("put");
-    }
+    put_drags(&publisher, PUTS).await;
     let sent = started.elapsed();
     let wanted = drag_to(PUTS as f64 * 1e-4);
     loop {

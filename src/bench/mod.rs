@@ -9,6 +9,10 @@
 //! - [`plot`]: SVG plots.
 //! - [`stability`], [`penalty`]: stability maps and the penalty-stiffness report.
 
+/// The blow-up guard's energy factor in every bench run: the daemon's default
+/// `guard.energy_factor`, so that "blew up" means what it means for a running daemon.
+pub const GUARD_FACTOR: f64 = 100.0;
+
 pub mod metrics;
 #[cfg(feature = "peer")]
 pub mod peer;
@@ -650,6 +654,12 @@ fn index_text(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_bench_guard_is_the_daemon_default() {
+        let daemon = crate::daemon::config::Guard::default().energy_factor;
+        assert_eq!(GUARD_FACTOR, daemon);
+    }
 
     #[test]
     fn utc_date_of_known_instants() {

@@ -7,8 +7,7 @@ use crate::sim::guard::{Blowup, Guard};
 use crate::sim::{Method, Simulation, StepError, Vec3};
 use std::time::Instant;
 
-/// The guard's energy factor, as the daemon uses it by default.
-pub const GUARD_FACTOR: f64 = 100.0;
+pub use super::GUARD_FACTOR;
 
 /// Positions at the sample times t_k = k T / S, k = 0..=S, flattened (S + 1) x n.
 #[derive(Clone, Debug)]

@@ -58,8 +58,7 @@ const WINDOW: usize = STEPS / 10;
 pub const GROWTH_RATE: f64 = 1e-4;
 /// Excess fraction of sign-changing steps above which a run is oscillating.
 pub const EXCESS_FLIPS: f64 = 0.1;
-/// The guard's allowed energy excess, in multiples of the energy scale (the daemon's default).
-pub const GUARD_FACTOR: f64 = 100.0;
+pub use super::GUARD_FACTOR;
 /// Amplitude ratios past which a run stops early: exploded, or decayed to nothing.
 const BLOWN: f64 = 1e6;
 const VANISHED: f64 = 1e-100;

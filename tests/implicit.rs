@@ -8,11 +8,9 @@ mod common;
 use common::{dense, named};
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use particled::sim::force::{Force, Gravity, JacobianMode, Springs};
-use particled::sim::integrate::Cg;
+use particled::sim::integrate::{Cg, Filter};
 use particled::sim::params::Value;
-use particled::sim::{
-    Mat3, Method, ParticleSystem, Particles, Scene, Settings, Simulation, StepError, Vec3,
-};
+use particled::sim::{Mat3, Method, ParticleSystem, Particles, Scene, Settings, Simulation, Vec3};
 
 const G: f64 = 9.81;
 
@@ -220,7 +218,10 @@ fn linearized_scale(before: &Simulation, linear: &Simulation, h: f64) -> f64 {
 fn implicit_euler_steps_solve_backward_euler_on_the_chain() {
     let (n, spacing, mass, ks) = CHAIN;
     let h = 1.0 / 60.0;
-    let settings = Settings::default();
+    let settings = Settings {
+        newton_tol: 1e-6,
+        ..Settings::default()
+    };
     let linearized = Settings {
         newton_max_iter: 1,
         ..settings
@@ -242,7 +243,13 @@ fn implicit_euler_steps_solve_backward_euler_on_the_chain() {
         linear.settings = linearized;
         let lr = linear.step().unwrap();
         assert_eq!((lr.newton_iters, lr.deriv_evals), (1, 1));
-        assert_eq!(r.deriv_evals, r.newton_iters + 1, "step {step}");
+        // derivEval at the start, at the start iterate, and at every trial point.
+        assert_eq!(
+            r.deriv_evals,
+            r.newton_iters + 2 + r.line_search_backtracks,
+            "step {step}"
+        );
+        assert!(r.converged, "step {step}: {r:?}");
         let scale = linearized_scale(&before, &linear, h);
         let newton = backward_euler_residual(&before, &sim, h) / scale;
         let lin = backward_euler_residual(&before, &linear, h) / scale;
@@ -295,7 +302,7 @@ fn linearized_step_by_hand(sys: &mut ParticleSystem, h: f64, settings: &Settings
         &a,
         &rhs,
         &mut dv,
-        &p.pinned,
+        &Filter::pinned(&p.pinned),
         settings.cg_tol,
         settings.cg_max_iter,
     )
@@ -420,8 +427,8 @@ fn newton_max_iter_1_is_the_linearized_step_bit_for_bit() {
 /// quadratically, each iterate's residual at most about the square of the last's. (On much
 /// stiffer springs the residual norm can rise once, from stretch errors quadratic in the
 /// rotation, before the quadratic phase; see the chain above.)
-/// The residual after k iterates is read off the failed step at `newton_max_iter = k` with
-/// a zero tolerance (the step fails, so the state is the same for every k).
+/// The residual after k iterates is read off the report of the step at
+/// `newton_max_iter = k` with a zero tolerance (the step stops at the cap, marked).
 #[test]
 fn newton_residual_falls_quadratically_on_a_whirling_spring() {
     let (m, ks, r, w, h) = (1.0, 100.0, 1.0, 5.0, 0.1);
@@ -451,23 +458,14 @@ fn newton_residual_falls_quadratically_on_a_whirling_spring() {
             ..base
         };
         let mut sim = Simulation::new(sys.clone(), Method::ImplicitEuler, h, settings);
-        match sim.step() {
-            Err(StepError::NewtonNoConvergence { iters, residual }) => {
-                assert_eq!(iters, k);
-                assert_eq!(sim.tick(), 0);
-                assert_eq!(
-                    sim.x()[1],
-                    Vec3::new(l, 0.0, 0.0),
-                    "a failed step moved the particle"
-                );
-                residuals.push(residual);
-            }
-            Ok(report) => {
-                converged_at = Some(report.newton_iters);
-                break;
-            }
-            Err(e) => panic!("k = {k}: {e}"),
+        let report = sim.step().unwrap_or_else(|e| panic!("k = {k}: {e}"));
+        assert_eq!(sim.tick(), 1);
+        if report.converged {
+            converged_at = Some(report.newton_iters);
+            break;
         }
+        assert_eq!(report.newton_iters, k);
+        residuals.push(report.newton_residual);
     }
     println!(
         "relative residuals after 2, 3, ... iterates: {residuals:?}, converged at {converged_at:?}"
@@ -503,16 +501,20 @@ fn a_chain_at_rest_in_equilibrium_takes_one_newton_iterate() {
         let r = sim
             .step()
             .unwrap_or_else(|e| panic!("step {step} failed: {e}"));
+        // The start iterate x0 + h v0 = x0 is already within tolerance: one derivEval there
+        // after the start's, and the linearized direction is never searched.
         assert_eq!(r.newton_iters, 1, "step {step}");
         assert_eq!(r.deriv_evals, 2, "step {step}");
+        assert!(r.converged);
     }
     assert!((sim.energy().total - e0).abs() < 1e-12 * e0.abs());
 }
 
-/// Newton that cannot reach its tolerance within the cap is a failed step that changes
-/// nothing; a larger cap takes the same step.
+/// Newton that cannot reach its tolerance within the cap does not fail the step: the step
+/// is the best iterate found, marked unconverged with its residual, and the state moves on.
+/// A larger cap from the same state converges, to a residual below the marked one.
 #[test]
-fn newton_that_cannot_converge_is_an_error_and_changes_nothing() {
+fn newton_at_its_cap_takes_the_best_iterate_and_marks_the_step() {
     let (n, spacing, mass, ks) = CHAIN;
     let mut sim = Simulation::new(
         hanging_chain(n, spacing, mass, ks),
@@ -526,15 +528,14 @@ fn newton_that_cannot_converge_is_an_error_and_changes_nothing() {
         ("integrator.newton_tol".into(), Value::Float(1e-12)),
     ])
     .unwrap();
-    let (x, v, t, tick) = (sim.x().to_vec(), sim.v().to_vec(), sim.time(), sim.tick());
-    let err = sim.step().unwrap_err();
-    assert!(
-        matches!(err, StepError::NewtonNoConvergence { iters: 2, residual } if residual > 1e-12),
-        "{err}"
-    );
-    assert_eq!(sim.x(), &x[..]);
-    assert_eq!(sim.v(), &v[..]);
-    assert_eq!((sim.time(), sim.tick()), (t, tick));
+    let before = sim.clone();
+    let tick = sim.tick();
+    let r = sim.step().unwrap();
+    assert!(!r.converged, "{r:?}");
+    assert_eq!(r.newton_iters, 2);
+    assert!(r.newton_residual > 1e-12, "{r:?}");
+    assert_eq!(sim.tick(), tick + 1);
+    assert_ne!(sim.x(), before.x());
     for (name, value) in [
         ("integrator.newton_max_iter", Value::Int(0)),
         ("integrator.newton_tol", Value::Float(0.0)),
@@ -542,11 +543,17 @@ fn newton_that_cannot_converge_is_an_error_and_changes_nothing() {
     ] {
         assert!(sim.set_params(&[(name.into(), value)]).is_err(), "{name}");
     }
-    sim.set_params(&[("integrator.newton_max_iter".into(), Value::Int(50))])
+    let mut more = before.clone();
+    more.set_params(&[("integrator.newton_max_iter".into(), Value::Int(50))])
         .unwrap();
-    let r = sim.step().unwrap();
-    assert!(r.newton_iters > 2);
-    assert_eq!(sim.tick(), tick + 1);
+    let r50 = more.step().unwrap();
+    assert!(r50.newton_iters > 2 && r50.converged, "{r50:?}");
+    assert!(
+        r50.newton_residual < r.newton_residual,
+        "{} vs {}",
+        r50.newton_residual,
+        r.newton_residual
+    );
 }
 
 /// A scene's [run] table carries the Newton settings into the simulation.
@@ -625,8 +632,11 @@ fn implicit_euler_hanging_chain_near_equilibrium_never_gains_energy() {
 /// A closed loop of free particles (one pinned), every spring at half its rest length,
 /// stepped by implicit Euler with a step far beyond any explicit limit: every linear solve
 /// converges, for the linearized step alone and for Newton's iterates. The loop's first step
-/// (it doubles in size in one step) is the hardest Newton problem in these tests: 25 iterates
-/// to the default tolerance, the later steps 4 to 6, so this test raises the cap.
+/// (it doubles in size in one step) is the hardest Newton problem in these tests: with every
+/// spring compressed, the clamped Hessian drops all their transverse stiffness and Newton
+/// converges only linearly, so even 50 iterates leave the residual just above the default
+/// tolerance (1.1e-4 of the impulse): that step is marked unconverged, and no later one is
+/// (2 to 11 iterates each).
 #[test]
 fn compressed_springs_keep_the_implicit_solve_definite() {
     let n = 8;
@@ -685,16 +695,23 @@ fn compressed_springs_keep_the_implicit_solve_definite() {
         let mut sim = Simulation::new(sys.clone(), Method::ImplicitEuler, h, settings);
         let pinned = sim.x()[0];
         let mut iterates = Vec::new();
+        let mut marked = Vec::new();
         for step in 0..200 {
             let r = sim
                 .step()
                 .unwrap_or_else(|e| panic!("newton_max_iter {newton_max_iter}, step {step}: {e}"));
             assert!(r.cg_iters > 0, "step {step}: no CG iterations");
-            assert!(
-                r.cg_residual <= 1e-10,
-                "step {step}: residual {:e}",
-                r.cg_residual
-            );
+            // The linearized step is one solve to cg_tol; Newton's later corrections are
+            // solved inexactly (to the forcing term), but the step converges.
+            if newton_max_iter == 1 {
+                assert!(
+                    r.cg_residual <= 1e-10,
+                    "step {step}: residual {:e}",
+                    r.cg_residual
+                );
+            } else if !r.converged {
+                marked.push(step);
+            }
             assert!(sim.x().iter().all(|x| x.iter().all(|c| c.is_finite())));
             assert_eq!(sim.x()[0], pinned);
             iterates.push(r.newton_iters);
@@ -705,7 +722,9 @@ fn compressed_springs_keep_the_implicit_solve_definite() {
                 &iterates[..5],
                 iterates[1..].iter().max()
             );
-            assert!(iterates[1..].iter().all(|&k| k <= 10), "{iterates:?}");
+            println!("loop: steps marked unconverged {marked:?}");
+            assert!(marked.iter().all(|&s| s == 0), "marked: {marked:?}");
+            assert!(iterates[1..].iter().all(|&k| k <= 12), "{iterates:?}");
         }
     }
 }

@@ -1,7 +1,7 @@
 //! A step that cannot be taken is reported, and leaves the state exactly as it was.
 
 use particled::headless::load_scene;
-use particled::sim::integrate::CgError;
+use particled::sim::guard::Guard;
 use particled::sim::params::Value;
 use particled::sim::{Method, StepError};
 use std::path::Path;
@@ -11,8 +11,12 @@ fn scene(name: &str) -> particled::sim::Scene {
         .unwrap()
 }
 
+/// An implicit step never fails for a solver statistic: with CG capped at 2 iterations per
+/// solve (against the hundreds a cloth step needs) every step still completes, marked
+/// unconverged, with a finite state the blow-up guard does not flag; with the cap lifted the
+/// next step converges again.
 #[test]
-fn cg_that_cannot_converge_is_an_error_and_changes_nothing() {
+fn a_cg_cap_degrades_the_step_but_never_fails_it() {
     let mut sim = scene("cloth").build();
     for _ in 0..5 {
         sim.step().unwrap();
@@ -22,23 +26,27 @@ fn cg_that_cannot_converge_is_an_error_and_changes_nothing() {
         ("integrator.cg_tol".into(), Value::Float(1e-14)),
     ])
     .unwrap();
-    let (x, v, t, tick) = (sim.x().to_vec(), sim.v().to_vec(), sim.time(), sim.tick());
-    let err = sim.step().unwrap_err();
-    assert!(
-        matches!(
-            err,
-            StepError::Solve(CgError::NoConvergence { iters: 2, .. })
-        ),
-        "{err}"
-    );
-    assert_eq!(sim.x(), &x[..]);
-    assert_eq!(sim.v(), &v[..]);
-    assert_eq!((sim.time(), sim.tick()), (t, tick));
-    // With the cap lifted the same step goes through.
+    let mut guard = Guard::new(&sim, 100.0);
+    let tick = sim.tick();
+    for n in 1..=30 {
+        let r = sim
+            .step()
+            .unwrap_or_else(|e| panic!("step {n} failed: {e}"));
+        assert!(
+            !r.converged,
+            "step {n}: converged with 2 CG iterations a solve"
+        );
+        assert!(r.cg_iters <= 2 * r.newton_iters, "step {n}: {r:?}");
+        if let Err(b) = guard.check(&sim, sim.dt()) {
+            panic!("step {n}: flagged: {b}");
+        }
+    }
+    assert_eq!(sim.tick(), tick + 30);
+    // With the cap lifted the iteration converges again.
     sim.set_params(&[("integrator.cg_max_iter".into(), Value::Int(1000))])
         .unwrap();
-    sim.step().unwrap();
-    assert_eq!(sim.tick(), tick + 1);
+    let r = sim.step().unwrap();
+    assert!(r.converged, "{r:?}");
 }
 
 #[test]

@@ -25,6 +25,15 @@ pub struct Contacts {
     pub bounces: u32,
     /// Contacts treated as resting (normal velocity removed, no bounce).
     pub resting: u32,
+    /// Particles found inside the plane but already leaving, only pushed back out.
+    pub pushed: u32,
+}
+
+impl Contacts {
+    /// Whether the pass changed the state at all.
+    pub fn edited(&self) -> bool {
+        self.bounces + self.resting + self.pushed > 0
+    }
 }
 
 impl Plane {
@@ -52,6 +61,7 @@ impl Plane {
             // Inside but already leaving: only push it back out.
             if d < 0.0 {
                 *x -= d * n;
+                contacts.pushed += 1;
             }
             return;
         }

@@ -62,10 +62,11 @@ impl Simulation {
         self.system.t += self.dt;
         self.tick += 1;
         if has_planes {
-            let contacts = self.system.collide(&self.v_before);
-            report.contacts = contacts.bounces + contacts.resting;
-            if contacts.bounces > 0 {
-                self.integrator.restart();
+            let held = self.integrator.solve_contacts();
+            let contacts = self.system.collide(&self.v_before, held);
+            report.contacts = report.solve_contacts + contacts.bounces + contacts.resting;
+            if contacts.edited() {
+                self.integrator.restart_after_contact();
             }
         }
         if !self.system.user.impulses_empty() {

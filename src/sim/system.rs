@@ -122,6 +122,24 @@ impl ParticleSystem {
         gather(&p.f, &p.inv_mass, a);
     }
 
+    /// The conservative forces at a state (minus the gradient of the potential energy of
+    /// gravity, springs, penalty forces and attracting fields) into `fc`, and that
+    /// potential energy: what an implicit step minimizes exactly.
+    pub fn conservative(&self, t: f64, x: &[Vec3], v: &[Vec3], fc: &mut [Vec3]) -> f64 {
+        let s = Eval {
+            t,
+            x,
+            v,
+            mass: &self.particles.mass,
+        };
+        fc.fill(Vec3::zeros());
+        self.forces
+            .iter()
+            .filter(|f| f.force.has_potential())
+            .map(|f| f.force.conservative(&s, fc))
+            .sum()
+    }
+
     /// The system's own state, as force objects see it.
     fn current(&self) -> Eval<'_> {
         let p = &self.particles;
@@ -171,8 +189,10 @@ impl ParticleSystem {
     }
 
     /// Detects and resolves plane contacts after a step; `v_before` holds the velocities at
-    /// the step's start. Does nothing, and counts nothing, without planes.
-    pub fn collide(&mut self, v_before: &[Vec3]) -> Contacts {
+    /// the step's start, and `held` marks the particles the step itself held on a plane
+    /// (an implicit solve's resting contacts), which are left alone. Does nothing, and
+    /// counts nothing, without planes.
+    pub fn collide(&mut self, v_before: &[Vec3], held: Option<&[bool]>) -> Contacts {
         let mut contacts = Contacts::default();
         if self.planes.is_empty() {
             return contacts;
@@ -181,8 +201,8 @@ impl ParticleSystem {
         for named in &self.planes {
             self.counters.contact_tests += p.len() as u64;
             let particles = p.x.iter_mut().zip(p.v.iter_mut()).zip(&p.pinned);
-            for (((x, v), &pinned), v0) in particles.zip(v_before) {
-                if !pinned {
+            for (i, (((x, v), &pinned), v0)) in particles.zip(v_before).enumerate() {
+                if !pinned && !held.is_some_and(|h| h[i]) {
                     named.plane.resolve(x, v, v0, &mut contacts);
                 }
             }

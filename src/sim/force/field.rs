@@ -98,6 +98,19 @@ impl Radial {
         });
     }
 
+    /// The attracting part alone, -attract r / s, added into `f`; returns its potential.
+    #[inline]
+    pub fn conservative(&self, s: &Eval, f: &mut [Vec3]) -> f64 {
+        let mut e = 0.0;
+        self.targets.for_each(f.len(), |i| {
+            let r = s.x[i] - self.center;
+            let sn = (r.norm_squared() + self.softening * self.softening).sqrt();
+            e += self.attract * sn;
+            f[i] -= (self.attract / sn) * r;
+        });
+        e
+    }
+
     pub fn potential(&self, s: &Eval) -> f64 {
         let mut e = 0.0;
         self.targets.for_each(s.x.len(), |i| {

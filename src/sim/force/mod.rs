@@ -107,6 +107,32 @@ impl Force {
         each_force!(self, k => k.potential(s))
     }
 
+    /// Adds the conservative part of this force, minus the gradient of [`Force::potential`],
+    /// into `f` and returns the potential: what an implicit step's incremental potential
+    /// counts exactly. The rest of the force (damping, wind, swirl, user forces) is what
+    /// the step integrates along its line search.
+    #[inline]
+    pub fn conservative(&self, s: &Eval, f: &mut [Vec3]) -> f64 {
+        match self {
+            Force::Gravity(k) => {
+                k.apply(s, f);
+                k.potential(s)
+            }
+            Force::Springs(k) => k.conservative(s, f),
+            Force::Penalty(k) => k.conservative(s, f),
+            Force::Radial(k) => k.conservative(s, f),
+            Force::Drag(_) | Force::Wind(_) | Force::Constant(_) | Force::MouseSpring(_) => 0.0,
+        }
+    }
+
+    /// Whether [`Force::conservative`] adds anything.
+    pub fn has_potential(&self) -> bool {
+        matches!(
+            self,
+            Force::Gravity(_) | Force::Springs(_) | Force::Penalty(_) | Force::Radial(_)
+        )
+    }
+
     /// Adds df/dx into `jx` and df/dv into `jv`.
     pub fn jacobian(
         &self,

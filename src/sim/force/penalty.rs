@@ -45,6 +45,19 @@ impl Penalty {
         });
     }
 
+    /// The stiffness part alone, -k Q e, added into `f`; returns the potential.
+    #[inline]
+    pub fn conservative(&self, s: &Eval, f: &mut [Vec3]) -> f64 {
+        let (q, p) = self.projector();
+        let mut e = 0.0;
+        self.targets.for_each(f.len(), |i| {
+            let offset = q * (s.x[i] - p);
+            e += 0.5 * self.k * offset.norm_squared();
+            f[i] -= self.k * offset;
+        });
+        e
+    }
+
     pub fn potential(&self, s: &Eval) -> f64 {
         let (q, p) = self.projector();
         let mut e = 0.0;

@@ -40,6 +40,26 @@ impl Springs {
         }
     }
 
+    /// The stiffness part alone, f_a = -ks (|d| - r) d / |d|, added into `f`; returns the
+    /// potential.
+    #[inline]
+    pub fn conservative(&self, s: &Eval, f: &mut [Vec3]) -> f64 {
+        let mut energy = 0.0;
+        for (&[a, b], &r) in self.pairs.iter().zip(&self.rest) {
+            let (a, b) = (a as usize, b as usize);
+            let d = s.x[a] - s.x[b];
+            let l = d.norm();
+            energy += 0.5 * self.ks * (l - r) * (l - r);
+            if l < DEGENERATE {
+                continue;
+            }
+            let fa = -(self.ks * (l - r) / l) * d;
+            f[a] += fa;
+            f[b] -= fa;
+        }
+        energy
+    }
+
     pub fn potential(&self, s: &Eval) -> f64 {
         self.pairs
             .iter()

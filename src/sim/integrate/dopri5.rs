@@ -94,6 +94,15 @@ impl Dopri5 {
         self.err_old = 1e-4;
     }
 
+    /// A restart at a kink of the trajectory (a contact edited the state): also drops the
+    /// proposed step, so the next step starts from Hairer's initial estimate at the new state
+    /// (capped at that step's length) instead of the step the motion before the contact
+    /// allowed.
+    pub fn restart_after_contact(&mut self) {
+        self.restart();
+        self.h = None;
+    }
+
     /// The step size the controller would try next, if it has one.
     pub fn proposed_step(&self) -> Option<f64> {
         self.h

@@ -5,11 +5,13 @@
 //! is built, so stepping allocates nothing.
 
 mod cg;
+mod contact;
 mod dopri5;
 mod explicit;
 mod implicit;
+mod newton;
 
-pub use cg::{Cg, CgError, CgReport};
+pub use cg::{Cg, CgError, CgReport, Filter};
 pub use dopri5::Dopri5;
 pub use explicit::{Euler, Midpoint, Rk4, SymplecticEuler};
 pub use implicit::{Bdf2, ImplicitEuler};
@@ -108,14 +110,16 @@ pub struct Settings {
     pub atol: f64,
     /// Relative residual |b - A dv| / |b| at which conjugate gradient stops.
     pub cg_tol: f64,
-    /// Conjugate-gradient iteration cap; reaching it is a failed step.
+    /// Conjugate-gradient iteration cap per linear solve; a solve that reaches it hands its
+    /// last iterate to Newton's line search (it is still a descent direction).
     pub cg_max_iter: u32,
     /// The implicit integrators' Newton tolerance: an iterate is accepted when its residual
     /// |M dv - h f| is at most this fraction of the step's impulse scale (see
     /// [`ImplicitEuler`]). Keep it above `cg_tol`, which bounds what one solve achieves.
     pub newton_tol: f64,
-    /// Most Newton iterates (linear solves) per implicit step; a residual still above the
-    /// tolerance after them is a failed step. 1: the linearized (Baraff-Witkin) step alone.
+    /// Most Newton iterates (linear solves) per implicit step. A residual still above the
+    /// tolerance after them does not fail the step: the best iterate is taken and the step
+    /// is marked unconverged in its report. 1: the linearized (Baraff-Witkin) step alone.
     pub newton_max_iter: u32,
     /// Most adaptive substeps in one step before the step fails.
     pub max_substeps: u32,
@@ -128,15 +132,15 @@ impl Default for Settings {
             atol: 1e-9,
             cg_tol: 1e-8,
             cg_max_iter: 1000,
-            newton_tol: 1e-6,
-            newton_max_iter: 10,
+            newton_tol: 1e-4,
+            newton_max_iter: 20,
             max_substeps: 100_000,
         }
     }
 }
 
-/// What one step cost.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+/// What one step cost, and how well its solves went.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct StepReport {
     /// derivEval calls.
     pub deriv_evals: u32,
@@ -151,25 +155,54 @@ pub struct StepReport {
     pub cg_iters: u32,
     /// Relative residual of the last CG solve (implicit methods).
     pub cg_residual: f64,
-    /// Plane contacts resolved after the step (bounces + resting).
+    /// Trial points the implicit methods' line search rejected (each one derivEval).
+    pub line_search_backtracks: u32,
+    /// Newton's residual at the step's result, relative to the step's impulse scale (the
+    /// quantity `newton_tol` bounds); 0 when it was not evaluated (`newton_max_iter = 1`,
+    /// and the explicit methods).
+    pub newton_residual: f64,
+    /// Whether the step met its tolerances. An implicit step is unconverged when Newton
+    /// reached `newton_max_iter`, or its line search could make no more progress, with the
+    /// residual still above tolerance: the step is then the best iterate found (lowest
+    /// incremental potential), not a failure; the blow-up guard judges the state.
+    pub converged: bool,
+    /// BDF2 only: the step had no valid history (the first step, or one after a bounce, a
+    /// reset, a restore, a command that moved particles, or a change of dt) and was taken
+    /// as one backward Euler step.
+    pub history_restart: bool,
+    /// Plane contacts: bounces and resting contacts resolved after the step, plus the
+    /// particles the implicit solve held on a plane (`solve_contacts`).
     pub contacts: u32,
+    /// Particles held in resting contact inside the implicit solve (Baraff-Witkin filter).
+    pub solve_contacts: u32,
+}
+
+impl Default for StepReport {
+    fn default() -> Self {
+        StepReport {
+            deriv_evals: 0,
+            substeps: 0,
+            rejected: 0,
+            newton_iters: 0,
+            cg_iters: 0,
+            cg_residual: 0.0,
+            line_search_backtracks: 0,
+            newton_residual: 0.0,
+            converged: true,
+            history_restart: false,
+            contacts: 0,
+            solve_contacts: 0,
+        }
+    }
 }
 
 /// A step that could not be taken. The system is left as it was before the step.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum StepError {
-    #[error("implicit solve failed: {0}")]
-    Solve(#[from] CgError),
     #[error("adaptive step size underflow at t = {t} (h = {h:e})")]
     StepSizeUnderflow { t: f64, h: f64 },
     #[error("adaptive integrator needed more than {limit} substeps for one step")]
     TooManySubsteps { limit: u32 },
-    /// An implicit integrator's residual, relative to the step's impulse, was still above
-    /// `newton_tol` after `iters` Newton iterates.
-    #[error(
-        "Newton's method did not converge in {iters} iterates (relative residual {residual:e})"
-    )]
-    NewtonNoConvergence { iters: u32, residual: f64 },
     #[error("non-finite state produced by the step")]
     NonFinite,
 }
@@ -235,14 +268,32 @@ impl Integrator {
         }
     }
 
-    /// Forgets what the integrator carried between steps (Dormand-Prince's last stage and
-    /// step size), after anything outside the ODE changed the system: a collision, a
-    /// command, a parameter change.
+    /// Forgets what the integrator carried between steps (Dormand-Prince's last stage),
+    /// after anything outside the ODE changed the system: a command, a parameter change.
     pub fn restart(&mut self) {
         // BDF2 (`Bdf2`) needs no restart: it checks at every step that it starts
         // from the state it left, which covers a collision, a reset or a restore.
         if let Integrator::Dopri5(i) = self {
             i.restart();
+        }
+    }
+
+    /// Restarts after a contact edited the state: the trajectory has a kink there, so
+    /// Dormand-Prince also forgets its step size and estimates a new one from the state
+    /// after the contact, rather than carrying a step the smooth motion before it allowed.
+    pub fn restart_after_contact(&mut self) {
+        if let Integrator::Dopri5(i) = self {
+            i.restart_after_contact();
+        }
+    }
+
+    /// The particles an implicit integrator held in resting contact during its last step
+    /// (the collision pass leaves them alone), if it held any.
+    pub fn solve_contacts(&self) -> Option<&[bool]> {
+        match self {
+            Integrator::ImplicitEuler(i) => i.solve_contacts(),
+            Integrator::Bdf2(i) => i.solve_contacts(),
+            _ => None,
         }
     }
 

@@ -2,7 +2,9 @@
 //! step sizes, explosions caught by the run's own blow-up check, long-run energy behaviour,
 //! and work against precision. One test per case; each prints what it measured.
 
+#[path = "../common/mod.rs"]
 mod common;
+mod never_give_up;
 
 use common::{damped_exact, log_log_slope, named, oscillator, penalty_oscillator, simulation};
 use particled::headless::load_scene;

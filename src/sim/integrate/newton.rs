@@ -1,0 +1,566 @@
+//! The Newton solver the implicit integrators share: Newton's method on the step's
+//! incremental potential, with the definiteness-clamped Hessian, a backtracking line search,
+//! and the best iterate taken (and the step marked) when it cannot converge.
+
+use super::cg::{Cg, CgError, CgReport, Filter};
+use super::contact::Contacts;
+use super::{Settings, StepError, StepReport};
+use crate::sim::force::JacobianMode;
+use crate::sim::sparse::BlockSparse;
+use crate::sim::system::ParticleSystem;
+use crate::sim::{Mat3, Vec3};
+
+/// Armijo's sufficient-decrease constant.
+const ARMIJO: f64 = 1e-4;
+/// Most trial points one line search rejects before it gives up on a direction.
+const MAX_BACKTRACKS: u32 = 16;
+
+/// What one evaluation at an iterate found.
+#[derive(Clone, Copy, Debug)]
+struct Point {
+    /// |S R|: the residual on the free directions.
+    r: f64,
+    /// |g f|: the impulse the forces give there.
+    hf: f64,
+    /// The potential energy of the conservative forces there.
+    potential: f64,
+}
+
+impl Point {
+    fn is_finite(&self) -> bool {
+        self.r.is_finite() && self.hf.is_finite() && self.potential.is_finite()
+    }
+}
+
+/// A step is either one backward Euler step or, with a valid history and `two_step`, one
+/// BDF2 step. With g = h (backward Euler) or 2h/3 (BDF2), v1 = v0 + dv and
+/// x1 = x0 + h v1 (backward Euler) or x0 + o + g dv (BDF2), the step solves
+///
+///   R(dv) = M dv - m - g f(t + h, x1, v1) = 0   (m: BDF2's M (v0 - v_1) / 3, else 0)
+///
+/// on the free directions. R is the gradient in dv of the incremental potential
+///
+///   E(dv) = 1/2 dv^T M dv - m . dv + U(x1) + W(dv),
+///
+/// with U the potential of the conservative forces (gravity, springs, penalty forces,
+/// attracting fields), counted exactly, and W the integral of -g f_nc along the path of the
+/// iteration for the rest (damping, wind, swirl, user forces), integrated by the trapezoid
+/// rule along each line search, which is exact for the forces linear in the state (all but
+/// spring damping and the swirl). Newton's matrix M - g Jv - g^2 Jx uses the solver
+/// Jacobians (`JacobianMode::Solver`), clamped so that it is symmetric positive definite at
+/// every iterate: each Newton direction is then a descent direction for E, and a
+/// backtracking line search (Armijo, quadratic interpolation) always makes progress.
+#[derive(Clone, Debug)]
+pub(super) struct Newton {
+    /// BDF2 when the history allows it (else backward Euler every step).
+    two_step: bool,
+    /// Whether the current step is a BDF2 step.
+    bdf2: bool,
+    /// The state one step before the one this integrator left, and that one.
+    prev_x: Vec<Vec3>,
+    prev_v: Vec<Vec3>,
+    left_x: Vec<Vec3>,
+    left_v: Vec<Vec3>,
+    /// The step size that produced `left_*` from `prev_*`; NaN when there is no history.
+    history_h: f64,
+    /// BDF2's o = (x0 - x_1) / 3 + g v0 and M (v0 - v_1) / 3, per particle.
+    offset: Vec<Vec3>,
+    memory: Vec<Vec3>,
+    jx: BlockSparse,
+    jv: BlockSparse,
+    a: BlockSparse,
+    accel: Vec<Vec3>,
+    /// The right-hand side of the current solve: b, then -R at the current iterate (all
+    /// free rows, unfiltered: the normal rows of contacts hold their reaction).
+    rhs: Vec<Vec3>,
+    dv: Vec<Vec3>,
+    /// The iterate a line search starts from.
+    base: Vec<Vec3>,
+    delta: Vec<Vec3>,
+    x1: Vec<Vec3>,
+    v1: Vec<Vec3>,
+    /// Conservative and other forces at the current iterate.
+    fc: Vec<Vec3>,
+    fnc: Vec<Vec3>,
+    filter: Filter,
+    contacts: Contacts,
+    cg: Cg,
+    last: CgReport,
+}
+
+impl Newton {
+    pub(super) fn new(system: &ParticleSystem, two_step: bool) -> Self {
+        let n = system.len();
+        let z = vec![Vec3::zeros(); n];
+        // Only BDF2 keeps a history: implicit Euler's buffers stay empty.
+        let history = if two_step { z.clone() } else { Vec::new() };
+        Newton {
+            two_step,
+            bdf2: false,
+            prev_x: history.clone(),
+            prev_v: history.clone(),
+            left_x: history.clone(),
+            left_v: history.clone(),
+            history_h: f64::NAN,
+            offset: history.clone(),
+            memory: history,
+            jx: system.jacobian_pattern(),
+            jv: system.jacobian_pattern(),
+            a: system.jacobian_pattern(),
+            accel: z.clone(),
+            rhs: z.clone(),
+            dv: z.clone(),
+            base: z.clone(),
+            delta: z.clone(),
+            x1: z.clone(),
+            v1: z.clone(),
+            fc: z.clone(),
+            fnc: z,
+            filter: Filter::pinned(&system.particles.pinned),
+            contacts: Contacts::new(system),
+            cg: Cg::new(n),
+            last: CgReport::default(),
+        }
+    }
+
+    pub(super) fn last_cg(&self) -> CgReport {
+        self.last
+    }
+
+    /// The particles held in resting contact during the last step, if any were.
+    pub(super) fn solve_contacts(&self) -> Option<&[bool]> {
+        self.contacts.held()
+    }
+
+    /// True when the system is exactly where this integrator left it, after a step of h.
+    fn history_valid(&self, sys: &ParticleSystem, h: f64) -> bool {
+        let p = &sys.particles;
+        self.history_h == h && p.x == self.left_x && p.v == self.left_v
+    }
+
+    /// One step: BDF2 where the history allows it, otherwise backward Euler.
+    pub(super) fn step(
+        &mut self,
+        sys: &mut ParticleSystem,
+        h: f64,
+        settings: &Settings,
+    ) -> Result<StepReport, StepError> {
+        self.bdf2 = self.two_step && self.history_valid(sys, h);
+        // The impulse coefficient: h for backward Euler, 2h/3 for BDF2.
+        let g = if self.bdf2 { 2.0 * h / 3.0 } else { h };
+        // The linearized step at (t, x0, v0). f0 is left in the accumulators by derivEval.
+        sys.derive_current(&mut self.accel);
+        self.contacts.find(sys, &mut self.filter);
+        sys.jacobian_current(JacobianMode::Solver, &mut self.jx, &mut self.jv);
+        self.assemble(sys, g);
+        let p = &sys.particles;
+        if self.bdf2 {
+            for i in 0..p.len() {
+                if p.pinned[i] {
+                    self.offset[i] = Vec3::zeros();
+                    self.memory[i] = Vec3::zeros();
+                } else {
+                    self.offset[i] = (p.x[i] - self.prev_x[i]) / 3.0 + g * p.v[i];
+                    self.memory[i] = p.mass[i] * (p.v[i] - self.prev_v[i]) / 3.0;
+                }
+            }
+            // rhs = M (v0 - v_1) / 3 + g (f0 + df/dx o)
+            self.jx.mul(&self.offset, &mut self.rhs);
+            for ((r, f), m) in self.rhs.iter_mut().zip(&p.f).zip(&self.memory) {
+                *r = m + g * (f + *r);
+            }
+        } else {
+            // rhs = h (f0 + h df/dx v0)
+            self.jx.mul(&p.v, &mut self.rhs);
+            for (r, f) in self.rhs.iter_mut().zip(&p.f) {
+                *r = h * (f + h * *r);
+            }
+        }
+        // The start: dv = z, the velocity change that stops the contacts' normal motion
+        // (zero elsewhere). The first direction is the linearized step from there:
+        // S A S delta = S (b - A z).
+        self.dv.fill(Vec3::zeros());
+        if !self.contacts.is_empty() {
+            self.contacts
+                .stop_normal_motion(&self.filter, &p.v, &mut self.dv);
+            self.a.mul(&self.dv, &mut self.delta);
+            for (r, d) in self.rhs.iter_mut().zip(&self.delta) {
+                *r -= d;
+            }
+        }
+        let mut report = StepReport {
+            substeps: 1,
+            history_restart: self.two_step && !self.bdf2,
+            solve_contacts: self.contacts.len() as u32,
+            ..StepReport::default()
+        };
+        let b = self.filtered_norm(&self.rhs, &p.pinned);
+        self.solve(settings.cg_tol, settings, &mut report)?;
+        report.deriv_evals = 1;
+        if settings.newton_max_iter <= 1 {
+            for (d, e) in self.dv.iter_mut().zip(&self.delta) {
+                *d += e;
+            }
+            if self.contacts.has_friction(sys) {
+                // The reaction the linearized step needed: -R = b - A dv.
+                self.a.mul(&self.delta, &mut self.x1);
+                for (r, d) in self.rhs.iter_mut().zip(&self.x1) {
+                    *r -= d;
+                }
+            }
+        } else {
+            self.iterate(sys, h, b, settings, &mut report)?;
+        }
+        self.contacts.apply_friction(sys, &self.rhs, &mut self.dv);
+        if self.two_step {
+            self.prev_x.copy_from_slice(&sys.particles.x);
+            self.prev_v.copy_from_slice(&sys.particles.v);
+        }
+        // The same arithmetic as `evaluate`, so the state is the iterate the residual judged.
+        let p = &mut sys.particles;
+        for (i, ((x, v), dv)) in p.x.iter_mut().zip(p.v.iter_mut()).zip(&self.dv).enumerate() {
+            if p.pinned[i] {
+                continue;
+            }
+            if self.bdf2 {
+                *x += self.offset[i] + g * dv;
+                *v += dv;
+            } else {
+                *v += dv;
+                *x += h * *v;
+            }
+        }
+        if self.two_step {
+            self.left_x.copy_from_slice(&p.x);
+            self.left_v.copy_from_slice(&p.v);
+            self.history_h = h;
+        }
+        Ok(report)
+    }
+
+    /// Newton's iteration from dv = z along the linearized step's direction (already in
+    /// `delta`): line search, acceptance test, a new direction at the iterate, until the
+    /// residual is within tolerance, the iterate cap is reached, or the line search can make
+    /// no more progress. The last two take the current iterate, which is the best found
+    /// (every accepted point lowers the incremental potential), and mark the step.
+    ///
+    /// Acceptance: |S R| <= `newton_tol` * s + floor. s = max(|b|, |g f| at the first
+    /// iterate) is the step's impulse scale (a force that varies in time can make b
+    /// vanish); the start iterate itself is accepted against max(|b|, |g f| there); the floor, 16 eps g max|Jx_ii| max|x_i| sqrt(n_free), is the residual
+    /// that rounding x1 alone produces, so a system at rest in equilibrium is accepted
+    /// instead of chasing round-off.
+    fn iterate(
+        &mut self,
+        sys: &mut ParticleSystem,
+        h: f64,
+        b: f64,
+        settings: &Settings,
+        report: &mut StepReport,
+    ) -> Result<(), StepError> {
+        let g = if self.bdf2 { 2.0 * h / 3.0 } else { h };
+        let floor = self.rounding_floor(sys, g);
+        let t1 = sys.t + h;
+        // The start's residual replaces b in `rhs` (the first direction is already solved).
+        let mut current = self.evaluate(sys, h, t1);
+        report.deriv_evals += 1;
+        if !current.is_finite() {
+            return Err(StepError::NonFinite);
+        }
+        let mut scale = b;
+        let start = current.r;
+        let relative = |r: f64, scale: f64| if scale > 0.0 { r / scale } else { 0.0 };
+        if current.r <= settings.newton_tol * b.max(current.hf) + floor {
+            // The start iterate (x0 + h v0, contacts stopped) already solves the step to
+            // tolerance: a system at rest in equilibrium, or lying on a floor.
+            report.newton_residual = relative(current.r, scale);
+            return Ok(());
+        }
+        // The first direction was solved with the Jacobian at the step's start, not at the
+        // start iterate: where it is no descent direction, one solved there replaces it.
+        let mut stale = true;
+        loop {
+            match self.line_search(sys, h, t1, &current, report) {
+                Some(point) => current = point,
+                None if stale && report.newton_iters < settings.newton_max_iter => {
+                    stale = false;
+                    self.direction(sys, t1, g, current.r / start, settings, report)?;
+                    continue;
+                }
+                None => {
+                    report.converged = current.r <= settings.newton_tol * scale + floor;
+                    report.newton_residual = relative(current.r, scale);
+                    return Ok(());
+                }
+            }
+            stale = false;
+            if report.newton_iters == 1 {
+                scale = scale.max(current.hf);
+            }
+            report.newton_residual = relative(current.r, scale);
+            if current.r <= settings.newton_tol * scale + floor {
+                return Ok(());
+            }
+            if report.newton_iters >= settings.newton_max_iter {
+                report.converged = false;
+                return Ok(());
+            }
+            self.direction(sys, t1, g, current.r / start, settings, report)?;
+        }
+    }
+
+    /// The Newton direction at the current iterate: the solver Jacobians there, and the
+    /// correction solved only as far as the iteration has come (inexact Newton: the forcing
+    /// term |R_k| / |R_0|, at most 0.1, never below cg_tol).
+    fn direction(
+        &mut self,
+        sys: &mut ParticleSystem,
+        t1: f64,
+        g: f64,
+        progress: f64,
+        settings: &Settings,
+        report: &mut StepReport,
+    ) -> Result<(), StepError> {
+        sys.jacobian(
+            t1,
+            &self.x1,
+            &self.v1,
+            JacobianMode::Solver,
+            &mut self.jx,
+            &mut self.jv,
+        );
+        self.assemble(sys, g);
+        let forcing = progress.min(0.1);
+        self.solve(forcing.max(settings.cg_tol), settings, report)
+    }
+
+    /// One linear solve S A S delta = S rhs by CG, counted as one Newton iterate. A solve
+    /// that stops early leaves its last iterate, still a descent direction; one that has
+    /// none (a breakdown at the first iteration) leaves the preconditioned residual instead.
+    fn solve(
+        &mut self,
+        tol: f64,
+        settings: &Settings,
+        report: &mut StepReport,
+    ) -> Result<(), StepError> {
+        let cg = self
+            .cg
+            .solve(
+                &self.a,
+                &self.rhs,
+                &mut self.delta,
+                &self.filter,
+                tol,
+                settings.cg_max_iter,
+            )
+            .map_err(|CgError::NonFinite { .. }| StepError::NonFinite)?;
+        if cg.breakdown && cg.iters == 0 {
+            for ((d, r), a) in self.delta.iter_mut().zip(&self.rhs).zip(&self.a.diag) {
+                *d = a.try_inverse().map_or(*r, |inv| inv * r);
+            }
+            self.filter.apply(&mut self.delta);
+        }
+        report.newton_iters += 1;
+        report.cg_iters += cg.iters;
+        report.cg_residual = cg.residual;
+        self.last = cg;
+        Ok(())
+    }
+
+    /// Backtracking line search on the incremental potential along `delta` from the current
+    /// iterate: the largest of 1, then quadratic-interpolation steps (within [0.1, 0.5] of
+    /// the last), that meets Armijo's condition E(a) - E(0) <= c a R . delta. Returns the
+    /// accepted point, with `dv`, `x1`, `v1`, `rhs` and the forces describing it; `None`
+    /// when `delta` is not a descent direction or no trial was accepted, with the buffers
+    /// back at the current iterate.
+    fn line_search(
+        &mut self,
+        sys: &mut ParticleSystem,
+        h: f64,
+        t1: f64,
+        current: &Point,
+        report: &mut StepReport,
+    ) -> Option<Point> {
+        let g = if self.bdf2 { 2.0 * h / 3.0 } else { h };
+        let p = &sys.particles;
+        // E along the line: a dMv + a^2/2 dMd - a m.d + U(a) - U(0) + trapezoid of the rest.
+        let (mut slope, mut dmd, mut dmv, mut memd, mut nc0) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for i in 0..p.len() {
+            if p.pinned[i] {
+                continue;
+            }
+            let d = self.delta[i];
+            let m = p.mass[i];
+            slope -= self.rhs[i].dot(&d);
+            dmd += m * d.norm_squared();
+            dmv += m * d.dot(&self.dv[i]);
+            nc0 -= g * self.fnc[i].dot(&d);
+            if self.bdf2 {
+                memd += self.memory[i].dot(&d);
+            }
+        }
+        if !(slope < 0.0) {
+            return None;
+        }
+        self.base.copy_from_slice(&self.dv);
+        let mut alpha = 1.0;
+        for _ in 0..=MAX_BACKTRACKS {
+            for ((dv, b), d) in self.dv.iter_mut().zip(&self.base).zip(&self.delta) {
+                *dv = b + alpha * d;
+            }
+            let trial = self.evaluate(sys, h, t1);
+            report.deriv_evals += 1;
+            if trial.is_finite() {
+                let p = &sys.particles;
+                let nc1: f64 = (0..p.len())
+                    .filter(|&i| !p.pinned[i])
+                    .map(|i| -g * self.fnc[i].dot(&self.delta[i]))
+                    .sum();
+                let kinetic = alpha * dmv + 0.5 * alpha * alpha * dmd - alpha * memd;
+                let rest = 0.5 * alpha * (nc0 + nc1);
+                let change = kinetic + (trial.potential - current.potential) + rest;
+                // What rounding can make of E's parts, so that a point no worse than the
+                // current one within rounding is not rejected near convergence.
+                let noise = 64.0
+                    * f64::EPSILON
+                    * (trial.potential.abs()
+                        + current.potential.abs()
+                        + (alpha * dmv).abs()
+                        + 0.5 * alpha * alpha * dmd
+                        + (alpha * memd).abs()
+                        + 0.5 * alpha * (nc0.abs() + nc1.abs()));
+                if change <= ARMIJO * alpha * slope + noise {
+                    return Some(trial);
+                }
+                // The minimizer of the parabola through E(0), E'(0) and E(alpha).
+                let curvature = change - slope * alpha;
+                let next = if curvature > 0.0 {
+                    -slope * alpha * alpha / (2.0 * curvature)
+                } else {
+                    0.5 * alpha
+                };
+                alpha = next.clamp(0.1 * alpha, 0.5 * alpha);
+            } else {
+                alpha *= 0.1;
+            }
+            report.line_search_backtracks += 1;
+        }
+        self.dv.copy_from_slice(&self.base);
+        self.evaluate(sys, h, t1);
+        report.deriv_evals += 1;
+        None
+    }
+
+    /// Evaluates the iterate: v1 = v0 + dv and x1 = x0 + h v1 (backward Euler) or
+    /// x1 = x0 + o + g dv (BDF2), one derivEval and one conservative-force pass there, then
+    /// rhs = -R = g f - M dv (+ M (v0 - v_1) / 3 for BDF2) on the free rows (zero on the
+    /// pinned ones) and the non-conservative forces f - f_c.
+    fn evaluate(&mut self, sys: &mut ParticleSystem, h: f64, t1: f64) -> Point {
+        let g = if self.bdf2 { 2.0 * h / 3.0 } else { h };
+        let p = &sys.particles;
+        for i in 0..p.len() {
+            if p.pinned[i] {
+                self.v1[i] = p.v[i];
+                self.x1[i] = p.x[i];
+            } else if self.bdf2 {
+                self.v1[i] = p.v[i] + self.dv[i];
+                self.x1[i] = p.x[i] + (self.offset[i] + g * self.dv[i]);
+            } else {
+                self.v1[i] = p.v[i] + self.dv[i];
+                self.x1[i] = p.x[i] + h * self.v1[i];
+            }
+        }
+        sys.derive(t1, &self.x1, &self.v1, &mut self.accel);
+        let potential = sys.conservative(t1, &self.x1, &self.v1, &mut self.fc);
+        let p = &sys.particles;
+        let (mut r2, mut hf2) = (0.0, 0.0);
+        for i in 0..p.len() {
+            if p.pinned[i] {
+                self.rhs[i] = Vec3::zeros();
+                self.fnc[i] = Vec3::zeros();
+                continue;
+            }
+            let hf = g * p.f[i];
+            self.rhs[i] = hf - p.mass[i] * self.dv[i];
+            if self.bdf2 {
+                self.rhs[i] += self.memory[i];
+            }
+            self.fnc[i] = p.f[i] - self.fc[i];
+            r2 += self.rhs[i].norm_squared();
+            hf2 += hf.norm_squared();
+        }
+        // The contacts' normal rows hold their reaction, not a residual.
+        r2 += self.filter_correction(&self.rhs);
+        Point {
+            r: r2.max(0.0).sqrt(),
+            hf: hf2.sqrt(),
+            potential,
+        }
+    }
+
+    /// |S v|^2 - |v|^2 over the particles in contact.
+    fn filter_correction(&self, v: &[Vec3]) -> f64 {
+        self.filter
+            .contacts()
+            .map(|(i, s)| (s * v[i]).norm_squared() - v[i].norm_squared())
+            .sum()
+    }
+
+    /// Euclidean norm of S v over the free particles.
+    fn filtered_norm(&self, v: &[Vec3], pinned: &[bool]) -> f64 {
+        let all: f64 = v
+            .iter()
+            .zip(pinned)
+            .filter(|(_, &p)| !p)
+            .map(|(vi, _)| vi.norm_squared())
+            .sum();
+        (all + self.filter_correction(v)).max(0.0).sqrt()
+    }
+
+    /// The residual that rounding x1 to the nearest double can produce by itself:
+    /// 16 eps h max|Jx_ii| max|x_i| sqrt(n_free), with Jx the solver Jacobian at the start.
+    fn rounding_floor(&self, sys: &ParticleSystem, h: f64) -> f64 {
+        let p = &sys.particles;
+        let (mut stiffness, mut extent, mut free) = (0.0f64, 0.0f64, 0usize);
+        for ((jx, x), &pinned) in self.jx.diag.iter().zip(&p.x).zip(&p.pinned) {
+            if !pinned {
+                stiffness = stiffness.max(jx.amax());
+                extent = extent.max(x.amax());
+                free += 1;
+            }
+        }
+        16.0 * f64::EPSILON * h * stiffness * extent * (free as f64).sqrt()
+    }
+
+    /// A = M - h Jv - h^2 Jx, block by block.
+    fn assemble(&mut self, sys: &ParticleSystem, h: f64) {
+        let h2 = h * h;
+        for (((a, jx), jv), &m) in self
+            .a
+            .diag
+            .iter_mut()
+            .zip(&self.jx.diag)
+            .zip(&self.jv.diag)
+            .zip(&sys.particles.mass)
+        {
+            *a = Mat3::identity() * m - h * jv - h2 * jx;
+        }
+        for ((a, jx), jv) in self
+            .a
+            .upper
+            .iter_mut()
+            .zip(&self.jx.upper)
+            .zip(&self.jv.upper)
+        {
+            *a = -h * jv - h2 * jx;
+        }
+        for ((a, jx), jv) in self
+            .a
+            .lower
+            .iter_mut()
+            .zip(&self.jx.lower)
+            .zip(&self.jv.lower)
+        {
+            *a = -h * jv - h2 * jx;
+        }
+    }
+}

@@ -1,5 +1,10 @@
 //! Headless runs: step a scene for a while and write its trajectory as CSV or JSON lines.
+//!
+//! A run is guarded as the daemon's is: after every step the blow-up guard checks the state,
+//! and a blow-up (or a failed step) ends the run before that step's state is written, so the
+//! output holds only finite numbers.
 
+use crate::sim::guard::{Blowup, Guard};
 use crate::sim::{Method, Scene, StepError};
 use std::io::{self, Write};
 use std::path::Path;
@@ -43,6 +48,27 @@ pub struct RunOptions {
     pub steps: u64,
     /// Write every `every`-th tick (and tick 0).
     pub every: u64,
+    /// The blow-up guard's energy factor ([`Guard::factor`]); 0 checks only for
+    /// non-finite states.
+    pub guard_factor: f64,
+}
+
+/// Why a run stopped early.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Failure {
+    /// The integrator could not take the step.
+    Step(StepError),
+    /// The step was taken, and the guard called its result a blow-up.
+    Blowup(Blowup),
+}
+
+impl std::fmt::Display for Failure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Failure::Step(e) => write!(f, "failed: {e}"),
+            Failure::Blowup(b) => write!(f, "blew up: {b}"),
+        }
+    }
 }
 
 /// What a run did.
@@ -51,7 +77,9 @@ pub struct Summary {
     pub scene: String,
     pub method: Method,
     pub dt: f64,
+    /// Steps taken and kept (a step the guard refused is not counted).
     pub steps: u64,
+    /// Time of the last kept state.
     pub t: f64,
     pub deriv_evals: u64,
     pub rejected: u64,
@@ -59,9 +87,10 @@ pub struct Summary {
     pub samples: u64,
     pub wall: Duration,
     pub energy_start: f64,
+    /// Energy of the last kept state.
     pub energy_end: f64,
-    /// The step that failed, if one did; the run stops there.
-    pub failure: Option<(u64, StepError)>,
+    /// The step that failed or blew up, if one did; the run stops there.
+    pub failure: Option<(u64, Failure)>,
 }
 
 impl std::fmt::Display for Summary {
@@ -89,13 +118,15 @@ impl std::fmt::Display for Summary {
             self.energy_start, self.energy_end
         )?;
         if let Some((tick, e)) = &self.failure {
-            write!(f, "\nstep {tick} failed: {e}")?;
+            write!(f, "\nstep {tick} {e}; stopped before writing it")?;
         }
         Ok(())
     }
 }
 
-/// Steps `scene` and writes samples to `out`. Timing covers the stepping only.
+/// Steps `scene` under a blow-up guard and writes samples to `out`. Timing covers the
+/// stepping only. A failed step or a blow-up ends the run (see [`Summary::failure`]); the
+/// state it produced is not written, and `t` and `energy_end` are the last kept state's.
 pub fn simulate(
     scene: &Scene,
     opts: &RunOptions,
@@ -103,6 +134,7 @@ pub fn simulate(
     format: Format,
 ) -> io::Result<Summary> {
     let mut sim = scene.build_with(opts.method, opts.dt);
+    let mut guard = Guard::new(&sim, opts.guard_factor);
     let every = opts.every.max(1);
     let mut summary = Summary {
         scene: scene.name.clone(),
@@ -119,6 +151,7 @@ pub fn simulate(
         energy_end: 0.0,
         failure: None,
     };
+    let mut kept = (sim.time(), summary.energy_start);
     if format == Format::Csv {
         writeln!(out, "tick,t,particle,x,y,z,vx,vy,vz")?;
     }
@@ -130,23 +163,27 @@ pub fn simulate(
         summary.wall += started.elapsed();
         match result {
             Ok(report) => {
-                summary.steps += 1;
                 summary.deriv_evals += report.deriv_evals as u64;
                 summary.rejected += report.rejected as u64;
                 summary.cg_iters += report.cg_iters as u64;
             }
             Err(e) => {
-                summary.failure = Some((sim.tick() + 1, e));
+                summary.failure = Some((sim.tick() + 1, Failure::Step(e)));
                 break;
             }
         }
+        if let Err(b) = guard.check(&sim, sim.dt()) {
+            summary.failure = Some((sim.tick(), Failure::Blowup(b)));
+            break;
+        }
+        summary.steps += 1;
+        kept = (sim.time(), sim.energy().total);
         if sim.tick() % every == 0 {
             write_sample(out, format, sim.tick(), sim.time(), sim.x(), sim.v())?;
             summary.samples += 1;
         }
     }
-    summary.t = sim.time();
-    summary.energy_end = sim.energy().total;
+    (summary.t, summary.energy_end) = kept;
     out.flush()?;
     Ok(summary)
 }

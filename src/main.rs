@@ -223,6 +223,12 @@ struct SimulateArgs {
     /// Output file: CSV, or JSON lines when it ends in .jsonl.
     #[arg(long)]
     out: PathBuf,
+    /// The blow-up guard's energy factor, as the daemon's `guard.energy_factor`: a run
+    /// stops (exit status 1) when its energy passes the reference plus the external work by
+    /// more than this many times the scene's energy scale; 0 checks only for non-finite
+    /// states.
+    #[arg(long, value_name = "F", default_value_t = particled::daemon::config::Guard::default().energy_factor)]
+    guard_factor: f64,
 }
 
 fn simulate(args: SimulateArgs) -> Result<()> {
@@ -250,6 +256,12 @@ fn simulate(args: SimulateArgs) -> Result<()> {
     if args.every == 0 {
         bail!("--every must be at least 1");
     }
+    if !(args.guard_factor.is_finite() && args.guard_factor >= 0.0) {
+        bail!(
+            "--guard-factor must be a non-negative number, got {}",
+            args.guard_factor
+        );
+    }
     let file = std::fs::File::create(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let mut out = BufWriter::new(file);
@@ -258,6 +270,7 @@ fn simulate(args: SimulateArgs) -> Result<()> {
         dt: args.dt,
         steps,
         every: args.every,
+        guard_factor: args.guard_factor,
     };
     let summary = headless::simulate(&scene, &opts, &mut out, Format::for_path(&args.out))
         .with_context(|| format!("writing {}", args.out.display()))?;

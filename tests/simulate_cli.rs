@@ -11,6 +11,12 @@ fn scene_path(name: &str) -> PathBuf {
         .join(format!("{name}.toml"))
 }
 
+fn hard_scene_path(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("config/hard")
+        .join(format!("{name}.toml"))
+}
+
 fn out_path(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("particled-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -141,4 +147,152 @@ fn bad_arguments_are_refused_with_a_reason() {
     ]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("unknown integrator 'leapfrog'"));
+}
+
+/// Every value of a CSV trajectory (header skipped), parsed; "NaN" and "inf" parse too.
+fn csv_values(text: &str) -> Vec<f64> {
+    text.lines()
+        .skip(1)
+        .flat_map(|l| l.split(','))
+        .map(|c| c.parse::<f64>().unwrap_or_else(|e| panic!("{c:?}: {e}")))
+        .collect()
+}
+
+/// The exploding run: midpoint on the stiff chain (ks = 1e6, m = 0.01, fastest mode near
+/// 2e4 rad/s) at its dt of 0.1 s, h w ~ 2000 past midpoint's limit. Unguarded, this wrote
+/// 1.8e74 and then NaN and exited 0.
+fn exploding_run(out: &Path, extra: &[&str]) -> std::process::Output {
+    let scene = hard_scene_path("stiff_chain");
+    let mut args = vec![
+        "simulate",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--integrator",
+        "midpoint",
+        "--steps",
+        "200",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
+#[test]
+fn exploding_run_stops_at_the_blowup_with_exit_1_and_only_finite_numbers_written() {
+    let out = out_path("exploding.csv");
+    let o = exploding_run(&out, &[]);
+    let summary = String::from_utf8_lossy(&o.stdout);
+    println!("{summary}");
+    assert_eq!(o.status.code(), Some(1), "{summary}");
+    // The guard's reason, as its Display gives it, and that nothing was written after it.
+    assert!(summary.contains("blew up: energy"), "{summary}");
+    assert!(summary.contains("stopped before writing it"), "{summary}");
+    let text = std::fs::read_to_string(&out).unwrap();
+    let values = csv_values(&text);
+    assert!(!values.is_empty());
+    assert!(
+        values.iter().all(|v| v.is_finite()),
+        "a non-finite value was written"
+    );
+    // Midpoint's first step from rest already puts 200 J into a chain whose energy scale is
+    // about 2 J: the guard stops it at step 1, and only the start (tick 0) is written.
+    let rows = text.lines().count() - 1;
+    assert_eq!(rows % 20, 0);
+    let samples = rows / 20;
+    assert!((1..20).contains(&samples), "{samples} samples");
+    assert!(
+        summary.contains(&format!("{} steps", samples - 1)),
+        "{summary}"
+    );
+    // The summary's energies are those of the kept states: finite.
+    let end = summary
+        .lines()
+        .find(|l| l.starts_with("energy "))
+        .expect("an energy line");
+    assert!(!end.contains("NaN") && !end.contains("inf"), "{end}");
+}
+
+#[test]
+fn exploding_run_with_the_energy_check_off_stops_at_the_first_non_finite_state() {
+    let out = out_path("exploding.jsonl");
+    let o = exploding_run(&out, &["--guard-factor", "0"]);
+    let summary = String::from_utf8_lossy(&o.stdout);
+    println!("{summary}");
+    assert_eq!(o.status.code(), Some(1), "{summary}");
+    assert!(
+        summary.contains("blew up: non-finite state at tick"),
+        "{summary}"
+    );
+    let text = std::fs::read_to_string(&out).unwrap();
+    let mut samples = 0;
+    let mut largest: f64 = 0.0;
+    for line in text.lines() {
+        let state: serde_json::Value = serde_json::from_str(line).unwrap();
+        for key in ["x", "v"] {
+            for p in state[key].as_array().unwrap() {
+                for c in p.as_array().unwrap() {
+                    // serde_json writes a non-finite f64 as null.
+                    let c = c.as_f64().unwrap_or_else(|| panic!("{key}: {c}"));
+                    assert!(c.is_finite(), "{key}: {c}");
+                    largest = largest.max(c.abs());
+                }
+            }
+        }
+        samples += 1;
+    }
+    println!("{samples} samples, largest |value| {largest:.3e}");
+    // With only the non-finite check, the run goes on through huge (finite) states.
+    assert!(largest > 1e30, "largest |value| {largest:e}");
+}
+
+#[test]
+fn stable_run_is_guarded_and_exits_0() {
+    // The chain (ks = 1e4, fastest mode near 894 rad/s) with midpoint at 5e-4 s (h w = 0.45,
+    // damped enough by the springs' kd) under the default guard: 2 s, no alarm.
+    let out = out_path("chain_stable.csv");
+    let scene = scene_path("chain");
+    let o = run(&[
+        "simulate",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--integrator",
+        "midpoint",
+        "--dt",
+        "0.0005",
+        "--steps",
+        "4000",
+        "--every",
+        "100",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let summary = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(0), "{summary}");
+    assert!(
+        summary.contains("4000 steps to t = 2.000000 s"),
+        "{summary}"
+    );
+    assert!(!summary.contains("blew up"), "{summary}");
+    let values = csv_values(&std::fs::read_to_string(&out).unwrap());
+    assert_eq!(values.len(), 41 * 20 * 9);
+    assert!(values.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn bad_guard_factor_is_refused() {
+    let out = out_path("never2.csv");
+    let scene = scene_path("oscillator");
+    let o = run(&[
+        "simulate",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--steps",
+        "3",
+        "--guard-factor=-1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--guard-factor must be"));
 }

@@ -172,6 +172,11 @@ impl Guard {
             .collect()
     }
 
+    /// The external forces' work since the last reference point, as the guard counts it.
+    pub fn external_work(&self) -> f64 {
+        self.external_work
+    }
+
     pub fn reference(&self) -> f64 {
         self.reference
     }

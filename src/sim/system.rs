@@ -191,14 +191,18 @@ impl ParticleSystem {
     }
 
     /// The forces that do work from outside the mechanical energy (user forces, constant
-    /// forces, mouse springs, wind, swirling fields), one per particle, into `out`
-    /// (zero on pinned particles).
+    /// forces, mouse springs, wind, the swirl of radial fields), one per particle, into
+    /// `out` (zero on pinned particles).
     pub fn external_forces(&self, out: &mut [Vec3]) {
         let p = &self.particles;
         let s = self.current();
         out.fill(Vec3::zeros());
         for named in self.forces.iter().filter(|f| f.force.does_external_work()) {
-            named.force.apply(&s, out);
+            match &named.force {
+                // The attraction is conservative: its work is in the potential energy.
+                Force::Radial(r) => r.apply_swirl(&s, out),
+                force => force.apply(&s, out),
+            }
         }
         self.user.apply(&s, out);
         for (f, &pinned) in out.iter_mut().zip(&p.pinned) {

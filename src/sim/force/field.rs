@@ -98,6 +98,21 @@ impl Radial {
         });
     }
 
+    /// Adds the swirl part alone, swirl (axis x r) / s: the part that does work from
+    /// outside the mechanical energy (the attracting part's work is already in its
+    /// potential).
+    #[inline]
+    pub fn apply_swirl(&self, s: &Eval, f: &mut [Vec3]) {
+        if self.swirl == 0.0 {
+            return;
+        }
+        self.targets.for_each(f.len(), |i| {
+            let r = s.x[i] - self.center;
+            let inv = 1.0 / (r.norm_squared() + self.softening * self.softening).sqrt();
+            f[i] += (inv * self.swirl) * self.axis.cross(&r);
+        });
+    }
+
     pub fn potential(&self, s: &Eval) -> f64 {
         let mut e = 0.0;
         self.targets.for_each(s.x.len(), |i| {

@@ -1,12 +1,14 @@
 //! The blow-up guard: stable runs of the shipped scenes (with external work from pulls and
 //! wind) never trip it, and explicit Euler's growth on an undamped spring is caught at the
-//! step its energy passes the allowance. (Explosions past the step limits, caught before any
-//! NaN, are in tests/hard_cases.rs.)
+//! step its energy passes the allowance; at a factor of 2, a chain driven by a dragging
+//! force, a moving mouse spring and impulses never trips it with any integrator, and the
+//! work of radial fields and impulses is counted as it should be. (Explosions past the step
+//! limits, caught before any NaN, are in tests/hard_cases.rs.)
 
 use particled::headless::load_scene;
-use particled::sim::guard::Guard;
+use particled::sim::guard::{Blowup, Guard};
 use particled::sim::params::Value;
-use particled::sim::{Method, Scene};
+use particled::sim::{Method, ParticleSystem, Particles, Scene, Settings, Simulation, Vec3};
 use std::path::Path;
 
 fn scene(name: &str) -> Scene {
@@ -111,7 +113,6 @@ fn explicit_euler_on_an_undamped_spring_grows_and_is_caught() {
 fn external_work_of_a_swirling_attractor_is_the_swirls_work_alone() {
     use particled::sim::force::{Force, Radial, Targets};
     use particled::sim::system::NamedForce;
-    use particled::sim::{ParticleSystem, Particles, Settings, Simulation, Vec3};
 
     let field = Radial {
         center: Vec3::zeros(),
@@ -122,7 +123,12 @@ fn external_work_of_a_swirling_attractor_is_the_swirls_work_alone() {
         targets: Targets::All,
     };
     let mut p = Particles::default();
-    p.push(Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 0.8, 0.0), 1.0, false);
+    p.push(
+        Vec3::new(1.0, 0.0, 0.0),
+        Vec3::new(0.0, 0.8, 0.0),
+        1.0,
+        false,
+    );
     let sys = ParticleSystem::new(
         p,
         vec![NamedForce {
@@ -172,4 +178,188 @@ fn external_work_of_a_swirling_attractor_is_the_swirls_work_alone() {
         (old - w_swirl).abs() > 100.0 * tol,
         "the double count would not show: {old} vs {w_swirl}"
     );
+}
+
+// ---------------------------------------------------------------------------------------
+// External work at a tight factor: dragging forces, a moving mouse spring, impulses.
+
+/// The guard factor of the no-false-alarm tests: 2, fifty times tighter than the daemon's.
+const TIGHT: f64 = 2.0;
+
+/// Impulse work is counted: one free unit-mass particle (no other force) moving at 1 m/s
+/// along x gets an impulse of 0.5 N s along its velocity every 10 steps of RK4 at
+/// h = 0.01 s, 20 in all. Under a constant force RK4 is exact, so the kinetic energy gained
+/// is the impulses' work F . dx exactly: the guard's external work must match E(T) - E(0)
+/// to 1e-12 relative. The energy rises from 0.5 J to 60.5 J, 60 times the allowance at
+/// factor 2 (twice the starting 0.5 J): without `before_step` the same run is flagged, at
+/// the first impulse (tick 11).
+#[test]
+fn impulse_work_is_counted_exactly_for_a_free_particle() {
+    let build = || {
+        let mut p = Particles::default();
+        p.push(Vec3::zeros(), Vec3::new(1.0, 0.0, 0.0), 1.0, false);
+        let sys = ParticleSystem::new(p, vec![], vec![]);
+        Simulation::new(sys, Method::Rk4, 0.01, Settings::default())
+    };
+    for noted in [true, false] {
+        let mut sim = build();
+        let mut guard = Guard::new(&sim, TIGHT);
+        let e0 = sim.energy().total;
+        let mut flagged = None;
+        for n in 0..200 {
+            if n % 10 == 0 {
+                let v = sim.v()[0];
+                let f = v.normalize() * (0.5 / sim.dt());
+                sim.add_impulse(&[0], [f.x, f.y, f.z]).unwrap();
+            }
+            if noted {
+                guard.before_step(&sim);
+            }
+            sim.step().unwrap();
+            if let Err(b) = guard.check(&sim, sim.dt()) {
+                flagged = Some(b);
+                break;
+            }
+        }
+        let gained = sim.energy().total - e0;
+        println!(
+            "before_step {noted}: energy gained {gained:.12} J, guard's external work {:.12} J, \
+             flagged: {flagged:?}",
+            guard.external_work()
+        );
+        if noted {
+            assert!(flagged.is_none(), "false alarm: {flagged:?}");
+            assert!((gained - 60.0).abs() < 1e-9, "gained {gained}");
+            assert!(
+                (guard.external_work() - gained).abs() <= 1e-12 * gained,
+                "counted {} of {gained}",
+                guard.external_work()
+            );
+        } else {
+            assert!(
+                matches!(flagged, Some(Blowup::EnergyGrowth { .. })),
+                "uncounted impulses were not flagged: {flagged:?}"
+            );
+        }
+    }
+}
+
+/// The chain scene softened to ks = 1e3 (fastest mode 2 sqrt(ks/m) = 283 rad/s; kd = 0.1),
+/// with everything a client can do to it at once: a constant dragging force of
+/// (0.3, 0.2, 0) N on the free end, a mouse spring (k = 400 / s^2, zeta = 1) on particle
+/// 10 whose target circles (radius 0.3 m, 0.5 Hz) and is moved every step, and every 0.1 s
+/// an impulse of 0.1 N s on the free end along its velocity.
+struct Driven {
+    sim: Simulation,
+    guard: Guard,
+}
+
+impl Driven {
+    fn new(method: Method, dt: f64) -> Driven {
+        let mut sim = scene("chain").build_with(Some(method), Some(dt));
+        sim.set_params(&[("chain.ks".into(), Value::Float(1e3))])
+            .unwrap();
+        sim.settings.newton_tol = 1e-10;
+        sim.settings.cg_tol = 1e-12;
+        sim.settings.newton_max_iter = 50;
+        sim.set_constant_force("pull", &[19], [0.3, 0.2, 0.0], None)
+            .unwrap();
+        let guard = Guard::new(&sim, TIGHT);
+        Driven { sim, guard }
+    }
+
+    /// One step with its commands; the guard's verdict.
+    fn step(&mut self) -> Result<(), Blowup> {
+        let sim = &mut self.sim;
+        let (n, dt) = (sim.tick(), sim.dt());
+        let t = sim.time();
+        let phase = std::f64::consts::TAU * 0.5 * t;
+        let target = [0.5 + 0.3 * phase.cos(), -0.5 + 0.3 * phase.sin(), 0.0];
+        sim.set_drag("mouse", 10, target, 400.0, 1.0, None).unwrap();
+        let every = (0.1 / dt).round() as u64;
+        if n % every == every - 1 {
+            let v = sim.v()[19];
+            let dir = if v.norm() > 1e-9 {
+                v.normalize()
+            } else {
+                Vec3::x()
+            };
+            let f = dir * (0.1 / dt);
+            sim.add_impulse(&[19], [f.x, f.y, f.z]).unwrap();
+        }
+        self.guard.before_step(sim);
+        sim.step()
+            .unwrap_or_else(|e| panic!("{}: step {n} failed: {e}", sim.method()));
+        self.guard.check(sim, dt)
+    }
+}
+
+/// Every integrator at a step where it is stable on the driven chain, 4 s: the guard at
+/// factor 2 never flags. Printed per method: the energy at the end, the external work the
+/// guard counted, and the largest excess E - E0 - W over the run as a fraction of the
+/// scale-based allowance (2 x 9.81 J), which must stay below 0.25 (measured: 0.07 for
+/// explicit Euler, within 0.003 of zero for the others; with the impulses' work left out,
+/// as before `Guard::before_step`, Euler's reached 0.55).
+#[test]
+fn driven_chain_never_trips_a_factor_2_guard_with_any_integrator() {
+    use Method::*;
+    // Euler: stable for h below kd/ks = 1e-4 on the fastest (longitudinal) mode.
+    // Midpoint: needs (h w)^3 < 8 zeta there, h < 1.7e-3. Symplectic Euler: h w < 2,
+    // h < 7e-3. RK4: h w < 2.8, h < 0.01.
+    let cases = [
+        (Euler, 2.5e-5),
+        (SymplecticEuler, 1e-3),
+        (Midpoint, 5e-4),
+        (Rk4, 2e-3),
+        (Dopri5, 1e-2),
+        (ImplicitEuler, 1e-2),
+        (Bdf2, 1e-2),
+    ];
+    for (method, dt) in cases {
+        let mut run = Driven::new(method, dt);
+        let e0 = run.sim.energy().total;
+        let steps = (4.0 / dt).round() as usize;
+        let mut worst: f64 = f64::NEG_INFINITY;
+        for _ in 0..steps {
+            if let Err(b) = run.step() {
+                panic!(
+                    "{method} at dt = {dt}: false alarm at t = {}: {b}",
+                    run.sim.time()
+                );
+            }
+            let excess = run.sim.energy().total - e0 - run.guard.external_work();
+            worst = worst.max(excess / (TIGHT * run.guard.scale()));
+        }
+        println!(
+            "{method} dt {dt:e}: E(4 s) {:.4} J, external work {:.4} J, largest excess {:.3} \
+             of the scale-based allowance",
+            run.sim.energy().total,
+            run.guard.external_work(),
+            worst
+        );
+        assert!(
+            worst < 0.25,
+            "{method}: excess reached {worst:.3} of the allowance"
+        );
+    }
+}
+
+/// The converse: explicit Euler at 2e-3 s, 20 times past its limit on the driven chain, is
+/// flagged by its energy growth, with a finite state, within the first second.
+#[test]
+fn driven_chain_with_explicit_euler_past_its_limit_is_flagged() {
+    let mut run = Driven::new(Method::Euler, 2e-3);
+    let mut caught = None;
+    for _ in 0..500 {
+        if let Err(b) = run.step() {
+            caught = Some(b);
+            break;
+        }
+    }
+    println!("euler dt 2e-3: {caught:?} at t = {}", run.sim.time());
+    assert!(
+        matches!(caught, Some(Blowup::EnergyGrowth { energy, .. }) if energy.is_finite()),
+        "{caught:?}"
+    );
+    assert!(run.sim.x().iter().all(|x| x.iter().all(|c| c.is_finite())));
 }

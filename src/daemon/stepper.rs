@@ -394,6 +394,7 @@ impl Stepper {
         if std::mem::take(&mut self.rebase) {
             self.guard.rebase(&self.sim);
         }
+        self.guard.before_step(&self.sim);
         let started = Instant::now();
         let result = self.sim.step();
         let took = started.elapsed();

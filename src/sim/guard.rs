@@ -5,6 +5,9 @@
 //! after every step it compares the mechanical energy with its value at the last reference
 //! point (the start, a reset, a command) plus the work the external forces have done since,
 //! and calls it a blow-up when the excess passes `factor` times the scene's energy scale.
+//!
+//! Impulses (forces for one step) are gone by the time a step has run: a caller that allows
+//! them calls [`Guard::before_step`] before every step, so that their work is counted too.
 
 use super::force::Force;
 use super::simulation::Simulation;
@@ -63,6 +66,9 @@ pub struct Guard {
     scratch: Vec<Vec3>,
     /// Positions at the last check, for the work done over each step.
     x_prev: Vec<Vec3>,
+    /// The impulses of the coming step, per particle (see [`Guard::before_step`]).
+    impulses: Vec<Vec3>,
+    has_impulses: bool,
     history: [(u64, f64); HISTORY],
     recorded: usize,
 }
@@ -80,6 +86,8 @@ impl Guard {
             work_scale: 0.0,
             scratch: vec![Vec3::zeros(); sim.system.len()],
             x_prev: sim.x().to_vec(),
+            impulses: vec![Vec3::zeros(); sim.system.len()],
+            has_impulses: false,
             history: [(0, 0.0); HISTORY],
             recorded: 0,
         };
@@ -116,6 +124,26 @@ impl Guard {
         self.recorded = 0;
     }
 
+    /// Notes the impulses queued for the coming step: the simulation drops them as the step
+    /// ends, so [`Guard::check`] would not see their work. Call it before every step where
+    /// impulses may be queued (it costs nothing when none are).
+    pub fn before_step(&mut self, sim: &Simulation) {
+        if self.has_impulses {
+            self.impulses.fill(Vec3::zeros());
+            self.has_impulses = false;
+        }
+        let pinned = &sim.system.particles.pinned;
+        for c in sim.system.user.impulses() {
+            for &i in &c.particles {
+                let i = i as usize;
+                if !pinned[i] {
+                    self.impulses[i] += c.force;
+                    self.has_impulses = true;
+                }
+            }
+        }
+    }
+
     /// Checks the state after a step of `dt`. On `Err` the caller should roll back.
     pub fn check(&mut self, sim: &Simulation, dt: f64) -> Result<(), Blowup> {
         let tick = sim.tick();
@@ -124,11 +152,15 @@ impl Guard {
             .iter()
             .chain(sim.v())
             .all(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite());
-        if !finite {
-            return Err(Blowup::NonFinite { tick });
-        }
-        if self.factor == 0.0 {
-            return Ok(());
+        if !finite || self.factor == 0.0 {
+            if std::mem::take(&mut self.has_impulses) {
+                self.impulses.fill(Vec3::zeros());
+            }
+            return if finite {
+                Ok(())
+            } else {
+                Err(Blowup::NonFinite { tick })
+            };
         }
         let energy = sim.system.energy().total;
         self.history[self.recorded % HISTORY] = (tick, energy);
@@ -139,6 +171,13 @@ impl Guard {
         // Euler gains kinetic energy in a first step that moves nothing), so the work's
         // allowance also counts |f . v| h.
         sim.system.external_forces(&mut self.scratch);
+        if std::mem::take(&mut self.has_impulses) {
+            // Constant over the step they act in, so f . dx is their work exactly.
+            for (f, j) in self.scratch.iter_mut().zip(&mut self.impulses) {
+                *f += *j;
+                *j = Vec3::zeros();
+            }
+        }
         for ((f, (x1, x0)), v) in self
             .scratch
             .iter()

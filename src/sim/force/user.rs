@@ -326,6 +326,11 @@ impl UserForces {
         self.impulses.is_empty()
     }
 
+    /// The forces queued for the next step only.
+    pub fn impulses(&self) -> &[ConstantForce] {
+        &self.impulses
+    }
+
     /// Drops the impulses once their step has run.
     pub fn end_step(&mut self) {
         self.impulses.clear();

@@ -160,7 +160,7 @@ fn csv_values(text: &str) -> Vec<f64> {
 
 /// The exploding run: midpoint on the stiff chain (ks = 1e6, m = 0.01, fastest mode near
 /// 2e4 rad/s) at its dt of 0.1 s, h w ~ 2000 past midpoint's limit. Unguarded, this wrote
-/// 1.8e74 and then NaN and exited 0.
+/// values growing past 1e160 and then NaN, and exited 0.
 fn exploding_run(out: &Path, extra: &[&str]) -> std::process::Output {
     let scene = hard_scene_path("stiff_chain");
     let mut args = vec![

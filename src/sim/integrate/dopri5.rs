@@ -227,7 +227,10 @@ impl Dopri5 {
                 });
             }
             let remaining = t_end - t;
-            let lands = h >= remaining * (1.0 - 1e-12);
+            // Land on t_end when h reaches it, or falls short of it by no more than t's own
+            // rounding (else the next substep would be of length zero far from t = 0).
+            let lands = h >= remaining * (1.0 - 1e-12)
+                || remaining - h <= 16.0 * f64::EPSILON * t_end.abs();
             let h_try = if lands { remaining } else { h };
             if h_try <= 1e-14 * t.abs().max(1.0) {
                 self.fsal = false;

@@ -107,6 +107,51 @@ fn particle_on_line_settles_at_f_over_k_under_a_steady_pull() {
     assert!((y - 5.0 / 1000.0).abs() < 1e-9, "y = {y}");
 }
 
+/// A 300 x 300 grid with a whole row pinned (300 pins), after a chain with three: building
+/// it pins exactly those particles (the pin lists are read once, not searched per
+/// particle), and drops exactly the springs between two pins.
+#[test]
+fn a_300_by_300_grid_with_a_pinned_row_pins_exactly_that_row() {
+    use particled::sim::force::Force;
+    let (rows, cols, row) = (300usize, 300usize, 137usize);
+    let chain_pins = [0usize, 49, 7];
+    let pins: Vec<String> = (0..cols).map(|c| format!("[{row}, {c}]")).collect();
+    let text = format!(
+        "name = \"big\"\n\
+         [[chains]]\nid = \"rope\"\ncount = 50\nstart = [0.0, 1.0, 0.0]\nend = [1.0, 1.0, 0.0]\n\
+         mass = 0.1\npinned = {chain_pins:?}\nks = 10.0\n\
+         [[grids]]\nid = \"sheet\"\nrows = {rows}\ncols = {cols}\nrow_step = [0.0, 0.0, 0.01]\n\
+         col_step = [0.01, 0.0, 0.0]\nmass = 0.01\npinned = [{}]\nks = 100.0\n",
+        pins.join(", ")
+    );
+    let scene = Scene::parse(&text, "big.toml").unwrap_or_else(|e| panic!("{e}"));
+    let p = &scene.system().particles;
+    assert_eq!(p.len(), 50 + rows * cols);
+    let expected: Vec<usize> = chain_pins
+        .iter()
+        .copied()
+        .chain((0..cols).map(|c| 50 + row * cols + c))
+        .collect();
+    let mut pinned: Vec<usize> = (0..p.len()).filter(|&i| p.pinned[i]).collect();
+    let mut expected_sorted = expected.clone();
+    expected_sorted.sort();
+    pinned.sort();
+    assert_eq!(pinned, expected_sorted);
+    for &i in &expected {
+        assert_eq!(p.inv_mass[i], 0.0, "particle {i}");
+    }
+    let Some(Force::Springs(sheet)) = scene.system().force("sheet") else {
+        panic!("no sheet springs");
+    };
+    // Structural and shear springs, less the cols - 1 joining neighbours in the pinned row.
+    let all = 2 * rows * (cols - 1) + 2 * (rows - 1) * (cols - 1);
+    assert_eq!(sheet.pairs.len(), all - (cols - 1));
+    assert!(sheet
+        .pairs
+        .iter()
+        .all(|&[a, b]| !(p.pinned[a as usize] && p.pinned[b as usize])));
+}
+
 /// One bad scene: the text, and what the error must name.
 struct Bad {
     what: &'static str,
@@ -162,6 +207,7 @@ fn each_invalid_scene_fails_with_its_own_message() {
         bad("name used twice", &format!("{ONE_PARTICLE}[forces.floor]\ntype = \"drag\"\nkd = 1.0\n[colliders.floor]\ntype = \"plane\"\npoint = [0.0, 0.0, 0.0]\nnormal = [0.0, 1.0, 0.0]\nrestitution = 0.5\n"), "colliders.floor", "used twice"),
         bad("chain of one", "[[chains]]\nid = \"c\"\ncount = 1\nstart = [0.0, 0.0, 0.0]\nend = [1.0, 0.0, 0.0]\nmass = 1.0\nks = 1.0\n", "chains[0].count", "at least 2"),
         bad("chain pin outside", "[[chains]]\nid = \"c\"\ncount = 3\nstart = [0.0, 0.0, 0.0]\nend = [1.0, 0.0, 0.0]\nmass = 1.0\npinned = [3]\nks = 1.0\n", "chains[0].pinned", "outside the chain"),
+        bad("grid pin outside", "[[grids]]\nid = \"g\"\nrows = 2\ncols = 3\nrow_step = [0.0, 0.0, 1.0]\ncol_step = [1.0, 0.0, 0.0]\nmass = 1.0\npinned = [[0, 1], [2, 0]]\nks = 1.0\n", "grids[0].pinned", "[2, 0] is outside the 2 x 3 grid"),
         bad("absurd grid", "[[grids]]\nid = \"g\"\nrows = 100000\ncols = 100000\nrow_step = [0.0, 0.0, 1.0]\ncol_step = [1.0, 0.0, 0.0]\nmass = 1.0\nks = 1.0\n", "particles", "more than the limit"),
         bad("parallel grid steps", "[[grids]]\nid = \"g\"\nrows = 2\ncols = 2\nrow_step = [1.0, 0.0, 0.0]\ncol_step = [2.0, 0.0, 0.0]\nmass = 1.0\nks = 1.0\n", "grids[0].row_step", "not parallel"),
         bad("mouse spring on a missing particle", &format!("{ONE_PARTICLE}[forces.m]\ntype = \"mouse_spring\"\nparticle = 4\ntarget = [0.0, 0.0, 0.0]\nstiffness = 10.0\n"), "forces.m.particle", "particle 4 does not exist"),

@@ -531,14 +531,10 @@ impl Scene {
                     "start and end coincide: the springs would have zero rest length",
                 ));
             }
+            let pinned = pin_mask(ch.count, ch.pinned.iter().copied());
             let base = particles.len() as u32;
-            for i in 0..ch.count {
-                particles.push(
-                    start + step * i as f64,
-                    Vec3::zeros(),
-                    m,
-                    ch.pinned.contains(&i),
-                );
+            for (i, &pin) in pinned.iter().enumerate() {
+                particles.push(start + step * i as f64, Vec3::zeros(), m, pin);
             }
             let pairs: Vec<[u32; 2]> = (0..ch.count as u32 - 1)
                 .map(|i| [base + i, base + i + 1])
@@ -583,11 +579,15 @@ impl Scene {
                     format!("{bad:?} is outside the {} x {} grid", g.rows, g.cols),
                 ));
             }
+            let pinned = pin_mask(
+                g.rows * g.cols,
+                g.pinned.iter().map(|&[r, col]| r * g.cols + col),
+            );
             let base = particles.len() as u32;
             for r in 0..g.rows {
                 for col in 0..g.cols {
                     let x = origin + dr * r as f64 + dc * col as f64;
-                    particles.push(x, Vec3::zeros(), m, g.pinned.contains(&[r, col]));
+                    particles.push(x, Vec3::zeros(), m, pinned[r * g.cols + col]);
                 }
             }
             let at = |r: usize, col: usize| base + (r * g.cols + col) as u32;
@@ -855,6 +855,17 @@ impl Scene {
             self.settings,
         )
     }
+}
+
+/// Which of `count` particles are pinned, from their indices (already checked to be below
+/// `count`): one pass over the list, where a search of it per particle would cost
+/// count x pinned.
+fn pin_mask(count: usize, pinned: impl Iterator<Item = usize>) -> Vec<bool> {
+    let mut mask = vec![false; count];
+    for i in pinned {
+        mask[i] = true;
+    }
+    mask
 }
 
 /// "line L, column C" for a byte span in `text`.

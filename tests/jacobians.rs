@@ -12,7 +12,7 @@ use particled::sim::force::{
     Radial, Springs, Targets, Wind,
 };
 use particled::sim::sparse::BlockSparse;
-use particled::sim::{ParticleSystem, Particles, Vec3};
+use particled::sim::{Method, ParticleSystem, Particles, Settings, Simulation, Vec3};
 use proptest::prelude::*;
 
 const N: usize = 4;
@@ -300,6 +300,163 @@ proptest! {
     }
 }
 
+/// Any force kind with random parameters: radial fields that attract or repel and swirl
+/// either way, penalty forces to a line or a plane, drag, wind, mouse springs, and springs
+/// stretched and compressed.
+fn any_force() -> impl Strategy<Value = (Config, Force)> {
+    let radial = (
+        config(),
+        vec3_in(-1.0, 1.0),
+        unit_vec3(),
+        -5.0f64..5.0,
+        -5.0f64..5.0,
+        0.05f64..1.0,
+        targets(),
+    )
+        .prop_map(|(c, center, axis, attract, swirl, softening, targets)| {
+            let f = Radial {
+                center,
+                axis,
+                attract,
+                swirl,
+                softening,
+                targets,
+            };
+            (c, Force::Radial(f))
+        });
+    let penalty = (
+        config(),
+        1.0f64..1000.0,
+        0.0f64..10.0,
+        vec3_in(-1.0, 1.0),
+        unit_vec3(),
+        any::<bool>(),
+        targets(),
+    )
+        .prop_map(|(c, k, kd, point, d, line, targets)| {
+            let shape = if line {
+                PenaltyShape::Line {
+                    point,
+                    direction: d,
+                }
+            } else {
+                PenaltyShape::Plane { point, normal: d }
+            };
+            let f = Penalty {
+                k,
+                kd,
+                shape,
+                targets,
+            };
+            (c, Force::Penalty(f))
+        });
+    let drag = (config(), 0.0f64..10.0, targets())
+        .prop_map(|(c, kd, targets)| (c, Force::Drag(Drag { kd, targets })));
+    let wind = (
+        config(),
+        0.0f64..10.0,
+        vec3_in(-5.0, 5.0),
+        vec3_in(-5.0, 5.0),
+        0.0f64..3.0,
+        targets(),
+    )
+        .prop_map(|(c, k, velocity, gust, frequency, targets)| {
+            let f = Wind {
+                k,
+                velocity,
+                gust,
+                frequency,
+                targets,
+            };
+            (c, Force::Wind(f))
+        });
+    let mouse = (
+        config(),
+        0u32..N as u32,
+        vec3_in(-1.0, 1.0),
+        0.0f64..1e4,
+        0.0f64..2.0,
+    )
+        .prop_map(|(c, particle, target, stiffness, damping_ratio)| {
+            let f = MouseSpring {
+                particle,
+                target,
+                stiffness,
+                damping_ratio,
+            };
+            (c, Force::MouseSpring(f))
+        });
+    let springs = spring_strategy().prop_map(|(c, s)| (c, Force::Springs(s)));
+    prop_oneof![radial, penalty, drag, wind, mouse, springs]
+}
+
+/// The largest eigenvalue of a symmetric dense matrix, relative to its largest entry
+/// (zero for the zero matrix).
+fn top_eigenvalue(m: &DMatrix<f64>) -> f64 {
+    let scale = m.amax();
+    if scale == 0.0 {
+        return 0.0;
+    }
+    let sym = (m + m.transpose()) * 0.5;
+    sym.symmetric_eigenvalues().max() / scale
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(500))]
+
+    /// What CG needs from every force: in `Solver` mode df/dx and df/dv are symmetric and
+    /// negative semidefinite, so M - h df/dv - h^2 df/dx is symmetric positive definite.
+    #[test]
+    fn solver_jacobian_of_every_force_kind_is_symmetric_negative_semidefinite(
+        (c, force) in any_force(), h in 1e-3f64..1.0,
+    ) {
+        let (jx, jv) = analytic(&force, &c, JacobianMode::Solver);
+        let kind = force.kind_name();
+        prop_assert!(jx.is_symmetric(1e-12), "{kind}: solver df/dx not symmetric");
+        prop_assert!(jv.is_symmetric(1e-12), "{kind}: solver df/dv not symmetric");
+        let (jx, jv) = (dense(&jx), dense(&jv));
+        let (ex, ev) = (top_eigenvalue(&jx), top_eigenvalue(&jv));
+        prop_assert!(ex <= 1e-12, "{kind}: solver df/dx has eigenvalue {ex:e} (relative) > 0");
+        prop_assert!(ev <= 1e-12, "{kind}: solver df/dv has eigenvalue {ev:e} (relative) > 0");
+        let m = DMatrix::from_fn(3 * N, 3 * N, |r, k| if r == k { c.mass[r / 3] } else { 0.0 });
+        let a = &m - h * &jv - (h * h) * &jx;
+        prop_assert!(a.cholesky().is_some(), "{kind}: M - h Jv - h^2 Jx not positive definite");
+    }
+
+    /// A radial field's `Symmetric` Jacobian is the exact Jacobian of the same field without
+    /// its swirl (the potential's Hessian, negated); its `Solver` Jacobian is that for an
+    /// attracting field and zero for a repelling one. With swirl, the exact Jacobian is not
+    /// symmetric, and for a repelling field it has a positive eigenvalue.
+    #[test]
+    fn radial_symmetric_jacobian_drops_the_swirl_and_solver_drops_a_repelling_field(
+        c in config(), center in vec3_in(-1.0, 1.0), axis in unit_vec3(),
+        attract in 0.1f64..5.0, repel in any::<bool>(), swirl in 0.5f64..5.0,
+        softening in 0.05f64..1.0, t in targets(),
+    ) {
+        let attract = if repel { -attract } else { attract };
+        let field = Radial { center, axis, attract, swirl, softening, targets: t };
+        let still = Force::Radial(Radial { swirl: 0.0, ..field.clone() });
+        let field = Force::Radial(field);
+        let (exact_still, _) = analytic(&still, &c, JacobianMode::Exact);
+        let (symmetric, _) = analytic(&field, &c, JacobianMode::Symmetric);
+        let (solver, jv) = analytic(&field, &c, JacobianMode::Solver);
+        let (exact, _) = analytic(&field, &c, JacobianMode::Exact);
+        let (exact_still, symmetric, solver) =
+            (dense(&exact_still), dense(&symmetric), dense(&solver));
+        prop_assert!(rel_error(&symmetric, &exact_still) < 1e-12);
+        prop_assert!(symmetric.amax() > 0.0);
+        if repel {
+            prop_assert_eq!(solver.amax(), 0.0);
+            prop_assert!(top_eigenvalue(&symmetric) > 0.0);
+            prop_assert!(top_eigenvalue(&dense(&exact)) > 0.0);
+        } else {
+            prop_assert_eq!(&solver, &symmetric);
+        }
+        prop_assert_eq!(dense(&jv).amax(), 0.0);
+        prop_assert!(!exact.is_symmetric(1e-6), "the swirl's exact Jacobian is not symmetric");
+    }
+}
+
 /// A spring of rest length 1 squeezed to 0.5 between a pinned and a free particle.
 fn compressed_pair(ks: f64, mass: f64) -> (Config, Force) {
     let c = Config {
@@ -441,5 +598,114 @@ fn system_jacobian_matches_finite_differences_of_derive() {
             ex < REL_TOL && ev < REL_TOL,
             "case {case}: df/dx {ex:e}, df/dv {ev:e}"
         );
+    }
+}
+
+/// Regression: `ParticleSystem::forces` was a public Vec while the Jacobian's coupling
+/// pattern was computed once in `ParticleSystem::new`, so a springs object pushed later had
+/// no edges in the pattern and wrote its blocks into the first springs' slots. Added with
+/// `add_force`, its edges extend the pattern: the Jacobians, in every mode, and implicit
+/// steps are those of the system built with it from the start, bit for bit; matrices shaped
+/// before the addition are refused instead of written into the wrong slots.
+#[test]
+fn springs_added_after_construction_are_in_the_jacobian_pattern() {
+    let mut rng = common::Rng::new(0x5eed_0003);
+    let mut p = Particles::default();
+    p.push(Vec3::zeros(), Vec3::zeros(), 0.1, true);
+    for _ in 1..6 {
+        p.push(
+            rng.vec3(-1.0, 1.0),
+            rng.vec3(-1.0, 1.0),
+            rng.uniform(0.05, 0.2),
+            false,
+        );
+    }
+    // Stretched and compressed springs, damped, so that every block is non-trivial.
+    let spring = |pairs: Vec<[u32; 2]>, rng: &mut common::Rng| {
+        let rest = pairs
+            .iter()
+            .map(|&[a, b]| rng.uniform(0.5, 1.5) * (p.x[a as usize] - p.x[b as usize]).norm())
+            .collect();
+        Force::Springs(Springs {
+            ks: rng.uniform(100.0, 1000.0),
+            kd: rng.uniform(0.1, 1.0),
+            pairs,
+            rest,
+            edge_base: 0,
+        })
+    };
+    let first = spring(vec![[0, 1], [1, 2], [2, 3]], &mut rng);
+    let late_pairs = vec![[3, 4], [4, 5], [5, 1], [2, 5]];
+    let late = spring(late_pairs.clone(), &mut rng);
+    let gravity = Force::Gravity(Gravity {
+        g: -9.81 * Vec3::y(),
+    });
+    let from_start = ParticleSystem::new(
+        p.clone(),
+        vec![
+            named("gravity", gravity.clone()),
+            named("first", first.clone()),
+            named("late", late.clone()),
+        ],
+        vec![],
+    );
+    let mut added = ParticleSystem::new(
+        p.clone(),
+        vec![named("gravity", gravity), named("first", first)],
+        vec![],
+    );
+    let stale = added.jacobian_pattern();
+    added.add_force(named("late", late));
+
+    let pattern = added.jacobian_pattern();
+    for e in &late_pairs {
+        assert!(
+            pattern.edges.contains(e),
+            "edge {e:?} missing from the pattern"
+        );
+    }
+    assert_eq!(pattern.edges, from_start.jacobian_pattern().edges);
+    assert_eq!(added.forces().edges(), from_start.forces().edges());
+
+    let (x, v) = (p.x.clone(), p.v.clone());
+    for mode in [
+        JacobianMode::Exact,
+        JacobianMode::Solver,
+        JacobianMode::Symmetric,
+    ] {
+        let jacobians = |sys: &mut ParticleSystem| {
+            let (mut jx, mut jv) = (sys.jacobian_pattern(), sys.jacobian_pattern());
+            sys.jacobian(0.0, &x, &v, mode, &mut jx, &mut jv);
+            (jx, jv)
+        };
+        let (ax, av) = jacobians(&mut added);
+        let (sx, sv) = jacobians(&mut from_start.clone());
+        for (a, s) in [(&ax, &sx), (&av, &sv)] {
+            assert_eq!(a.diag, s.diag, "{mode:?}");
+            assert_eq!(a.upper, s.upper, "{mode:?}");
+            assert_eq!(a.lower, s.lower, "{mode:?}");
+        }
+        // The late springs' own slots hold their blocks.
+        let base = 3;
+        assert!(ax.upper[base..].iter().all(|b| b.amax() > 0.0), "{mode:?}");
+    }
+
+    let refused = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let (mut jx, mut jv) = (stale.clone(), stale.clone());
+        added.jacobian(0.0, &x, &v, JacobianMode::Solver, &mut jx, &mut jv);
+    }));
+    assert!(refused.is_err(), "a matrix of the old pattern was accepted");
+
+    for method in [Method::ImplicitEuler, Method::Bdf2] {
+        let mut a = Simulation::new(added.clone(), method, 0.01, Settings::default());
+        let mut s = Simulation::new(from_start.clone(), method, 0.01, Settings::default());
+        for step in 0..50 {
+            let (ra, rs) = (a.step().unwrap(), s.step().unwrap());
+            assert_eq!(ra, rs, "{method} step {step}");
+            assert_eq!(a.x(), s.x(), "{method} step {step}");
+            assert_eq!(a.v(), s.v(), "{method} step {step}");
+        }
+        // And the springs acted: the chain moved off its start.
+        assert!(a.x()[4] != p.x[4] && a.x()[0] == p.x[0], "{method}");
     }
 }

@@ -164,7 +164,7 @@ fn dopri5_reuses_its_last_stage_between_steps() {
 /// spring, so that every code path a step can take is in the comparison.
 fn busy() -> Simulation {
     let mut sys = chain(true);
-    sys.forces.push(named(
+    sys.add_force(named(
         "wind",
         Force::Wind(Wind {
             k: 0.02,
@@ -174,7 +174,7 @@ fn busy() -> Simulation {
             targets: Targets::All,
         }),
     ));
-    sys.forces.push(named(
+    sys.add_force(named(
         "vortex",
         Force::Radial(Radial {
             center: Vec3::new(0.3, 0.5, 0.0),

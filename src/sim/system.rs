@@ -1,7 +1,7 @@
 //! The particle system: particles, force objects and colliders; derivEval and energy.
 
 use super::collide::{Contacts, Plane};
-use super::force::{Eval, Force, JacobianMode, UserForces};
+use super::force::{Eval, Force, ForceMut, Forces, JacobianMode, UserForces};
 use super::particles::Particles;
 use super::sparse::BlockSparse;
 use super::Vec3;
@@ -46,13 +46,16 @@ pub struct Energy {
 #[derive(Clone, Debug)]
 pub struct ParticleSystem {
     pub particles: Particles,
-    pub forces: Vec<NamedForce>,
+    /// The force objects with the Jacobian pattern of their springs. Read it with
+    /// [`ParticleSystem::forces`], add with [`ParticleSystem::add_force`] (which extends the
+    /// pattern), set parameters with [`ParticleSystem::force_mut`]; `Forces` allows nothing
+    /// else, so the pattern always covers every spring.
+    pub(crate) forces: Forces,
     /// Forces set by clients at run time.
     pub user: UserForces,
     pub planes: Vec<NamedPlane>,
     pub t: f64,
     pub counters: Counters,
-    edges: Vec<[u32; 2]>,
 }
 
 /// Step 2 of derivEval: clear the accumulators and let every force object add into them.
@@ -67,21 +70,46 @@ fn accumulate(forces: &[NamedForce], user: &UserForces, s: &Eval, f: &mut [Vec3]
 
 impl ParticleSystem {
     /// Builds a system; the springs' edges become the Jacobian's coupling pattern.
-    pub fn new(particles: Particles, mut forces: Vec<NamedForce>, planes: Vec<NamedPlane>) -> Self {
-        let mut edges = Vec::new();
-        for named in &mut forces {
-            named.force.set_edge_base(edges.len());
-            edges.extend_from_slice(named.force.edges());
-        }
-        ParticleSystem {
+    pub fn new(particles: Particles, forces: Vec<NamedForce>, planes: Vec<NamedPlane>) -> Self {
+        let mut system = ParticleSystem {
             particles,
-            forces,
+            forces: Forces::default(),
             user: UserForces::default(),
             planes,
             t: 0.0,
             counters: Counters::default(),
-            edges,
+        };
+        for named in forces {
+            system.add_force(named);
         }
+        system
+    }
+
+    /// Adds a force object; a springs object's edges extend the Jacobian pattern. Matrices
+    /// from an earlier `jacobian_pattern()` no longer fit (`jacobian` refuses them): an
+    /// integrator built before must be built again (`Simulation::new`).
+    ///
+    /// Panics if a spring names a particle the system does not have.
+    pub fn add_force(&mut self, named: NamedForce) {
+        let n = self.len();
+        if let Some(bad) = named
+            .force
+            .edges()
+            .iter()
+            .flatten()
+            .find(|&&i| i as usize >= n)
+        {
+            panic!(
+                "force '{}': spring to particle {bad}, but the system has {n}",
+                named.name
+            );
+        }
+        self.forces.push(named);
+    }
+
+    /// The force objects, in order.
+    pub fn forces(&self) -> &Forces {
+        &self.forces
     }
 
     pub fn len(&self) -> usize {
@@ -135,7 +163,21 @@ impl ParticleSystem {
 
     /// An empty matrix with this system's coupling pattern.
     pub fn jacobian_pattern(&self) -> BlockSparse {
-        BlockSparse::new(self.len(), &self.edges)
+        BlockSparse::new(self.len(), self.forces.edges())
+    }
+
+    /// Panics unless `m` has this system's pattern: sized before a force was added, a
+    /// spring would write into another spring's slots or past the end.
+    fn check_pattern(&self, m: &BlockSparse) {
+        assert!(
+            m.dim() == self.len() && m.edges.len() == self.forces.edges().len(),
+            "a Jacobian of {} particles and {} edges for a system of {} and {}: \
+             build it with jacobian_pattern() after the last add_force",
+            m.dim(),
+            m.edges.len(),
+            self.len(),
+            self.forces.edges().len()
+        );
     }
 
     /// Assembles df/dx into `jx` and df/dv into `jv` at the given state.
@@ -148,6 +190,8 @@ impl ParticleSystem {
         jx: &mut BlockSparse,
         jv: &mut BlockSparse,
     ) {
+        self.check_pattern(jx);
+        self.check_pattern(jv);
         self.counters.jacobians += 1;
         let s = Eval {
             t,
@@ -165,6 +209,8 @@ impl ParticleSystem {
         jx: &mut BlockSparse,
         jv: &mut BlockSparse,
     ) {
+        self.check_pattern(jx);
+        self.check_pattern(jv);
         self.counters.jacobians += 1;
         let s = self.current();
         assemble(&self.forces, &self.user, &s, mode, jx, jv);
@@ -239,18 +285,15 @@ impl ParticleSystem {
         }
     }
 
+    /// The force object named `name`.
     pub fn force(&self, name: &str) -> Option<&Force> {
-        self.forces
-            .iter()
-            .find(|f| f.name == name)
-            .map(|f| &f.force)
+        self.forces.get(name)
     }
 
-    pub fn force_mut(&mut self, name: &str) -> Option<&mut Force> {
-        self.forces
-            .iter_mut()
-            .find(|f| f.name == name)
-            .map(|f| &mut f.force)
+    /// Parameter access to the force object named `name`: its fields can be set, its
+    /// structure (kind, spring pairs) cannot change.
+    pub fn force_mut(&mut self, name: &str) -> Option<ForceMut<'_>> {
+        self.forces.get_mut(name)
     }
 }
 

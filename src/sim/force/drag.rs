@@ -21,6 +21,7 @@ impl Drag {
         0.0
     }
 
+    /// df/dv = -kd I in every mode: symmetric negative semidefinite for kd >= 0.
     pub fn jacobian(&self, _: &Eval, _: JacobianMode, _: &mut BlockSparse, jv: &mut BlockSparse) {
         add_diagonal(&self.targets, &(Mat3::identity() * -self.kd), jv);
     }

@@ -34,6 +34,7 @@ impl Wind {
         0.0
     }
 
+    /// df/dv = -k I in every mode: symmetric negative semidefinite for k >= 0.
     pub fn jacobian(&self, _: &Eval, _: JacobianMode, _: &mut BlockSparse, jv: &mut BlockSparse) {
         add_diagonal(&self.targets, &(Mat3::identity() * -self.k), jv);
     }
@@ -78,6 +79,17 @@ impl Wind {
 /// A radial field about `center`: with r = x - center and s = sqrt(|r|^2 + softening^2),
 /// f = -attract r / s + swirl (axis x r) / s. The attracting part is conservative with
 /// potential attract s; the swirl turns particles about `axis` (a vortex).
+///
+/// Jacobians (position only; df/dv = 0), with eps the softening, n = r / |r| and H the
+/// potential's Hessian, H = attract (I / s - r r^T / s^3), whose eigenvalues are
+/// attract / s (transverse, twice) and attract eps^2 / s^3 (along n):
+/// - `Exact`: the true df/dx = -H + swirl ([axis]x / s - (axis x r) r^T / s^3).
+/// - `Symmetric`: -H alone. The swirl's derivative is not symmetric (and its work is
+///   external), so it is left out; -H is negative definite for an attracting field
+///   and positive definite for a repelling one (attract < 0).
+/// - `Solver`: -H with each eigen-part clamped at zero, the definiteness-clamped Hessian.
+///   Both eigenvalues of H have the sign of `attract`, so this is -H for an attracting
+///   field and nothing for a repelling one: symmetric negative semidefinite either way.
 #[derive(Clone, Debug)]
 pub struct Radial {
     pub center: Vec3,
@@ -107,16 +119,44 @@ impl Radial {
         e
     }
 
-    pub fn jacobian(&self, s: &Eval, _: JacobianMode, jx: &mut BlockSparse, _: &mut BlockSparse) {
-        let cross = self.axis.cross_matrix();
-        self.targets.for_each(s.x.len(), |i| {
-            let r = s.x[i] - self.center;
-            let sn = (r.norm_squared() + self.softening * self.softening).sqrt();
-            let g = self.swirl * self.axis.cross(&r) - self.attract * r;
-            // f = g / s with dg/dx = swirl [axis]x - attract I and ds/dx = r^T / s.
-            let dg = self.swirl * cross - self.attract * Mat3::identity();
-            jx.diag[i] += dg / sn - g * r.transpose() / (sn * sn * sn);
-        });
+    pub fn jacobian(
+        &self,
+        s: &Eval,
+        mode: JacobianMode,
+        jx: &mut BlockSparse,
+        _: &mut BlockSparse,
+    ) {
+        let eps2 = self.softening * self.softening;
+        let id = Mat3::identity();
+        match mode {
+            JacobianMode::Exact => {
+                let cross = self.axis.cross_matrix();
+                self.targets.for_each(s.x.len(), |i| {
+                    let r = s.x[i] - self.center;
+                    let sn = (r.norm_squared() + eps2).sqrt();
+                    let g = self.swirl * self.axis.cross(&r) - self.attract * r;
+                    // f = g / s with dg/dx = swirl [axis]x - attract I and ds/dx = r^T / s.
+                    let dg = self.swirl * cross - self.attract * id;
+                    jx.diag[i] += dg / sn - g * r.transpose() / (sn * sn * sn);
+                });
+            }
+            JacobianMode::Symmetric | JacobianMode::Solver => {
+                // Both eigenvalues of H (attract / s and attract eps^2 / s^3) have the sign
+                // of attract: clamping each at zero keeps H whole or drops it.
+                let attract = match mode {
+                    JacobianMode::Solver => self.attract.max(0.0),
+                    _ => self.attract,
+                };
+                if attract == 0.0 {
+                    return;
+                }
+                self.targets.for_each(s.x.len(), |i| {
+                    let r = s.x[i] - self.center;
+                    let sn = (r.norm_squared() + eps2).sqrt();
+                    jx.diag[i] -= attract * (id / sn - r * r.transpose() / (sn * sn * sn));
+                });
+            }
+        }
     }
 
     pub fn params(&self, prefix: &str, out: &mut Vec<Param>) {

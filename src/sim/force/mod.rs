@@ -7,6 +7,7 @@
 mod drag;
 mod field;
 mod gravity;
+mod list;
 mod penalty;
 mod spring;
 mod user;
@@ -14,6 +15,7 @@ mod user;
 pub use drag::Drag;
 pub use field::{Radial, Wind};
 pub use gravity::Gravity;
+pub use list::{ForceMut, Forces};
 pub use penalty::{Penalty, PenaltyShape};
 pub use spring::Springs;
 pub use user::{
@@ -34,18 +36,34 @@ pub struct Eval<'a> {
 }
 
 /// Which Jacobian to assemble.
+///
+/// In `Solver` mode every force's contribution to df/dx and to df/dv is symmetric and
+/// negative semidefinite, so M - h df/dv - h^2 df/dx is symmetric positive definite on the
+/// free particles at every h, the matrix CG needs. Per kind:
+/// - springs: K = -ks [n n^T + max(0, 1 - r/l) (I - n n^T)] (transverse stretch clamped),
+///   the damping's position derivative dropped, df/dv = -kd n n^T; each spring adds
+///   [[K, -K], [-K, K]], semidefinite with K;
+/// - penalty: -k Q and -kd Q with Q the projector onto the constrained directions;
+/// - drag, wind: -kd I and -k I in df/dv; mouse springs: -m k I and -m c I;
+/// - radial fields: the attracting part's Hessian with its eigen-parts clamped at zero
+///   (so a repelling field contributes nothing), the swirl left out;
+/// - gravity and constant forces: nothing.
+///
+/// Those hold for non-negative stiffness, damping and mass, which scenes and parameters
+/// enforce; only a radial field's `attract` may be negative.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum JacobianMode {
     /// The true derivatives df/dx and df/dv (checked against finite differences).
     Exact,
-    /// What the implicit solve uses: springs' transverse stiffness clamped at zero when
-    /// compressed, and the non-symmetric position derivative of spring damping dropped, so
-    /// that M - h df/dv - h^2 df/dx stays symmetric positive definite.
+    /// What the implicit solve uses: symmetric and negative semidefinite for every force
+    /// (above), so that M - h df/dv - h^2 df/dx stays symmetric positive definite.
     Solver,
-    /// The true stiffness with only the non-symmetric position derivative of spring damping
-    /// dropped: symmetric, but indefinite where compressed springs dominate. Implicit
-    /// Euler's Newton corrections use it (the clamp costs them their quadratic convergence)
-    /// and fall back to `Solver` when CG fails on it.
+    /// The true symmetric stiffness: springs' compressed transverse stiffness kept and only
+    /// the non-symmetric position derivative of spring damping dropped; radial fields'
+    /// potential Hessian unclamped (positive definite for a repelling field) with the
+    /// swirl left out. Symmetric, but indefinite where compressed springs or repelling
+    /// fields dominate. Implicit Euler's Newton corrections use it (the clamp costs them
+    /// their quadratic convergence) and fall back to `Solver` when CG fails on it.
     Symmetric,
 }
 
@@ -153,7 +171,7 @@ impl Force {
     }
 
     /// Tells a coupling force where its edges start in the system's Jacobian pattern.
-    pub fn set_edge_base(&mut self, base: usize) {
+    pub(crate) fn set_edge_base(&mut self, base: usize) {
         if let Force::Springs(s) = self {
             s.edge_base = base;
         }

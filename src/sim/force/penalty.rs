@@ -54,6 +54,8 @@ impl Penalty {
         e
     }
 
+    /// df/dx = -k Q and df/dv = -kd Q in every mode: symmetric negative semidefinite
+    /// (Q is a projector) for k, kd >= 0.
     pub fn jacobian(&self, _: &Eval, _: JacobianMode, jx: &mut BlockSparse, jv: &mut BlockSparse) {
         let (q, _) = self.projector();
         add_diagonal(&self.targets, &(-self.k * q), jx);

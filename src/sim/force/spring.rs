@@ -53,6 +53,12 @@ impl Springs {
 
     /// Each spring adds J to the diagonal blocks of a and b and -J to both off-diagonal
     /// blocks, where J = df_a/dx_a (and likewise for velocities).
+    ///
+    /// `Exact`: J = -ks [n n^T + (1 - r/l)(I - n n^T)] minus the damping's position
+    /// derivative (not symmetric). `Symmetric`: the same without the damping term, so
+    /// indefinite when compressed (1 - r/l < 0). `Solver`: 1 - r/l clamped at zero as well,
+    /// so J and the spring's [[J, -J], [-J, J]] are symmetric negative semidefinite for
+    /// ks >= 0; df/dv = -kd n n^T (semidefinite likewise) in every mode.
     pub fn jacobian(
         &self,
         s: &Eval,

@@ -71,6 +71,8 @@ impl MouseSpring {
         0.0
     }
 
+    /// df/dx = -m k I and df/dv = -m 2 zeta sqrt(k) I in every mode: symmetric negative
+    /// semidefinite for k, zeta >= 0.
     pub fn jacobian(&self, s: &Eval, _: JacobianMode, jx: &mut BlockSparse, jv: &mut BlockSparse) {
         let i = self.particle as usize;
         let m = s.mass[i];

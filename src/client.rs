@@ -747,6 +747,17 @@ pub fn stats_line(stats: &Stats) -> String {
     if let Some(cg) = &stats.cg {
         let _ = write!(line, " cg {} iters residual {:.2e}", cg.iters, cg.residual);
     }
+    if let Some(n) = &stats.newton {
+        let _ = write!(
+            line,
+            " newton {} iters {} backtracks residual {:.2e}{} unconverged {}",
+            n.iters,
+            n.backtracks,
+            n.residual,
+            if n.converged { "" } else { " (marked)" },
+            n.unconverged
+        );
+    }
     if stats.paused {
         line.push_str(" paused");
     }
@@ -910,12 +921,30 @@ mod tests {
             missed: 0,
             deriv_evals: 4,
             cg: None,
+            newton: None,
             energy: Energy::default(),
             particles: 1,
         };
         let line = stats_line(&stats);
         assert!(line.starts_with("tick 10 t 0.01 rtf 0.999 step_us p50 1.0 p99 2.0"));
         assert!(line.ends_with(" paused"), "{line}");
+        let marked = Stats {
+            newton: Some(protocol::Newton {
+                iters: 20,
+                backtracks: 3,
+                converged: false,
+                residual: 2.5e-4,
+                unconverged: 9,
+            }),
+            paused: false,
+            ..stats.clone()
+        };
+        assert!(
+            stats_line(&marked)
+                .ends_with(" newton 20 iters 3 backtracks residual 2.50e-4 (marked) unconverged 9"),
+            "{}",
+            stats_line(&marked)
+        );
 
         let rejected = Event::new(3, 0.003, EventKind::Rejected)
             .with_key("particled/x/cmd/param")

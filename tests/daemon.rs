@@ -822,3 +822,74 @@ async fn the_halve_dt_policy_finds_a_stable_step() {
     assert!((snap.x[0][1] - 0.01).abs() < 1e-6, "y = {}", snap.x[0][1]);
     rig.shutdown().await;
 }
+
+/// An implicit step that does not converge never stops the daemon: with Newton held to two
+/// iterates and a tolerance no step can meet on the swinging chain, every step is marked
+/// unconverged, the daemon
+/// keeps running (no `paused` or `blowup` event), and `stats.newton` (announced in
+/// `info.additions`) counts the marked steps.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unconverged_implicit_steps_are_counted_in_stats_and_never_pause() {
+    let mut settings = Settings::default();
+    settings.publish.stats_hz = 50.0;
+    let chain = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/chain.toml");
+    let scene = particled::headless::load_scene(&chain).expect("the chain scene loads");
+    let rig = Rig::start_scene(settings, scene, false).await;
+    let info = rig.info().await;
+    assert!(
+        info.additions.iter().any(|a| a == "stats.newton"),
+        "{:?}",
+        info.additions
+    );
+    let events = rig.events().await;
+    let received: Arc<Mutex<Vec<protocol::Stats>>> = Arc::default();
+    let sink = received.clone();
+    let _subscriber = within(
+        "subscribe to stats",
+        rig.client
+            .declare_subscriber(rig.keys.stats())
+            .callback(move |sample| {
+                let stats: protocol::Stats =
+                    protocol::decode(&sample.payload().to_bytes()).expect("Stats decodes");
+                sink.lock().unwrap().push(stats);
+            }),
+    )
+    .await
+    .expect("stats subscriber");
+    rig.param(&set_params(&[
+        ("integrator", WireValue::Str("implicit_euler".into())),
+        ("integrator.newton_max_iter", WireValue::Int(2)),
+        ("integrator.newton_tol", WireValue::Float(1e-16)),
+        ("integrator.cg_tol", WireValue::Float(1e-6)),
+    ]))
+    .await
+    .expect("the parameters apply");
+    let take = || std::mem::take(&mut *received.lock().unwrap());
+    take();
+    let marked = eventually("stats counting 200 unconverged steps", TIMEOUT, || {
+        take()
+            .into_iter()
+            .filter_map(|s| s.newton.map(|n| (s.tick, s.paused, n)))
+            .find(|(_, _, n)| n.unconverged >= 200)
+    })
+    .await;
+    let (tick, paused, newton) = marked;
+    eprintln!("tick {tick}: {newton:?}");
+    assert!(!paused);
+    assert!(!newton.converged, "{newton:?}");
+    assert_eq!(newton.iters, 2);
+    assert!(newton.residual > 1e-16, "{newton:?}");
+    // Still running: the tick moves on, and nothing paused it.
+    let later = eventually("a later stats", TIMEOUT, || {
+        take().into_iter().find(|s| s.tick > tick + 10)
+    })
+    .await;
+    assert!(!later.paused);
+    let stopped: Vec<Event> = events
+        .pending()
+        .into_iter()
+        .filter(|e| matches!(e.kind, EventKind::Paused | EventKind::Blowup))
+        .collect();
+    assert!(stopped.is_empty(), "{stopped:?}");
+    rig.shutdown().await;
+}

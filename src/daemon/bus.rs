@@ -423,6 +423,7 @@ mod tests {
             rtf_target: 1.0,
             params: vec![],
             keys: keys.keys(),
+            additions: vec![],
         };
         let replier = {
             let info = info.clone();

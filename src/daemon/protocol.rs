@@ -60,6 +60,9 @@ pub struct Stats {
     /// Implicit integrators only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cg: Option<Cg>,
+    /// Implicit integrators only (a protocol addition, announced in `info.additions`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub newton: Option<Newton>,
     pub energy: Energy,
     pub particles: u32,
 }
@@ -78,6 +81,28 @@ pub struct Cg {
     pub iters: u32,
     pub residual: f64,
 }
+
+/// Newton's work in the last implicit step, and how many steps so far ended unconverged.
+/// An unconverged step is the best iterate Newton found when it reached its iterate cap or
+/// its line search could make no more progress: the simulation goes on from it, and the
+/// blow-up guard, not Newton, decides whether the state is a blow-up.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Newton {
+    /// Newton iterates (linear solves) in the last step.
+    pub iters: u32,
+    /// Line-search trial points rejected in the last step.
+    pub backtracks: u32,
+    /// Whether the last step met `integrator.newton_tol`.
+    pub converged: bool,
+    /// The last step's residual relative to its impulse scale.
+    pub residual: f64,
+    /// Unconverged steps since the daemon started.
+    pub unconverged: u64,
+}
+
+/// The protocol additions beyond the core contract that this daemon speaks, as
+/// `info.additions` lists them.
+pub const ADDITIONS: [&str; 1] = ["stats.newton"];
 
 /// Energy of the system.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -661,6 +686,9 @@ pub struct Info {
     pub rtf_target: f64,
     pub params: Vec<ParamInfo>,
     pub keys: Keys,
+    /// Protocol additions this daemon speaks ([`ADDITIONS`]); old clients ignore it.
+    #[serde(default)]
+    pub additions: Vec<String>,
 }
 
 /// One entry of `info.params`.
@@ -1199,6 +1227,13 @@ mod tests {
                 iters: 14,
                 residual: 3e-9,
             }),
+            newton: Some(Newton {
+                iters: 3,
+                backtracks: 1,
+                converged: false,
+                residual: 2.5e-4,
+                unconverged: 7,
+            }),
             energy: Energy {
                 kinetic: 1.0,
                 potential: -2.0,
@@ -1225,6 +1260,7 @@ mod tests {
             integrator: "rk4".into(),
             dt: 0.01,
             rtf_target: 1.0,
+            additions: ADDITIONS.iter().map(|a| a.to_string()).collect(),
             params: vec![
                 ParamInfo {
                     name: "penalty.k".into(),

@@ -20,7 +20,7 @@ use super::clock::{Pacer, QuantileWindow, RtfMeter, SystemClock};
 use super::config::BlowupPolicy;
 use super::drags::Drags;
 use super::protocol::{
-    self, Cg, Code, ControlCmd, Energy, Error, Event, EventKind, ForceCmd, Info, KeySpace,
+    self, Cg, Code, ControlCmd, Energy, Error, Event, EventKind, ForceCmd, Info, KeySpace, Newton,
     ParamCmd, ParamInfo, ParamKind, Snapshot, Stats, Vec3, WireValue, PROTOCOL_VERSION,
 };
 use super::record::Recorder;
@@ -108,6 +108,9 @@ pub struct Board {
     pub rtf_target: f64,
     pub deriv_evals: u64,
     pub cg: Option<Cg>,
+    pub newton: Option<Newton>,
+    /// Implicit steps that ended unconverged since the start.
+    pub unconverged: u64,
     pub energy: Energy,
     pub particles: u32,
 }
@@ -132,6 +135,7 @@ impl Board {
             missed: self.missed,
             deriv_evals: self.deriv_evals,
             cg: self.cg,
+            newton: self.newton,
             energy: self.energy,
             particles: self.particles,
         }
@@ -252,6 +256,8 @@ impl Stepper {
             rtf_target: opts.rtf,
             deriv_evals: 0,
             cg: None,
+            newton: None,
+            unconverged: 0,
             energy: energy(&sim),
             particles: n as u32,
         };
@@ -420,9 +426,18 @@ impl Stepper {
                 board.tick = self.sim.tick();
                 board.t = self.sim.time();
                 board.deriv_evals = report.deriv_evals as u64;
-                board.cg = self.sim.method().is_implicit().then_some(Cg {
+                let implicit = self.sim.method().is_implicit();
+                board.cg = implicit.then_some(Cg {
                     iters: report.cg_iters,
                     residual: report.cg_residual,
+                });
+                board.unconverged += u64::from(!report.converged);
+                board.newton = implicit.then_some(Newton {
+                    iters: report.newton_iters,
+                    backtracks: report.line_search_backtracks,
+                    converged: report.converged,
+                    residual: report.newton_residual,
+                    unconverged: board.unconverged,
                 });
             }
             Err(e) => {
@@ -932,6 +947,7 @@ impl Stepper {
             rtf_target: self.rtf_target,
             params: self.params(),
             keys: self.opts.keys.keys(),
+            additions: protocol::ADDITIONS.iter().map(|a| a.to_string()).collect(),
         }
     }
 

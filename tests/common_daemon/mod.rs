@@ -58,12 +58,21 @@ impl Rig {
     /// Starts the daemon on a free loopback port (trying again if another process takes the
     /// port first), then connects a client to it.
     pub async fn start_with(settings: Settings, paused: bool) -> Rig {
+        Rig::start_scene(settings, particle_on_line(), paused).await
+    }
+
+    /// As [`Rig::start_with`], with another scene.
+    pub async fn start_scene(
+        settings: Settings,
+        scene: particled::sim::Scene,
+        paused: bool,
+    ) -> Rig {
         let mut last_error = None;
         for _ in 0..5 {
             let port = free_loopback_port().expect("a free loopback port");
             let config = DaemonConfig {
                 settings: settings.clone(),
-                scene: particle_on_line(),
+                scene: scene.clone(),
                 name: None,
                 zenoh: loopback_config(port, &[]).expect("daemon config"),
                 paused,

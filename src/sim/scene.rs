@@ -8,7 +8,7 @@
 use super::collide::Plane;
 use super::force::{
     ConstantForce, Drag, Force, Gravity, MouseSpring, Penalty, PenaltyShape, Radial, Springs,
-    Targets, Wind,
+    Targets, Wind, MAX_MOUSE_STIFFNESS, MAX_STIFFNESS,
 };
 use super::integrate::{Method, Settings};
 use super::particles::Particles;
@@ -317,6 +317,16 @@ impl Check<'_> {
         }
     }
 
+    /// A stiffness: finite, >= 0 and at most `max`.
+    fn stiffness(&self, field: &str, x: f64, max: f64) -> Result<f64, SceneError> {
+        let x = self.non_negative(field, x)?;
+        if x <= max {
+            Ok(x)
+        } else {
+            Err(self.err(field, format!("must be <= {max:e}, got {x}")))
+        }
+    }
+
     fn non_negative(&self, field: &str, x: f64) -> Result<f64, SceneError> {
         self.finite(field, x)?;
         if x >= 0.0 {
@@ -516,7 +526,7 @@ impl Scene {
             let start = c.vec(&format!("{f}.start"), ch.start)?;
             let end = c.vec(&format!("{f}.end"), ch.end)?;
             let m = c.positive(&format!("{f}.mass"), ch.mass)?;
-            let ks = c.non_negative(&format!("{f}.ks"), ch.ks)?;
+            let ks = c.stiffness(&format!("{f}.ks"), ch.ks, MAX_STIFFNESS)?;
             let kd = c.non_negative(&format!("{f}.kd"), ch.kd)?;
             if let Some(&bad) = ch.pinned.iter().find(|&&i| i >= ch.count) {
                 return Err(c.err(
@@ -567,7 +577,7 @@ impl Scene {
                 ));
             }
             let m = c.positive(&format!("{f}.mass"), g.mass)?;
-            let ks = c.non_negative(&format!("{f}.ks"), g.ks)?;
+            let ks = c.stiffness(&format!("{f}.ks"), g.ks, MAX_STIFFNESS)?;
             let kd = c.non_negative(&format!("{f}.kd"), g.kd)?;
             if let Some(bad) = g
                 .pinned
@@ -648,7 +658,7 @@ impl Scene {
                     pairs,
                     rest,
                 } => {
-                    let ks = c.non_negative(&format!("{f}.ks"), *ks)?;
+                    let ks = c.stiffness(&format!("{f}.ks"), *ks, MAX_STIFFNESS)?;
                     let kd = c.non_negative(&format!("{f}.kd"), *kd)?;
                     if pairs.is_empty() {
                         return Err(c.err(format!("{f}.pairs"), "must list at least one pair"));
@@ -732,7 +742,7 @@ impl Scene {
                         }
                     };
                     Force::Penalty(Penalty {
-                        k: c.non_negative(&format!("{f}.k"), *k)?,
+                        k: c.stiffness(&format!("{f}.k"), *k, MAX_STIFFNESS)?,
                         kd: c.non_negative(&format!("{f}.kd"), *kd)?,
                         shape,
                         targets: c.targets(&format!("{f}.particles"), ids, n)?,
@@ -783,7 +793,11 @@ impl Scene {
                     Force::MouseSpring(MouseSpring {
                         particle: *particle,
                         target: c.vec(&format!("{f}.target"), *target)?,
-                        stiffness: c.non_negative(&format!("{f}.stiffness"), *stiffness)?,
+                        stiffness: c.stiffness(
+                            &format!("{f}.stiffness"),
+                            *stiffness,
+                            MAX_MOUSE_STIFFNESS,
+                        )?,
                         damping_ratio: c
                             .non_negative(&format!("{f}.damping_ratio"), *damping_ratio)?,
                     })

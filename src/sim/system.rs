@@ -278,6 +278,13 @@ impl ParticleSystem {
         }
     }
 
+    /// Whether any force can do work from outside the mechanical energy (user forces,
+    /// constant forces, mouse springs, wind, swirl, impulses): without one, no step of a
+    /// dissipative integrator may raise the energy.
+    pub fn has_external_work(&self) -> bool {
+        !self.user.is_empty() || self.forces.iter().any(|f| f.force.does_external_work())
+    }
+
     /// The absolute sizes of the energy's parts, kinetic plus each potential's magnitude:
     /// the scale against which an energy error is large or small.
     pub fn energy_magnitude(&self) -> f64 {

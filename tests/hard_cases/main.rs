@@ -4,6 +4,7 @@
 
 #[path = "../common/mod.rs"]
 mod common;
+mod contact;
 mod never_give_up;
 
 use common::{damped_exact, log_log_slope, named, oscillator, penalty_oscillator, simulation};

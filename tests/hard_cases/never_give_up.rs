@@ -3,6 +3,7 @@
 //! work, and what the solver did, printed as one row per case.
 
 use particled::headless::load_scene;
+use particled::sim::force::{MAX_MOUSE_STIFFNESS, MAX_STIFFNESS};
 use particled::sim::guard::Guard;
 use particled::sim::params::Value;
 use particled::sim::{Method, Simulation};
@@ -45,10 +46,11 @@ impl std::fmt::Display for Run {
         let n = self.steps.max(1) as f64;
         write!(
             f,
-            "{} steps, {} marked, Newton {:.1}/step (max {}), CG {:.0}/step, {} backtracks, \
-             E {:.4e} -> {:.4e} J (highest {:.4e}), {:.2} ms/step",
+            "{} steps, {} marked, {} as backward Euler, Newton {:.1}/step (max {}), \
+             CG {:.0}/step, {} backtracks, E {:.4e} -> {:.4e} J (highest {:.4e}), {:.2} ms/step",
             self.steps,
             self.marked,
+            self.restarts,
             self.newton as f64 / n,
             self.newton_max,
             self.cg as f64 / n,
@@ -87,7 +89,7 @@ pub fn run(
         }
         out.steps += 1;
         out.marked += usize::from(!r.converged);
-        out.restarts += usize::from(r.history_restart);
+        out.restarts += usize::from(r.backward_euler);
         out.newton += u64::from(r.newton_iters);
         out.newton_max = out.newton_max.max(r.newton_iters);
         out.cg += u64::from(r.cg_iters);
@@ -121,6 +123,22 @@ fn every_hard_case_completes_every_step_at_default_settings() {
         ("vortex", 1.0 / 60.0, 120, &[]),
         ("vortex", 0.1, 30, &[]),
         ("large_cloth", 1.0 / 60.0, 30, &[]),
+        // Every stiffness at the largest value a parameter accepts.
+        ("stiff_chain", 1.0, 10, &[("chain.ks", MAX_STIFFNESS)]),
+        (
+            "stiff_chain",
+            1.0 / 60.0,
+            60,
+            &[("chain.ks", MAX_STIFFNESS)],
+        ),
+        ("cloth", 1.0 / 60.0, 60, &[("cloth.ks", MAX_STIFFNESS)]),
+        (
+            "dragged_cloth",
+            1.0 / 60.0,
+            60,
+            &[("mouse.stiffness", MAX_MOUSE_STIFFNESS), ("cloth.ks", 1e5)],
+        ),
+        ("mass_ratio_chain", 1.0, 10, &[("chain.ks", MAX_STIFFNESS)]),
     ];
     for &(name, h, steps, params) in cases {
         for method in IMPLICIT {
@@ -134,6 +152,40 @@ fn every_hard_case_completes_every_step_at_default_settings() {
             let r = run(&what, &mut sim, steps, |_, _| {});
             println!("{what}: {r}");
             assert_eq!(r.steps, steps);
+        }
+    }
+}
+
+/// No energy from nowhere: on the stiff chain and the stiff cloth (gravity, springs and their
+/// damping; no wind, no user force, so no external work) at h = 1/60 and h = 0.1, no step of
+/// an implicit integrator raises the mechanical energy (kinetic + spring + gravity), to
+/// 1e-9 of the scene's m g L, and so the energy never exceeds its start.
+#[test]
+fn implicit_steps_never_raise_the_energy_of_the_stiff_chain_and_cloth() {
+    for (name, length) in [("stiff_chain", 0.95), ("stiff_cloth", 23.0 * 0.04)] {
+        for h in [1.0 / 60.0, 0.1] {
+            for method in IMPLICIT {
+                let mut sim = hard(name, method, h);
+                let p = &sim.system.particles;
+                let mass: f64 = p.mass.iter().sum();
+                let tol = 1e-9 * mass * 9.81 * length;
+                let e0 = sim.energy().total;
+                let mut prev = e0;
+                let mut worst = f64::NEG_INFINITY;
+                let steps = (3.0 / h).round() as usize;
+                let what = format!("{name} h = {h:.4} {method}");
+                let r = run(&what, &mut sim, steps, |n, sim| {
+                    let e = sim.energy().total;
+                    worst = worst.max(e - prev);
+                    assert!(
+                        e <= prev + tol,
+                        "{name} h = {h} {method}, step {n}: energy rose {prev} -> {e} J"
+                    );
+                    prev = e;
+                });
+                println!("{what}: largest rise in a step {worst:.3e} J (tolerance {tol:.1e}); {r}");
+                assert!(r.e_high <= e0 + tol);
+            }
         }
     }
 }

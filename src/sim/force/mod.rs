@@ -26,6 +26,15 @@ use super::params::{Param, ParamError, Value};
 use super::sparse::BlockSparse;
 use super::{Mat3, Vec3};
 
+/// The largest spring or penalty stiffness a scene or a parameter may set (N/m). Past it a
+/// step at the largest dt no longer has a meaningful solve in double precision (h^2 k / m
+/// beyond 1e14 for the lightest particles of the shipped scenes); below it every implicit
+/// step completes (tests/hard_cases).
+pub const MAX_STIFFNESS: f64 = 1e9;
+/// The largest mouse-spring stiffness per unit mass (1/s^2): an angular frequency of 1e4
+/// rad/s, 600 times past a 60 Hz step.
+pub const MAX_MOUSE_STIFFNESS: f64 = 1e8;
+
 /// The state a force is evaluated at: time, positions, velocities, masses.
 #[derive(Clone, Copy)]
 pub struct Eval<'a> {
@@ -62,8 +71,9 @@ pub enum JacobianMode {
     /// the non-symmetric position derivative of spring damping dropped; radial fields'
     /// potential Hessian unclamped (positive definite for a repelling field) with the
     /// swirl left out. Symmetric, but indefinite where compressed springs or repelling
-    /// fields dominate. Implicit Euler's Newton corrections use it (the clamp costs them
-    /// their quadratic convergence) and fall back to `Solver` when CG fails on it.
+    /// fields dominate: the true curvature of the step's incremental potential, which the
+    /// tests compare `Solver` against. The implicit integrators never solve with it (CG on
+    /// an indefinite matrix gives no descent direction).
     Symmetric,
 }
 

@@ -77,7 +77,9 @@ impl Penalty {
 
     pub fn params(&self, prefix: &str, out: &mut Vec<Param>) {
         out.push(
-            Param::float(format!("{prefix}.k"), self.k, "penalty stiffness (N/m)").at_least(0.0),
+            Param::float(format!("{prefix}.k"), self.k, "penalty stiffness (N/m)")
+                .at_least(0.0)
+                .at_most(super::MAX_STIFFNESS),
         );
         out.push(
             Param::float(format!("{prefix}.kd"), self.kd, "penalty damping (N s/m)").at_least(0.0),

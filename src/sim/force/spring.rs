@@ -120,7 +120,9 @@ impl Springs {
 
     pub fn params(&self, prefix: &str, out: &mut Vec<Param>) {
         out.push(
-            Param::float(format!("{prefix}.ks"), self.ks, "spring stiffness (N/m)").at_least(0.0),
+            Param::float(format!("{prefix}.ks"), self.ks, "spring stiffness (N/m)")
+                .at_least(0.0)
+                .at_most(super::MAX_STIFFNESS),
         );
         out.push(
             Param::float(format!("{prefix}.kd"), self.kd, "spring damping (N s/m)").at_least(0.0),

@@ -92,7 +92,8 @@ impl MouseSpring {
                 self.stiffness,
                 "spring stiffness per unit mass (1/s^2)",
             )
-            .at_least(0.0),
+            .at_least(0.0)
+            .at_most(super::MAX_MOUSE_STIFFNESS),
         );
         out.push(
             Param::float(
@@ -249,10 +250,10 @@ impl UserForces {
         if !stiffness.is_finite() {
             return Err(UserForceError::NonFinite { field: "stiffness" });
         }
-        if stiffness <= 0.0 {
+        if stiffness <= 0.0 || stiffness > super::MAX_MOUSE_STIFFNESS {
             return Err(UserForceError::OutOfRange {
                 field: "stiffness",
-                reason: "must be > 0".into(),
+                reason: format!("must be > 0 and <= {:e}", super::MAX_MOUSE_STIFFNESS),
             });
         }
         if !damping_ratio.is_finite() {

@@ -87,7 +87,9 @@ impl ImplicitEuler {
 /// The first step, and any step whose start is not the state this integrator left (a
 /// bounce, a reset, a command that moved particles, a restored snapshot) or whose h differs
 /// from the last one, has no valid history and is one backward Euler step, said in its
-/// report (`history_restart`); BDF2 continues from there. Resting contact does not break
+/// report (`backward_euler`); BDF2 continues from there. So is a BDF2 step that would raise
+/// the mechanical energy of a system without external work (BDF2 damps in its own two-step
+/// norm, not step by step in the energy): an implicit step never makes energy from nowhere. Resting contact does not break
 /// the history: the solve holds those particles on their plane and applies their friction
 /// itself, so the collision pass leaves the state as the integrator left it. The history is
 /// two state copies made when the integrator is built. A change of parameters or forces

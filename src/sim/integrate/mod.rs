@@ -166,10 +166,11 @@ pub struct StepReport {
     /// residual still above tolerance: the step is then the best iterate found (lowest
     /// incremental potential), not a failure; the blow-up guard judges the state.
     pub converged: bool,
-    /// BDF2 only: the step had no valid history (the first step, or one after a bounce, a
-    /// reset, a restore, a command that moved particles, or a change of dt) and was taken
-    /// as one backward Euler step.
-    pub history_restart: bool,
+    /// BDF2 only: the step was taken as one backward Euler step, because it had no valid
+    /// history (the first step, or one after a bounce, a reset, a restore, a command that
+    /// moved particles, or a change of dt), or because the BDF2 step would have raised the
+    /// mechanical energy of a system no force does external work on.
+    pub backward_euler: bool,
     /// Plane contacts: bounces and resting contacts resolved after the step, plus the
     /// particles the implicit solve held on a plane (`solve_contacts`).
     pub contacts: u32,
@@ -189,7 +190,7 @@ impl Default for StepReport {
             line_search_backtracks: 0,
             newton_residual: 0.0,
             converged: true,
-            history_restart: false,
+            backward_euler: false,
             contacts: 0,
             solve_contacts: 0,
         }

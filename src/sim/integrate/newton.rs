@@ -139,13 +139,51 @@ impl Newton {
     }
 
     /// One step: BDF2 where the history allows it, otherwise backward Euler.
+    ///
+    /// BDF2 is not energy-diminishing step by step (it damps in its own two-step norm), so a
+    /// BDF2 step that raises the mechanical energy of a system no force does external work
+    /// on is retaken as backward Euler from the same start: an implicit step never makes
+    /// energy from nowhere. The report says so (`backward_euler`), with the work of both.
     pub(super) fn step(
         &mut self,
         sys: &mut ParticleSystem,
         h: f64,
         settings: &Settings,
     ) -> Result<StepReport, StepError> {
-        self.bdf2 = self.two_step && self.history_valid(sys, h);
+        let bdf2 = self.two_step && self.history_valid(sys, h);
+        let watch = bdf2 && !sys.has_external_work();
+        let before = if watch { sys.energy().total } else { 0.0 };
+        let mut report = self.take(sys, h, settings, bdf2)?;
+        if watch {
+            let after = sys.energy().total;
+            let rounding = 64.0 * f64::EPSILON * sys.energy_magnitude();
+            if after > before + rounding {
+                // prev_* hold the step's start.
+                sys.particles.x.copy_from_slice(&self.prev_x);
+                sys.particles.v.copy_from_slice(&self.prev_v);
+                let retaken = self.take(sys, h, settings, false)?;
+                report = StepReport {
+                    deriv_evals: report.deriv_evals + retaken.deriv_evals,
+                    newton_iters: report.newton_iters + retaken.newton_iters,
+                    cg_iters: report.cg_iters + retaken.cg_iters,
+                    line_search_backtracks: report.line_search_backtracks
+                        + retaken.line_search_backtracks,
+                    ..retaken
+                };
+            }
+        }
+        Ok(report)
+    }
+
+    /// One step from the system's state: BDF2 when `bdf2`, otherwise backward Euler.
+    fn take(
+        &mut self,
+        sys: &mut ParticleSystem,
+        h: f64,
+        settings: &Settings,
+        bdf2: bool,
+    ) -> Result<StepReport, StepError> {
+        self.bdf2 = bdf2;
         // The impulse coefficient: h for backward Euler, 2h/3 for BDF2.
         let g = if self.bdf2 { 2.0 * h / 3.0 } else { h };
         // The linearized step at (t, x0, v0). f0 is left in the accumulators by derivEval.
@@ -190,7 +228,7 @@ impl Newton {
         }
         let mut report = StepReport {
             substeps: 1,
-            history_restart: self.two_step && !self.bdf2,
+            backward_euler: self.two_step && !self.bdf2,
             solve_contacts: self.contacts.len() as u32,
             ..StepReport::default()
         };

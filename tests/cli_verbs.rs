@@ -147,7 +147,7 @@ async fn info_finds_the_only_daemon_and_prints_its_parameters() {
     let cells: Vec<&str> = penalty.split_whitespace().collect();
     assert_eq!(
         &cells[..5],
-        ["penalty.k", "float", "1000", ">=", "0"],
+        ["penalty.k", "float", "1000", "[0,", "1000000000]"],
         "{penalty}"
     );
     assert!(

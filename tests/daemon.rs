@@ -356,7 +356,7 @@ async fn info_and_snapshot_describe_the_run() {
     assert_eq!(k.kind, ParamKind::Float);
     assert_eq!(k.value, WireValue::Float(PENALTY_K));
     assert_eq!(k.min, Some(WireValue::Float(0.0)));
-    assert_eq!(k.max, None);
+    assert_eq!(k.max, Some(WireValue::Float(1e9)));
     let dt = param(&info, "dt");
     assert_eq!(dt.kind, ParamKind::Float);
     assert_eq!(dt.value, WireValue::Float(DT));

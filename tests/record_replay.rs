@@ -194,7 +194,7 @@ fn commands() -> Vec<(u64, RecordedCommand)> {
         (9, params(&[("integrator", Str("implicit_euler".into()))])),
         // The loop's own parameter: nothing changes in the numbers.
         (12, params(&[("rtf", Float(4.0))])),
-        // A CG that cannot converge: the next step fails and the loop pauses...
+        // A CG that cannot converge: the steps go on, marked unconverged, ...
         (
             4,
             params(&[
@@ -202,7 +202,7 @@ fn commands() -> Vec<(u64, RecordedCommand)> {
                 ("integrator.cg_tol", Float(1e-15)),
             ]),
         ),
-        // ...until the cap is lifted and the run resumed.
+        // ...until the cap is lifted (the resume is refused: the run never paused).
         (2, params(&[("integrator.cg_max_iter", Int(500))])),
         (0, control(ControlCmd::Resume {})),
         (
@@ -309,8 +309,8 @@ fn an_interactive_session_replays_bit_for_bit() {
     // Every command, the resume after the first blow-up, and the dt the second one halved.
     assert_eq!(stats.counts.commands, commands().len() as u64 + 2);
     assert_eq!(
-        stats.counts.step_failures, 3,
-        "two blow-ups, and the CG cap that makes one step fail"
+        stats.counts.step_failures, 2,
+        "two blow-ups (a CG cap of one iteration degrades the implicit steps, never fails one)"
     );
     assert!(stats.counts.states > 20, "{stats:?}");
 
@@ -320,7 +320,7 @@ fn an_interactive_session_replays_bit_for_bit() {
     assert_eq!(report.stopped_early, None);
     assert_eq!(report.states_matched, stats.counts.states);
     assert_eq!(report.commands, stats.counts.commands);
-    assert_eq!(report.step_failures, 3);
+    assert_eq!(report.step_failures, 2);
 
     // The ticks went back to 0 at the reset, and the file keeps the order of events.
     let recording = read_all(&path).expect("reads");

@@ -64,9 +64,10 @@ const FIXED_STEP: [(Method, u64); 5] = [
     (Method::ImplicitEuler, 1),
 ];
 
-/// Implicit Euler evaluates once for its linearized first iterate and once more for the
-/// residual of every Newton iterate; with `newton_max_iter = 1` it is the linearized step
-/// alone, one derivEval. The explicit methods use one per stage.
+/// Implicit Euler evaluates once for its linearized first direction, once at the start
+/// iterate and once at every point its line search tries (one per Newton iterate when no
+/// trial is rejected); with `newton_max_iter = 1` it is the linearized step alone, one
+/// derivEval. The explicit methods use one per stage.
 #[test]
 fn derive_count_per_step_is_the_stage_count() {
     for (method, stages) in FIXED_STEP {
@@ -82,7 +83,8 @@ fn derive_count_per_step_is_the_stage_count() {
                 let used = sim.system.counters.derive - before;
                 let expect = if method.is_implicit() && newton_max_iter > 1 {
                     assert!(r.newton_iters >= 1, "{method}, step {step}");
-                    r.newton_iters as u64 + 1
+                    // The start, the start iterate, and every line-search trial point.
+                    (r.newton_iters + r.line_search_backtracks) as u64 + 2
                 } else {
                     stages
                 };

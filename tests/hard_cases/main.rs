@@ -565,6 +565,9 @@ fn second_order_implicit_error_at_least_4x_below_implicit_euler_on_the_very_stif
         let mut errors = [0.0; 2];
         for (e, method) in errors.iter_mut().zip([Method::ImplicitEuler, Method::Bdf2]) {
             let mut sim = chain(method, h, 1e6);
+            // An accuracy study: Newton's tolerance well below the integrators' own error
+            // (the interactive default, 1e-4 of the step's impulse, is not at h = 1e-4).
+            sim.settings.newton_tol = 1e-7;
             let (mut cg, mut newton) = (0u64, 0u64);
             for _ in 0..(t / h).round() as usize {
                 let r = sim.step().unwrap();

@@ -5,6 +5,7 @@
 use particled::headless::load_scene;
 use particled::sim::force::{MAX_MOUSE_STIFFNESS, MAX_STIFFNESS};
 use particled::sim::guard::Guard;
+use particled::sim::integrate::BDF2_ENERGY_SLACK;
 use particled::sim::params::Value;
 use particled::sim::{Method, Simulation};
 use std::path::Path;
@@ -158,8 +159,10 @@ fn every_hard_case_completes_every_step_at_default_settings() {
 
 /// No energy from nowhere: on the stiff chain and the stiff cloth (gravity, springs and their
 /// damping; no wind, no user force, so no external work) at h = 1/60 and h = 0.1, no step of
-/// an implicit integrator raises the mechanical energy (kinetic + spring + gravity), to
-/// 1e-9 of the scene's m g L, and so the energy never exceeds its start.
+/// backward Euler raises the mechanical energy (kinetic + spring + gravity), to 1e-9 of the
+/// scene's m g L, and none of BDF2 by more than `BDF2_ENERGY_SLACK` of the energy's scale
+/// (the rise past which it retakes a step as backward Euler); the energy never exceeds its
+/// start.
 #[test]
 fn implicit_steps_never_raise_the_energy_of_the_stiff_chain_and_cloth() {
     for (name, length) in [("stiff_chain", 0.95), ("stiff_cloth", 23.0 * 0.04)] {
@@ -168,23 +171,35 @@ fn implicit_steps_never_raise_the_energy_of_the_stiff_chain_and_cloth() {
                 let mut sim = hard(name, method, h);
                 let p = &sim.system.particles;
                 let mass: f64 = p.mass.iter().sum();
-                let tol = 1e-9 * mass * 9.81 * length;
+                let rounding = 1e-9 * mass * 9.81 * length;
+                // BDF2 may rise by its slack of the energy scale before it is retaken.
+                let slack = if method == Method::Bdf2 {
+                    BDF2_ENERGY_SLACK
+                } else {
+                    0.0
+                };
                 let e0 = sim.energy().total;
                 let mut prev = e0;
-                let mut worst = f64::NEG_INFINITY;
+                let mut scale = sim.system.energy_magnitude();
+                let (mut worst, mut allowed_sum) = (f64::NEG_INFINITY, 0.0);
                 let steps = (3.0 / h).round() as usize;
                 let what = format!("{name} h = {h:.4} {method}");
                 let r = run(&what, &mut sim, steps, |n, sim| {
                     let e = sim.energy().total;
+                    let allowed = rounding + slack * scale;
                     worst = worst.max(e - prev);
+                    allowed_sum += allowed;
                     assert!(
-                        e <= prev + tol,
+                        e <= prev + allowed,
                         "{name} h = {h} {method}, step {n}: energy rose {prev} -> {e} J"
                     );
                     prev = e;
+                    scale = sim.system.energy_magnitude();
                 });
-                println!("{what}: largest rise in a step {worst:.3e} J (tolerance {tol:.1e}); {r}");
-                assert!(r.e_high <= e0 + tol);
+                println!(
+                    "{what}: largest rise in a step {worst:.3e} J (rounding {rounding:.1e}); {r}"
+                );
+                assert!(r.e_high <= e0 + rounding.max(slack * allowed_sum));
             }
         }
     }

@@ -101,6 +101,14 @@ impl FromStr for Method {
     }
 }
 
+/// The rise of the mechanical energy in one BDF2 step, as a fraction of the energy's scale
+/// (kinetic plus the magnitudes of the potentials), past which the step of a system without
+/// external work is retaken as backward Euler. BDF2's own rises are of its truncation
+/// error's size: on the 20-particle chain of ks = 1e6 they stay below this at h <= 1e-3,
+/// where its second order is kept whole, and pass it at interactive steps (1/60 s), where
+/// they are not taken.
+pub const BDF2_ENERGY_SLACK: f64 = 1e-4;
+
 /// Tolerances and limits of the adaptive and implicit integrators.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Settings {

@@ -4,7 +4,7 @@
 
 use super::cg::{Cg, CgError, CgReport, Filter};
 use super::contact::Contacts;
-use super::{Settings, StepError, StepReport};
+use super::{Settings, StepError, StepReport, BDF2_ENERGY_SLACK};
 use crate::sim::force::JacobianMode;
 use crate::sim::sparse::BlockSparse;
 use crate::sim::system::ParticleSystem;
@@ -142,8 +142,9 @@ impl Newton {
     ///
     /// BDF2 is not energy-diminishing step by step (it damps in its own two-step norm), so a
     /// BDF2 step that raises the mechanical energy of a system no force does external work
-    /// on is retaken as backward Euler from the same start: an implicit step never makes
-    /// energy from nowhere. The report says so (`backward_euler`), with the work of both.
+    /// on by more than [`BDF2_ENERGY_SLACK`] of its scale is retaken as backward Euler from
+    /// the same start: an implicit step never makes energy from nowhere. The report says so
+    /// (`backward_euler`), with the work of both.
     pub(super) fn step(
         &mut self,
         sys: &mut ParticleSystem,
@@ -156,8 +157,8 @@ impl Newton {
         let mut report = self.take(sys, h, settings, bdf2)?;
         if watch {
             let after = sys.energy().total;
-            let rounding = 64.0 * f64::EPSILON * sys.energy_magnitude();
-            if after > before + rounding {
+            let slack = BDF2_ENERGY_SLACK * sys.energy_magnitude();
+            if after > before + slack {
                 // prev_* hold the step's start.
                 sys.particles.x.copy_from_slice(&self.prev_x);
                 sys.particles.v.copy_from_slice(&self.prev_v);

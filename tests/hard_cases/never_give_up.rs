@@ -103,12 +103,15 @@ pub fn run(
     out
 }
 
-/// Every scene of the table and harder ones, with both implicit integrators at
+/// A hard case: scene, step, steps, and parameters set on top of the scene's.
+type Case = (&'static str, f64, usize, &'static [(&'static str, f64)]);
+
+/// Every hard case of config/hard/ and the cloth at ks = 1e5, each also at the stiffness limits, with both implicit integrators at
 /// their default settings: every step completes and the guard (at the daemon's factor)
 /// never flags. The 100 x 100 cloth runs 30 steps (it stopped at step 26 before).
 #[test]
 fn every_hard_case_completes_every_step_at_default_settings() {
-    let cases: &[(&str, f64, usize, &[(&str, f64)])] = &[
+    let cases: &[Case] = &[
         ("stiff_chain", 0.1, 40, &[]),
         ("stiff_chain", 1.0 / 16.0, 64, &[]),
         ("stiff_chain", 0.5, 20, &[]),

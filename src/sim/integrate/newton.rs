@@ -437,7 +437,8 @@ impl Newton {
                 memd += self.memory[i].dot(&d);
             }
         }
-        if !(slope < 0.0) {
+        // Not a descent direction (or NaN): nothing to search along.
+        if slope.is_nan() || slope >= 0.0 {
             return None;
         }
         self.base.copy_from_slice(&self.dv);

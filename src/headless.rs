@@ -84,6 +84,11 @@ pub struct Summary {
     pub deriv_evals: u64,
     pub rejected: u64,
     pub cg_iters: u64,
+    /// Newton iterates, line-search backtracks, and steps that ended unconverged (implicit
+    /// methods; a marked step is taken, not failed).
+    pub newton_iters: u64,
+    pub backtracks: u64,
+    pub unconverged: u64,
     pub samples: u64,
     pub wall: Duration,
     pub energy_start: f64,
@@ -105,6 +110,17 @@ impl std::fmt::Display for Summary {
             "derivative evaluations {}, rejected substeps {}, CG iterations {}",
             self.deriv_evals, self.rejected, self.cg_iters
         )?;
+        if self.method.is_implicit() {
+            writeln!(
+                f,
+                "Newton iterates {} ({:.1} per step), line-search backtracks {}, \
+                 steps marked unconverged {}",
+                self.newton_iters,
+                self.newton_iters as f64 / self.steps.max(1) as f64,
+                self.backtracks,
+                self.unconverged
+            )?;
+        }
         writeln!(
             f,
             "wall time {:.3} ms ({:.3} us per step), {} samples written",
@@ -145,6 +161,9 @@ pub fn simulate(
         deriv_evals: 0,
         rejected: 0,
         cg_iters: 0,
+        newton_iters: 0,
+        backtracks: 0,
+        unconverged: 0,
         samples: 0,
         wall: Duration::ZERO,
         energy_start: sim.energy().total,
@@ -166,6 +185,9 @@ pub fn simulate(
                 summary.deriv_evals += report.deriv_evals as u64;
                 summary.rejected += report.rejected as u64;
                 summary.cg_iters += report.cg_iters as u64;
+                summary.newton_iters += u64::from(report.newton_iters);
+                summary.backtracks += u64::from(report.line_search_backtracks);
+                summary.unconverged += u64::from(!report.converged);
             }
             Err(e) => {
                 summary.failure = Some((sim.tick() + 1, Failure::Step(e)));

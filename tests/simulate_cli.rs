@@ -296,3 +296,36 @@ fn bad_guard_factor_is_refused() {
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--guard-factor must be"));
 }
+
+/// The run that used to stop at its first step ("Newton's method did not converge"): the
+/// stiff chain at h = 0.1 for 2 s, with both implicit integrators at their defaults. Every
+/// step is taken (exit 0, 20 steps), the summary counts Newton's work and the steps it
+/// marked, and every number written is finite.
+#[test]
+fn implicit_runs_of_the_stiff_chain_at_h_0_1_take_every_step_and_count_marked_ones() {
+    for method in ["implicit_euler", "bdf2"] {
+        let out = out_path(&format!("stiff_chain_{method}.csv"));
+        let scene = hard_scene_path("stiff_chain");
+        let o = run(&[
+            "simulate",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--integrator",
+            method,
+            "--dt",
+            "0.1",
+            "--duration",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let summary = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{method}: {summary}");
+        assert!(summary.contains("20 steps to t = 2.000000 s"), "{summary}");
+        assert!(summary.contains("steps marked unconverged"), "{summary}");
+        let values = csv_values(&std::fs::read_to_string(&out).unwrap());
+        assert_eq!(values.len(), 21 * 20 * 9);
+        assert!(values.iter().all(|v| v.is_finite()));
+        println!("{method}:\n{summary}");
+    }
+}

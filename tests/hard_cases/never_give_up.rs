@@ -106,9 +106,11 @@ pub fn run(
 /// A hard case: scene, step, steps, and parameters set on top of the scene's.
 type Case = (&'static str, f64, usize, &'static [(&'static str, f64)]);
 
-/// Every hard case of config/hard/ and the cloth at ks = 1e5, each also at the stiffness limits, with both implicit integrators at
-/// their default settings: every step completes and the guard (at the daemon's factor)
-/// never flags. The 100 x 100 cloth runs 30 steps (it stopped at step 26 before).
+/// Every hard case of config/hard/, at steps up to the largest dt (1 s), the shipped cloth at
+/// ks = 1e5, and the chains and cloths at the stiffness limits, with both implicit
+/// integrators at their default settings: every step completes and the guard (at the
+/// daemon's factor) never flags. The 100 x 100 cloth runs 30 steps (it stopped at step 26
+/// when a step could fail for a solver statistic).
 #[test]
 fn every_hard_case_completes_every_step_at_default_settings() {
     let cases: &[Case] = &[
@@ -118,6 +120,8 @@ fn every_hard_case_completes_every_step_at_default_settings() {
         ("stiff_chain", 1.0, 10, &[]),
         ("stiff_cloth", 1.0 / 60.0, 180, &[]),
         ("stiff_cloth", 0.1, 30, &[]),
+        ("stiff_cloth", 1.0, 5, &[]),
+        ("dragged_cloth_on_floor", 1.0, 5, &[]),
         ("dragged_cloth", 1.0 / 60.0, 180, &[]),
         ("cloth", 1.0 / 60.0, 120, &[("cloth.ks", 1e5)]),
         ("dragged_cloth_on_floor", 1.0 / 60.0, 180, &[]),

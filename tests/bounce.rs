@@ -248,3 +248,47 @@ fn regression_bounce_reflected_post_crossing_speed_and_micro_bounced_forever() {
         }
     }
 }
+
+/// Regression: the collision pass skipped a particle the implicit solve held on the floor
+/// for every plane, not only the floor, so a particle sliding along the floor went through
+/// a wall and stayed behind it. Sliding at 2 m/s toward a wall 0.5 m away (restitution
+/// 0.5), with both implicit integrators, it never passes the wall and comes back.
+#[test]
+fn regression_a_particle_held_on_the_floor_went_through_a_wall() {
+    for method in [Method::ImplicitEuler, Method::Bdf2] {
+        let mut p = Particles::default();
+        p.push(Vec3::zeros(), Vec3::new(2.0, 0.0, 0.0), 1.0, false);
+        let gravity = named("gravity", Force::Gravity(Gravity { g: -G * Vec3::y() }));
+        let mut wall = floor(0.5, 1e-3);
+        wall.name = "wall".into();
+        wall.plane.point = Vec3::new(0.5, 0.0, 0.0);
+        wall.plane.normal = -Vec3::x();
+        let sys = ParticleSystem::new(p, vec![gravity], vec![floor(0.0, 1e-3), wall]);
+        let mut sim = common::simulation(sys, method, H);
+        let mut farthest: f64 = 0.0;
+        for step in 1..=1000 {
+            sim.step().unwrap();
+            let x = sim.x()[0];
+            farthest = farthest.max(x.x);
+            assert!(
+                x.x <= 0.5 + 1e-9,
+                "{method}, step {step}: behind the wall at x = {}",
+                x.x
+            );
+            assert!(
+                x.y.abs() <= 1e-12,
+                "{method}, step {step}: off the floor at {}",
+                x.y
+            );
+        }
+        assert!(
+            farthest > 0.49,
+            "{method}: never reached the wall ({farthest})"
+        );
+        assert!(
+            sim.v()[0].x < 0.0,
+            "{method}: did not bounce back: {:?}",
+            sim.v()[0]
+        );
+    }
+}

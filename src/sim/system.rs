@@ -235,8 +235,8 @@ impl ParticleSystem {
     }
 
     /// Detects and resolves plane contacts after a step; `v_before` holds the velocities at
-    /// the step's start, and `held` marks the particles the step itself held on a plane
-    /// (an implicit solve's resting contacts), which are left alone. Does nothing, and
+    /// the step's start, and `held` (index particle * planes + plane) marks the contacts the
+    /// step itself held (an implicit solve's resting contacts), which are left alone. Does nothing, and
     /// counts nothing, without planes.
     pub fn collide(&mut self, v_before: &[Vec3], held: Option<&[bool]>) -> Contacts {
         let mut contacts = Contacts::default();
@@ -244,11 +244,12 @@ impl ParticleSystem {
             return contacts;
         }
         let p = &mut self.particles;
-        for named in &self.planes {
+        let planes = self.planes.len();
+        for (k, named) in self.planes.iter().enumerate() {
             self.counters.contact_tests += p.len() as u64;
             let particles = p.x.iter_mut().zip(p.v.iter_mut()).zip(&p.pinned);
             for (i, (((x, v), &pinned), v0)) in particles.zip(v_before).enumerate() {
-                if !pinned && !held.is_some_and(|h| h[i]) {
+                if !pinned && !held.is_some_and(|h| h[i * planes + k]) {
                     named.plane.resolve(x, v, v0, &mut contacts);
                 }
             }

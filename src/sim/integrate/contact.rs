@@ -12,12 +12,16 @@ use crate::sim::{Mat3, Vec3};
 /// the forces. Their velocity change is dv = z + S y, with z the change that stops their
 /// normal motion and S = I - n n^T (the product over two planes: a particle in a corner
 /// moves along the edge; in three, not at all), so they end the step on the plane and the
-/// collision pass has nothing to do for them. A particle whose forces pull it off the plane
-/// is not held, and leaves.
+/// collision pass has nothing to do for them (for those planes). A particle whose forces at
+/// the step's start pull it off the plane is not held, and leaves; one the solve finds
+/// pulled off within the step (a negative reaction) gets no friction and is released at the
+/// next step's start, when its forces say so.
 #[derive(Clone, Debug, Default)]
 pub(super) struct Contacts {
-    /// Per particle: held this step (empty without planes).
+    /// Per particle and plane (index particle * planes + plane): held by that plane this
+    /// step (empty without planes).
     held: Vec<bool>,
+    planes: usize,
     /// (particle, plane) for each holding plane, for friction.
     pairs: Vec<(u32, u32)>,
     count: usize,
@@ -29,9 +33,11 @@ impl Contacts {
             return Contacts::default();
         }
         let n = system.len();
+        let planes = system.planes.len();
         Contacts {
-            held: vec![false; n],
-            pairs: Vec::with_capacity(n * system.planes.len()),
+            held: vec![false; n * planes],
+            planes,
+            pairs: Vec::with_capacity(n * planes),
             count: 0,
         }
     }
@@ -45,7 +51,9 @@ impl Contacts {
         self.count == 0
     }
 
-    /// The per-particle mask of held particles, when any are.
+    /// The mask of (particle, plane) contacts held, index particle * planes + plane, when
+    /// any are: the collision pass leaves exactly those pairs alone (a particle held by the
+    /// floor still collides with a wall).
     pub(super) fn held(&self) -> Option<&[bool]> {
         (self.count > 0).then_some(&self.held[..])
     }
@@ -54,8 +62,8 @@ impl Contacts {
     /// writes their projectors into `filter` after the pinned particles.
     pub(super) fn find(&mut self, sys: &ParticleSystem, filter: &mut Filter) {
         filter.clear_contacts();
-        for &(i, _) in &self.pairs {
-            self.held[i as usize] = false;
+        for &(i, k) in &self.pairs {
+            self.held[i as usize * self.planes + k as usize] = false;
         }
         self.pairs.clear();
         self.count = 0;
@@ -87,10 +95,10 @@ impl Contacts {
                 s -= u * u.transpose();
                 held = true;
                 self.pairs.push((i as u32, k as u32));
+                self.held[i * self.planes + k] = true;
             }
             if held {
                 filter.push(i, s);
-                self.held[i] = true;
                 self.count += 1;
             }
         }

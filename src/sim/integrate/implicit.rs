@@ -55,7 +55,8 @@ impl ImplicitEuler {
         self.0.last_cg()
     }
 
-    /// The particles held in resting contact in the last step, if any were.
+    /// The (particle, plane) contacts held in the last step, index particle * planes + plane,
+    /// if any were.
     pub fn solve_contacts(&self) -> Option<&[bool]> {
         self.0.solve_contacts()
     }
@@ -123,7 +124,8 @@ impl Bdf2 {
         self.0.last_cg()
     }
 
-    /// The particles held in resting contact in the last step, if any were.
+    /// The (particle, plane) contacts held in the last step, index particle * planes + plane,
+    /// if any were.
     pub fn solve_contacts(&self) -> Option<&[bool]> {
         self.0.solve_contacts()
     }

@@ -158,8 +158,7 @@ pub struct StepReport {
     pub rejected: u32,
     /// Newton iterates, each one linear solve (implicit methods; 1 is the linearized step).
     pub newton_iters: u32,
-    /// Conjugate-gradient iterations, summed over the Newton iterates, solves abandoned for
-    /// the clamped matrix included (implicit methods).
+    /// Conjugate-gradient iterations, summed over the Newton iterates (implicit methods).
     pub cg_iters: u32,
     /// Relative residual of the last CG solve (implicit methods).
     pub cg_residual: f64,
@@ -296,8 +295,8 @@ impl Integrator {
         }
     }
 
-    /// The particles an implicit integrator held in resting contact during its last step
-    /// (the collision pass leaves them alone), if it held any.
+    /// The (particle, plane) contacts an implicit integrator held during its last step,
+    /// index particle * planes + plane (the collision pass leaves them alone), if any.
     pub fn solve_contacts(&self) -> Option<&[bool]> {
         match self {
             Integrator::ImplicitEuler(i) => i.solve_contacts(),

@@ -12,7 +12,8 @@ use crate::sim::{Mat3, Vec3};
 
 /// Armijo's sufficient-decrease constant.
 const ARMIJO: f64 = 1e-4;
-/// Most trial points one line search rejects before it gives up on a direction.
+/// Most backtracks (halvings or better) one line search makes before it gives up on a
+/// direction: it tries at most this many points after the first.
 const MAX_BACKTRACKS: u32 = 16;
 
 /// What one evaluation at an iterate found.
@@ -127,7 +128,7 @@ impl Newton {
         self.last
     }
 
-    /// The particles held in resting contact during the last step, if any were.
+    /// The (particle, plane) contacts held during the last step, if any were.
     pub(super) fn solve_contacts(&self) -> Option<&[bool]> {
         self.contacts.held()
     }
@@ -203,6 +204,11 @@ impl Newton {
                     self.memory[i] = p.mass[i] * (p.v[i] - self.prev_v[i]) / 3.0;
                 }
             }
+            // A held particle's position history keeps only its motion along the plane, so
+            // that it ends the step on it: x1 = x0 + S (x0 - x_1) / 3 + g v1, with n.v1 = 0.
+            for (i, s) in self.filter.contacts() {
+                self.offset[i] = s * (p.x[i] - self.prev_x[i]) / 3.0 + g * p.v[i];
+            }
             // rhs = M (v0 - v_1) / 3 + g (f0 + df/dx o)
             self.jx.mul(&self.offset, &mut self.rhs);
             for ((r, f), m) in self.rhs.iter_mut().zip(&p.f).zip(&self.memory) {
@@ -255,7 +261,8 @@ impl Newton {
             self.prev_x.copy_from_slice(&sys.particles.x);
             self.prev_v.copy_from_slice(&sys.particles.v);
         }
-        // The same arithmetic as `evaluate`, so the state is the iterate the residual judged.
+        // The same arithmetic as `evaluate`, so the state is the iterate the residual judged
+        // (with friction's change to the held particles' tangential velocity in dv).
         let p = &mut sys.particles;
         for (i, ((x, v), dv)) in p.x.iter_mut().zip(p.v.iter_mut()).zip(&self.dv).enumerate() {
             if p.pinned[i] {
@@ -281,7 +288,8 @@ impl Newton {
     /// `delta`): line search, acceptance test, a new direction at the iterate, until the
     /// residual is within tolerance, the iterate cap is reached, or the line search can make
     /// no more progress. The last two take the current iterate, which is the best found
-    /// (every accepted point lowers the incremental potential), and mark the step.
+    /// (every accepted point lowers the incremental potential, up to what rounding can
+    /// tell), and mark the step.
     ///
     /// Acceptance: |S R| <= `newton_tol` * s + floor. s = max(|b|, |g f| at the first
     /// iterate) is the step's impulse scale (a force that varies in time can make b
@@ -311,9 +319,10 @@ impl Newton {
         if current.r <= settings.newton_tol * b.max(current.hf) + floor {
             // The start iterate (x0 + h v0, contacts stopped) already solves the step to
             // tolerance: a system at rest in equilibrium, or lying on a floor.
-            report.newton_residual = relative(current.r, scale);
+            report.newton_residual = relative(current.r, b.max(current.hf));
             return Ok(());
         }
+        let mut accepted_any = false;
         // The first direction was solved with the Jacobian at the step's start, not at the
         // start iterate: where it is no descent direction, one solved there replaces it.
         let mut stale = true;
@@ -332,7 +341,9 @@ impl Newton {
                 }
             }
             stale = false;
-            if report.newton_iters == 1 {
+            if !accepted_any {
+                // The scale is fixed at the first accepted iterate.
+                accepted_any = true;
                 scale = scale.max(current.hf);
             }
             report.newton_residual = relative(current.r, scale);
@@ -374,7 +385,9 @@ impl Newton {
 
     /// One linear solve S A S delta = S rhs by CG, counted as one Newton iterate. A solve
     /// that stops early leaves its last iterate, still a descent direction; one that has
-    /// none (a breakdown at the first iteration) leaves the preconditioned residual instead.
+    /// none (a breakdown at the first iteration) leaves the filtered residual scaled by the
+    /// largest diagonal block, S rhs / max|A_ii|, whose slope -|S rhs|^2 / c is negative
+    /// whatever the matrix.
     fn solve(
         &mut self,
         tol: f64,
@@ -393,8 +406,14 @@ impl Newton {
             )
             .map_err(|CgError::NonFinite { .. }| StepError::NonFinite)?;
         if cg.breakdown && cg.iters == 0 {
-            for ((d, r), a) in self.delta.iter_mut().zip(&self.rhs).zip(&self.a.diag) {
-                *d = a.try_inverse().map_or(*r, |inv| inv * r);
+            let c = self
+                .a
+                .diag
+                .iter()
+                .map(|a| a.amax())
+                .fold(f64::MIN_POSITIVE, f64::max);
+            for (d, r) in self.delta.iter_mut().zip(&self.rhs) {
+                *d = r / c;
             }
             self.filter.apply(&mut self.delta);
         }

@@ -369,3 +369,63 @@ fn the_checks_catch_what_they_are_for() {
     assert!(set.flags.iter().any(|f| f == "--particles"));
     assert!(!set.flags.iter().any(|f| f == "--stiffness"));
 }
+
+/// GitHub's anchor for a heading: lower case, punctuation dropped, spaces as dashes.
+fn anchor(heading: &str) -> String {
+    heading
+        .trim()
+        .to_lowercase()
+        .chars()
+        .filter(|c| c.is_alphanumeric() || *c == ' ' || *c == '-' || *c == '_')
+        .map(|c| if c == ' ' { '-' } else { c })
+        .collect()
+}
+
+fn anchors(path: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let mut in_code = false;
+    let mut found = Vec::new();
+    for line in text.lines() {
+        if line.trim_start().starts_with("```") {
+            in_code = !in_code;
+        } else if !in_code && line.starts_with('#') {
+            found.push(anchor(line.trim_start_matches('#')));
+        }
+    }
+    found
+}
+
+#[test]
+fn every_relative_link_points_at_a_file_and_heading() {
+    let mut failures = Vec::new();
+    let mut links = 0;
+    for page in pages() {
+        let text = std::fs::read_to_string(&page).expect("a readable page");
+        let dir = page.parent().expect("a page is in a directory");
+        for (i, line) in text.lines().enumerate() {
+            for piece in line.split("](").skip(1) {
+                let Some(target) = piece.split(')').next() else {
+                    continue;
+                };
+                if target.contains("://") || target.starts_with("mailto:") {
+                    continue;
+                }
+                links += 1;
+                let (file, heading) = target.split_once('#').unwrap_or((target, ""));
+                let file = if file.is_empty() {
+                    page.clone()
+                } else {
+                    dir.join(file)
+                };
+                let origin = format!("{}:{}", name(&page), i + 1);
+                if !file.exists() {
+                    failures.push(format!("{origin}: {target}: no such file"));
+                } else if !heading.is_empty() && !anchors(&file).iter().any(|a| a == heading) {
+                    failures.push(format!("{origin}: {target}: no such heading"));
+                }
+            }
+        }
+    }
+    assert!(links >= 20, "the pages link to each other: found {links} links");
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

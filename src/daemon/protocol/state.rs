@@ -1,0 +1,87 @@
+//! What the daemon publishes at a steady rate: `P/state` (where every particle is) and
+//! `P/stats` (how the stepping loop is doing).
+
+use serde::{Deserialize, Serialize};
+
+use super::Vec3;
+
+/// `P/state`: positions (and velocities) of every particle at one tick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct State {
+    pub tick: u64,
+    pub t: f64,
+    pub x: Vec<Vec3>,
+    /// Present unless `publish.velocities = false`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub v: Option<Vec<Vec3>>,
+}
+
+/// `P/stats`: how the stepping loop is doing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Stats {
+    pub tick: u64,
+    pub t: f64,
+    pub paused: bool,
+    pub integrator: String,
+    pub dt: f64,
+    pub rtf_target: f64,
+    /// Real-time factor measured over the last second of wall time.
+    pub rtf: f64,
+    /// Compute time of one step, microseconds.
+    pub step_us: Quantiles,
+    /// How late steps started against the schedule, microseconds.
+    pub late_us: Quantiles,
+    /// Steps that started a full period late.
+    pub missed: u64,
+    /// Derivative evaluations in the last step.
+    pub deriv_evals: u64,
+    /// Implicit integrators only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cg: Option<Cg>,
+    /// Implicit integrators only (a protocol addition, announced in `info.additions`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub newton: Option<Newton>,
+    pub energy: Energy,
+    pub particles: u32,
+}
+
+/// Median, 99th percentile and maximum over a recent window.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Quantiles {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+/// Conjugate-gradient work in the last implicit step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Cg {
+    pub iters: u32,
+    pub residual: f64,
+}
+
+/// Newton's work in the last implicit step, and how many steps so far ended unconverged.
+/// An unconverged step is the best iterate Newton found when it reached its iterate cap or
+/// its line search could make no more progress: the simulation goes on from it, and the
+/// blow-up guard, not Newton, decides whether the state is a blow-up.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Newton {
+    /// Newton iterates (linear solves) in the last step.
+    pub iters: u32,
+    /// Line-search trial points rejected in the last step.
+    pub backtracks: u32,
+    /// Whether the last step met `integrator.newton_tol`.
+    pub converged: bool,
+    /// The last step's residual relative to its impulse scale.
+    pub residual: f64,
+    /// Unconverged steps since the daemon started.
+    pub unconverged: u64,
+}
+
+/// Energy of the system.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Energy {
+    pub kinetic: f64,
+    pub potential: f64,
+    pub total: f64,
+}

@@ -5,7 +5,8 @@ use serde::{Deserialize, Serialize};
 
 use super::RecordedCommand;
 
-/// The version of the layout above, in [`SceneRecord::format`].
+/// The version of the file layout the [`record`](super) module describes, in
+/// [`SceneRecord::format`].
 pub const FORMAT_VERSION: u32 = 1;
 
 /// The MCAP header's profile.

@@ -1,0 +1,188 @@
+//! Steps that go wrong: a blow-up rolls back to the last good state, the `halve_dt` policy
+//! finds a stable step, and unconverged implicit steps are counted but never pause the run.
+
+use std::sync::{Arc, Mutex};
+
+use crate::common_daemon::{within, Rig, TIMEOUT};
+use crate::{constant, eventually, set_params};
+use particled::daemon::config::Settings;
+use particled::daemon::protocol::{self, Code, ControlCmd, Event, EventKind, WireValue};
+use serde_json::json;
+
+/// A step that blows up leaves the simulation at its last good state, paused, with a
+/// `blowup` event carrying the diagnostics; it never holds or publishes a NaN. Found by the
+/// penalty sweep: a NaN used to stay in the state after the blow-up, so every later step
+/// failed too. The energy guard now catches the growth within a few steps, long before any
+/// overflow, so the state it rolls back to is still a sane one to go on from.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn regression_a_blow_up_rolls_back_to_the_last_good_state() {
+    let rig = Rig::start(true).await;
+    let events = rig.events().await;
+    rig.force(&constant("pull", vec![0], [0.0, 10.0, 0.0], None))
+        .await
+        .expect("force set");
+    // Explicit Euler at h w = 0.5 * 31.6: the amplitude grows ~16x a step.
+    rig.param(&set_params(&[
+        ("integrator", WireValue::Str("euler".into())),
+        ("dt", WireValue::Float(0.5)),
+    ]))
+    .await
+    .expect("params set");
+    let err = rig
+        .control(ControlCmd::Step { n: 1000 })
+        .await
+        .expect_err("the run blows up");
+    assert_eq!(err.code, Code::Internal, "{err}");
+    let blowup = events.next_of(EventKind::Blowup).await;
+    let snap = rig.snapshot().await;
+    assert!(snap.tick < 10, "caught late, at tick {}", snap.tick);
+    assert_eq!(
+        blowup.tick, snap.tick,
+        "the event names the tick rolled back to"
+    );
+    let detail = blowup.detail.as_ref().expect("diagnostics");
+    assert_eq!(detail["integrator"], json!("euler"));
+    assert_eq!(detail["dt"], json!(0.5));
+    assert_eq!(detail["action"], json!("paused"));
+    assert_eq!(detail["params"]["penalty.k"], json!(1000.0));
+    assert!(!detail["energy_history"]
+        .as_array()
+        .expect("a list")
+        .is_empty());
+    assert!(blowup.reason.as_deref().unwrap_or("").contains("energy"));
+    assert!((snap.t - snap.tick as f64 * 0.5).abs() < 1e-9);
+    assert!(
+        snap.x
+            .iter()
+            .chain(&snap.v)
+            .flatten()
+            .all(|c| c.is_finite() && c.abs() < 1e3),
+        "{:?} {:?}",
+        snap.x,
+        snap.v
+    );
+    // It goes on from there once the step is sane again.
+    rig.param(&set_params(&[
+        ("integrator", WireValue::Str("implicit_euler".into())),
+        ("dt", WireValue::Float(0.001)),
+    ]))
+    .await
+    .expect("params set");
+    let done = rig
+        .control(ControlCmd::Step { n: 5 })
+        .await
+        .expect("steps run");
+    assert_eq!(done.tick, snap.tick + 5);
+    rig.shutdown().await;
+}
+
+/// With `guard.policy = "halve_dt"` a blow-up halves dt and the run goes on from the last
+/// good state, until the step is small enough to be stable.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_halve_dt_policy_finds_a_stable_step() {
+    let mut settings = particled::daemon::config::Settings::default();
+    settings.guard.policy = particled::daemon::config::BlowupPolicy::HalveDt;
+    let rig = Rig::start_with(settings, true).await;
+    let events = rig.events().await;
+    rig.force(&constant("pull", vec![0], [0.0, 10.0, 0.0], None))
+        .await
+        .expect("force set");
+    rig.param(&set_params(&[
+        ("integrator", WireValue::Str("euler".into())),
+        ("dt", WireValue::Float(0.5)),
+    ]))
+    .await
+    .expect("params set");
+    // Euler on the damped penalty mode (w = 31.6, zeta = 0.33) is stable for
+    // h < 2 zeta / w = 0.021 s: from 0.5 that takes five halvings, to 0.015625.
+    let done = rig
+        .control(ControlCmd::Step { n: 2000 })
+        .await
+        .expect("the run goes on");
+    let snap = rig.snapshot().await;
+    assert_eq!(snap.params["dt"], WireValue::Float(0.015625));
+    assert_eq!(done.tick, snap.tick);
+    let mut halvings = 0;
+    for event in events.pending() {
+        if event.kind == EventKind::Blowup {
+            let detail = event.detail.expect("diagnostics");
+            assert_eq!(detail["action"], json!("halved_dt"));
+            halvings += 1;
+        }
+    }
+    assert_eq!(halvings, 5);
+    // Settled where the pull puts it.
+    assert!((snap.x[0][1] - 0.01).abs() < 1e-6, "y = {}", snap.x[0][1]);
+    rig.shutdown().await;
+}
+
+/// An implicit step that does not converge never stops the daemon: with Newton held to two
+/// iterates and a tolerance no step can meet on the swinging chain, every step is marked
+/// unconverged, the daemon
+/// keeps running (no `paused` or `blowup` event), and `stats.newton` (announced in
+/// `info.additions`) counts the marked steps.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unconverged_implicit_steps_are_counted_in_stats_and_never_pause() {
+    let mut settings = Settings::default();
+    settings.publish.stats_hz = 50.0;
+    let chain = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/chain.toml");
+    let scene = particled::headless::load_scene(&chain).expect("the chain scene loads");
+    let rig = Rig::start_scene(settings, scene, false).await;
+    let info = rig.info().await;
+    assert!(
+        info.additions.iter().any(|a| a == "stats.newton"),
+        "{:?}",
+        info.additions
+    );
+    let events = rig.events().await;
+    let received: Arc<Mutex<Vec<protocol::Stats>>> = Arc::default();
+    let sink = received.clone();
+    let _subscriber = within(
+        "subscribe to stats",
+        rig.client
+            .declare_subscriber(rig.keys.stats())
+            .callback(move |sample| {
+                let stats: protocol::Stats =
+                    protocol::decode(&sample.payload().to_bytes()).expect("Stats decodes");
+                sink.lock().unwrap().push(stats);
+            }),
+    )
+    .await
+    .expect("stats subscriber");
+    rig.param(&set_params(&[
+        ("integrator", WireValue::Str("implicit_euler".into())),
+        ("integrator.newton_max_iter", WireValue::Int(2)),
+        ("integrator.newton_tol", WireValue::Float(1e-16)),
+        ("integrator.cg_tol", WireValue::Float(1e-6)),
+    ]))
+    .await
+    .expect("the parameters apply");
+    let take = || std::mem::take(&mut *received.lock().unwrap());
+    take();
+    let marked = eventually("stats counting 200 unconverged steps", TIMEOUT, || {
+        take()
+            .into_iter()
+            .filter_map(|s| s.newton.map(|n| (s.tick, s.paused, n)))
+            .find(|(_, _, n)| n.unconverged >= 200)
+    })
+    .await;
+    let (tick, paused, newton) = marked;
+    eprintln!("tick {tick}: {newton:?}");
+    assert!(!paused);
+    assert!(!newton.converged, "{newton:?}");
+    assert_eq!(newton.iters, 2);
+    assert!(newton.residual > 1e-16, "{newton:?}");
+    // Still running: the tick moves on, and nothing paused it.
+    let later = eventually("a later stats", TIMEOUT, || {
+        take().into_iter().find(|s| s.tick > tick + 10)
+    })
+    .await;
+    assert!(!later.paused);
+    let stopped: Vec<Event> = events
+        .pending()
+        .into_iter()
+        .filter(|e| matches!(e.kind, EventKind::Paused | EventKind::Blowup))
+        .collect();
+    assert!(stopped.is_empty(), "{stopped:?}");
+    rig.shutdown().await;
+}

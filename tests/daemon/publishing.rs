@@ -1,0 +1,230 @@
+//! What the daemon publishes and says about itself: states paced at the configured rate (and
+//! as fast as possible at rtf = 0), `info` and the snapshot.
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use crate::common_daemon::{ask, ask_raw, within, Rig, TIMEOUT};
+use crate::{constant, eventually, set_params, DT, PENALTY_K};
+use particled::daemon::config::Settings;
+use particled::daemon::protocol::{
+    self, ControlCmd, EventKind, ForceCmd, Info, ParamKind, Snapshot, State, WireValue,
+};
+
+/// Relative distance of `t` from `tick * dt` (infinite if t is not 0 at tick 0).
+fn clock_error(state: &State, dt: f64) -> f64 {
+    let expected = state.tick as f64 * dt;
+    match state.tick {
+        0 if state.t == 0.0 => 0.0,
+        0 => f64::INFINITY,
+        _ => (state.t - expected).abs() / expected,
+    }
+}
+
+/// Ticks per wall second between the first and the last of `states`, with their arrival times.
+fn tick_rate(states: &[(Instant, State)]) -> f64 {
+    let (first_at, first) = states.first().expect("states arrived");
+    let (last_at, last) = states.last().expect("states arrived");
+    (last.tick - first.tick) as f64 / last_at.duration_since(*first_at).as_secs_f64()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn state_is_published_and_paced_at_the_configured_rate() {
+    let mut settings = Settings::default();
+    settings.publish.state_hz = 200.0;
+    let rig = Rig::start_with(settings, false).await;
+
+    let received: Arc<Mutex<Vec<(Instant, State)>>> = Arc::default();
+    let sink = received.clone();
+    let _subscriber = within(
+        "subscribe to state",
+        rig.client
+            .declare_subscriber(rig.keys.state())
+            .callback(move |sample| {
+                let state: State =
+                    protocol::decode(&sample.payload().to_bytes()).expect("a State decodes");
+                sink.lock().unwrap().push((Instant::now(), state));
+            }),
+    )
+    .await
+    .expect("state subscriber");
+    let take = || std::mem::take(&mut *received.lock().unwrap());
+
+    // The first state: one particle, with velocities, on the line at the start.
+    let (_, first) = eventually("a first state", TIMEOUT, || take().into_iter().next()).await;
+    assert_eq!(first.x.len(), 1);
+    assert_eq!(first.v.as_ref().map(Vec::len), Some(1));
+    assert!(first.x[0].iter().all(|c| c.is_finite()));
+
+    // About a second at rtf = 1.
+    take();
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    let paced = take();
+    assert!(paced.len() > 50, "{} states in a second", paced.len());
+    let rate = tick_rate(&paced);
+    eprintln!(
+        "rtf 1: {} states, {rate:.0} ticks/s (1/dt = {:.0})",
+        paced.len(),
+        1.0 / DT
+    );
+    // Pacing is on: never faster than real time (beyond the measurement's slack), and not
+    // stalled. The lower bound is loose because a loaded 2-core machine may take the core
+    // away; the figures themselves are the benchmark's business.
+    assert!(
+        (0.25 / DT..=1.3 / DT).contains(&rate),
+        "at rtf = 1 the loop should take about 1/dt steps per second, took {rate:.0}"
+    );
+
+    // As fast as possible.
+    let ack = rig
+        .param(&set_params(&[("rtf", WireValue::Float(0.0))]))
+        .await
+        .expect("rtf = 0 is accepted");
+    assert_eq!(ack.kind, EventKind::Applied);
+    take();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let fast = take();
+    assert!(fast.len() > 20, "{} states in half a second", fast.len());
+    let fast_rate = tick_rate(&fast);
+    eprintln!("rtf 0: {} states, {fast_rate:.0} ticks/s", fast.len());
+    assert!(
+        fast_rate > 10.0 / DT,
+        "at rtf = 0 the loop should run far faster than real time, took {fast_rate:.0} ticks/s"
+    );
+
+    // Time is tick * dt throughout, and neither goes back.
+    let all: Vec<&State> = paced.iter().chain(&fast).map(|(_, s)| s).collect();
+    let worst = all.iter().map(|s| clock_error(s, DT)).fold(0.0, f64::max);
+    eprintln!(
+        "largest |t - tick dt| / (tick dt): {worst:.1e} (up to tick {})",
+        all.last().map(|s| s.tick).unwrap_or(0)
+    );
+    assert!(worst <= 1e-9, "t drifted from tick * dt by {worst:e}");
+    for pair in all.windows(2) {
+        assert!(pair[1].tick >= pair[0].tick && pair[1].t >= pair[0].t);
+    }
+    assert!(ack.tick <= fast[0].1.tick);
+
+    rig.shutdown().await;
+}
+
+fn param<'a>(info: &'a Info, name: &str) -> &'a protocol::ParamInfo {
+    info.params
+        .iter()
+        .find(|p| p.name == name)
+        .unwrap_or_else(|| panic!("info lists {name}"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn info_and_snapshot_describe_the_run() {
+    let rig = Rig::start(true).await;
+
+    // A wildcard get finds the daemon and learns its concrete key.
+    let (key, reply) = ask_raw(&rig.client, "particled/*/info", None).await;
+    assert_eq!(key.as_deref(), Some("particled/particle_on_line/info"));
+    let info: Info = protocol::decode(&reply.expect("info")).expect("Info decodes");
+    assert_eq!(info.protocol, 1);
+    assert_eq!(info.name, "particle_on_line");
+    assert_eq!(info.name, rig.daemon.name());
+    assert_eq!(info.version, env!("CARGO_PKG_VERSION"));
+    assert_eq!(info.particles, 1);
+    assert_eq!(info.integrator, "rk4");
+    assert_eq!(info.dt, DT);
+    assert_eq!(info.rtf_target, 1.0);
+    for method in [
+        "euler",
+        "symplectic_euler",
+        "midpoint",
+        "rk4",
+        "dopri5",
+        "implicit_euler",
+    ] {
+        assert!(info.integrators.iter().any(|m| m == method), "{method}");
+    }
+    assert_eq!(info.keys, rig.keys.keys());
+    assert_eq!(info.keys.control, "particled/particle_on_line/cmd/control");
+
+    let k = param(&info, "penalty.k");
+    assert_eq!(k.kind, ParamKind::Float);
+    assert_eq!(k.value, WireValue::Float(PENALTY_K));
+    assert_eq!(k.min, Some(WireValue::Float(0.0)));
+    assert_eq!(k.max, Some(WireValue::Float(1e9)));
+    let dt = param(&info, "dt");
+    assert_eq!(dt.kind, ParamKind::Float);
+    assert_eq!(dt.value, WireValue::Float(DT));
+    assert_eq!(dt.min, Some(WireValue::Float(0.0)));
+    assert_eq!(dt.max, Some(WireValue::Float(1.0)));
+    assert!(dt.doc.contains("> min"), "dt excludes 0: {}", dt.doc);
+    let integrator = param(&info, "integrator");
+    assert_eq!(integrator.kind, ParamKind::String);
+    assert_eq!(integrator.value, WireValue::from("rk4"));
+    assert!(
+        integrator.doc.contains("implicit_euler"),
+        "{}",
+        integrator.doc
+    );
+    let rtf = param(&info, "rtf");
+    assert_eq!(rtf.kind, ParamKind::Float);
+    assert_eq!(rtf.value, WireValue::Float(1.0));
+    assert_eq!(rtf.min, Some(WireValue::Float(0.0)));
+    let pull = param(&info, "pull.force");
+    assert_eq!(pull.kind, ParamKind::Vec3);
+    assert_eq!(pull.value, WireValue::Vec3([0.0; 3]));
+    for name in [
+        "penalty.kd",
+        "air.kd",
+        "integrator.cg_tol",
+        "integrator.tol",
+    ] {
+        param(&info, name);
+    }
+    assert!(info.params.iter().all(|p| !p.doc.is_empty()));
+
+    // Info follows the current values.
+    rig.param(&set_params(&[
+        ("penalty.k", WireValue::Int(1500)),
+        ("pull.force", WireValue::Vec3([0.5, 0.0, 0.0])),
+    ]))
+    .await
+    .expect("params set");
+    let info: Info = ask(&rig.client, "particled/*/info", None)
+        .await
+        .expect("info");
+    assert_eq!(param(&info, "penalty.k").value, WireValue::Float(1500.0));
+    assert_eq!(
+        param(&info, "pull.force").value,
+        WireValue::Vec3([0.5, 0.0, 0.0])
+    );
+
+    // The snapshot: the whole state, every parameter, the active client forces.
+    let push = constant("push", vec![0], [0.0, 2.0, 0.0], None);
+    let mouse = ForceCmd::Drag {
+        id: "mouse".into(),
+        particle: 0,
+        target: [1.0, 0.5, 0.0],
+        stiffness: 50.0,
+        damping_ratio: 1.0,
+        client: None,
+    };
+    rig.force(&push).await.expect("push set");
+    rig.force(&mouse).await.expect("mouse set");
+    rig.control(ControlCmd::Step { n: 5 }).await.expect("steps");
+    let (key, reply) = ask_raw(&rig.client, rig.keys.snapshot(), None).await;
+    assert_eq!(key.as_deref(), Some(rig.keys.snapshot()));
+    let snap: Snapshot = protocol::decode(&reply.expect("snapshot")).expect("decodes");
+    assert_eq!(snap.tick, 5);
+    assert!((snap.t - 5.0 * DT).abs() < 1e-15);
+    assert_eq!(snap.x.len(), 1);
+    assert_eq!(snap.v.len(), 1);
+    assert!(snap.x[0][1] > 0.0 && snap.v[0][1] > 0.0, "pushed up");
+    let names: Vec<&String> = info.params.iter().map(|p| &p.name).collect();
+    assert_eq!(snap.params.keys().collect::<Vec<_>>().len(), names.len());
+    for p in &info.params {
+        assert_eq!(snap.params.get(&p.name), Some(&p.value), "{}", p.name);
+    }
+    assert_eq!(snap.forces.len(), 2, "{:?}", snap.forces);
+    assert!(snap.forces.contains(&push), "{:?}", snap.forces);
+    assert!(snap.forces.contains(&mouse), "{:?}", snap.forces);
+
+    rig.shutdown().await;
+}

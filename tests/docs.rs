@@ -426,6 +426,54 @@ fn every_relative_link_points_at_a_file_and_heading() {
             }
         }
     }
-    assert!(links >= 20, "the pages link to each other: found {links} links");
+    assert!(
+        links >= 20,
+        "the pages link to each other: found {links} links"
+    );
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// Paths the pages tell a user to make (kept out of git), so not in a clone.
+const MADE_BY_THE_USER: [&str; 1] = ["config/zenoh/credentials.txt"];
+
+#[test]
+fn every_project_path_named_exists() {
+    // Paths the pages name, like `tests/daemon/` or config/scenes/chain.toml: a file that moved
+    // or went leaves the page pointing at nothing.
+    let roots = [
+        "src/", "tests/", "config/", "benches/", "scripts/", "clients/", "report/", "docs/",
+    ];
+    let mut failures = Vec::new();
+    let mut named = 0;
+    for page in pages() {
+        let text = std::fs::read_to_string(&page).expect("a readable page");
+        for (i, line) in text.lines().enumerate() {
+            for word in line.split(|c: char| {
+                c.is_whitespace()
+                    || matches!(c, '`' | '(' | ')' | '[' | ']' | ',' | ';' | '"' | '\'')
+            }) {
+                let Some(start) = roots.iter().find_map(|r| word.find(r)) else {
+                    continue;
+                };
+                // Only a path of this project: preceded by nothing, `./` or `../`.
+                let before = &word[..start];
+                if !(before.is_empty() || before == "../" || before == "./") {
+                    continue;
+                }
+                let path = word[start..].trim_end_matches(['.', ':', '*']);
+                if path.contains(['<', '>', '{', '$', '*']) || MADE_BY_THE_USER.contains(&path) {
+                    continue;
+                }
+                named += 1;
+                if !root().join(path).exists() {
+                    failures.push(format!("{}:{}: {path}: no such path", name(&page), i + 1));
+                }
+            }
+        }
+    }
+    assert!(
+        named >= 30,
+        "the pages name the project's files: found {named}"
+    );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }

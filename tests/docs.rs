@@ -434,7 +434,10 @@ fn every_relative_link_points_at_a_file_and_heading() {
 }
 
 /// Paths the pages tell a user to make (kept out of git), so not in a clone.
-const MADE_BY_THE_USER: [&str; 1] = ["config/zenoh/credentials.txt"];
+const MADE_BY_THE_USER: [&str; 2] = [
+    "config/zenoh/credentials.txt",
+    "config/zenoh/secure-client.local.json5",
+];
 
 #[test]
 fn every_project_path_named_exists() {

@@ -4,7 +4,7 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 
 use super::protocol::ForceCmd;
-use super::stepper::lock;
+use super::sync::lock;
 
 /// Drag puts waiting for the stepping thread, at most one per force id.
 ///

@@ -11,5 +11,6 @@ pub mod protocol;
 pub mod record;
 pub mod rejections;
 pub mod stepper;
+pub mod sync;
 
 pub use node::{Daemon, DaemonConfig, DaemonError, DaemonHandle};

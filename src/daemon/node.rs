@@ -27,7 +27,8 @@ use super::protocol::{
     self, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace, ParamCmd, ProtocolError,
 };
 use super::rejections::Rejections;
-use super::stepper::{lock, Command, Request, Shared, Stepper, StepperOptions};
+use super::stepper::{Command, Request, Shared, Stepper, StepperOptions};
+use super::sync::lock;
 use crate::sim::Scene;
 
 /// Everything a daemon needs to start.

@@ -6,7 +6,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use super::protocol::{Code, Event, EventKind};
-use super::stepper::lock;
+use super::sync::lock;
 
 /// How many refusals of one key and code go out one by one within [`Rejections::window`];
 /// the rest of that window's are summed into one event when it closes.

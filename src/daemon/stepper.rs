@@ -9,7 +9,7 @@
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
@@ -24,6 +24,7 @@ use super::protocol::{
     ParamCmd, ParamInfo, ParamKind, Snapshot, Stats, Vec3, WireValue, PROTOCOL_VERSION,
 };
 use super::record::Recorder;
+use super::sync::lock;
 use crate::sim::force::UserForceKind;
 use crate::sim::guard::{Blowup, Guard};
 use crate::sim::params::{Kind, Param, Value};
@@ -153,12 +154,6 @@ pub struct Shared {
     pub frame_ready: tokio::sync::Notify,
     /// Drag puts waiting in the queue, newest target per id.
     pub drags: Drags,
-}
-
-/// Locks a mutex, recovering the data if a panicking thread poisoned it (the data here is
-/// plain numbers, always consistent between statements).
-pub fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 /// Samples kept for the step-time and lateness quantiles.

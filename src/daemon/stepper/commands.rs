@@ -1,0 +1,293 @@
+//! The application of commands at a step boundary: forces, parameters and run control, each
+//! answered with an event and, for a query, a reply.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+use super::describe::rtf_param;
+use super::state::{until_reached, Run, RunState};
+use super::{reply, Command, Reply, Request, Stepper};
+use crate::daemon::apply::{self, param_error, to_value, RecordedCommand};
+use crate::daemon::clock::Pacer;
+use crate::daemon::protocol::{
+    self, ControlCmd, Error, Event, EventKind, ForceCmd, ParamCmd, WireValue,
+};
+use crate::daemon::sync::lock;
+
+impl Stepper {
+    pub(super) fn handle(&mut self, request: Request) {
+        let Request {
+            command,
+            key,
+            reply: to,
+        } = request;
+        // Parameter changes and resets move the energy at once: the guard takes a new
+        // reference. (Forces need none: their work is counted as they do it.)
+        if matches!(command, Command::Param(_) | Command::Control(_)) {
+            self.rebase = true;
+            self.halvings = 0;
+        }
+        match command {
+            Command::Force(cmd) => {
+                let outcome = self.apply_force(&cmd);
+                if outcome.is_ok() {
+                    self.record(RecordedCommand::Force(cmd.clone()));
+                }
+                self.answer(outcome, &key, &cmd, to);
+            }
+            Command::Drag { id, ticket } => {
+                if let Some(cmd) = self.shared.drags.take(&id, ticket) {
+                    let outcome = self.apply_force(&cmd);
+                    if outcome.is_ok() {
+                        self.record(RecordedCommand::Force(cmd.clone()));
+                    }
+                    self.answer(outcome, &key, &cmd, to);
+                }
+            }
+            Command::Param(cmd) => {
+                let outcome = match &cmd {
+                    ParamCmd::Set { values } => cmd
+                        .validate()
+                        .and_then(|()| self.apply_params(values))
+                        .map(|_| None),
+                    ParamCmd::Get { names } => {
+                        if to.is_none() {
+                            Err(Error::bad_request(
+                                "param get is a query: send it with get, not put",
+                            ))
+                        } else {
+                            self.read_params(names.as_deref()).map(Some)
+                        }
+                    }
+                };
+                match outcome {
+                    Ok(Some(values)) => reply(to, Ok(protocol::encode(&values))),
+                    Ok(None) => {
+                        self.record(RecordedCommand::Param(cmd.clone()));
+                        self.answer(Ok(()), &key, &cmd, to)
+                    }
+                    Err(e) => self.answer(Err(e), &key, &cmd, to),
+                }
+            }
+            Command::Control(cmd) => self.apply_control(cmd, key, to),
+            Command::Release { client } => {
+                self.record(RecordedCommand::Release {
+                    client: client.clone(),
+                });
+                let ids = self.sim.release_client(&client);
+                if !ids.is_empty() {
+                    let event = Event::new(self.sim.tick(), self.sim.time(), EventKind::Released)
+                        .with_reason(format!("client '{client}' went away"))
+                        .with_detail("client", client.as_str())
+                        .with_detail("ids", ids);
+                    self.emit(event);
+                }
+            }
+            Command::Info => reply(to, Ok(protocol::encode(&self.info()))),
+            Command::Snapshot => reply(to, Ok(protocol::encode(&self.snapshot()))),
+            Command::Shutdown => self.stop = true,
+        }
+    }
+
+    /// Publishes the outcome of a command and answers its query, if it came as one.
+    fn answer<C: Serialize>(
+        &mut self,
+        outcome: Result<(), Error>,
+        key: &str,
+        cmd: &C,
+        to: Option<Reply>,
+    ) {
+        match outcome {
+            Ok(()) => {
+                let event = self.event(EventKind::Applied, key, cmd);
+                self.emit(event.clone());
+                reply(to, Ok(protocol::encode(&event)));
+            }
+            Err(e) => self.reject(e, key, cmd, to),
+        }
+    }
+
+    fn reject<C: Serialize>(&mut self, e: Error, key: &str, cmd: &C, to: Option<Reply>) {
+        let event = self
+            .event(EventKind::Rejected, key, cmd)
+            .with_reason(e.message.clone())
+            .with_detail("code", e.code.as_str());
+        self.emit(event);
+        reply(to, Err(e));
+    }
+
+    fn apply_force(&mut self, cmd: &ForceCmd) -> Result<(), Error> {
+        apply::apply_force(&mut self.sim, cmd)
+    }
+
+    /// Sets parameters together: `rtf` (the loop's) and the simulation's. All are checked
+    /// before any is applied.
+    fn apply_params(&mut self, values: &BTreeMap<String, WireValue>) -> Result<(), Error> {
+        let mut rtf = None;
+        let mut sim_values = Vec::with_capacity(values.len());
+        for (name, value) in values {
+            if name == "rtf" {
+                let spec = rtf_param(self.rtf_target);
+                rtf = Some(spec.check(&to_value(value)).map_err(param_error)?.as_f64());
+            } else {
+                sim_values.push((name.clone(), to_value(value)));
+            }
+        }
+        // The new pacing must be possible before anything changes.
+        let dt = match sim_values.iter().find(|(n, _)| n == "dt") {
+            Some((_, v)) => v.as_f64(),
+            None => self.sim.dt(),
+        };
+        let new_rtf = rtf.unwrap_or(self.rtf_target);
+        if dt.is_finite() && dt > 0.0 {
+            if let Err(e) = Pacer::new(dt, new_rtf, self.opts.spin_margin) {
+                return Err(Error::out_of_range(e.to_string()));
+            }
+        }
+        let before = (self.sim.dt(), self.rtf_target);
+        if !sim_values.is_empty() {
+            self.sim.set_params(&sim_values).map_err(param_error)?;
+        }
+        self.rtf_target = new_rtf;
+        self.pacer
+            .set_rate(self.sim.dt(), self.rtf_target)
+            .map_err(|e| Error::internal(e.to_string()))?;
+        // Only a new rate restarts the measurement: a flood of other sets must not blank it.
+        if (self.sim.dt(), self.rtf_target) != before {
+            lock(&self.shared.board).rtf.clear();
+        }
+        self.refresh_board();
+        Ok(())
+    }
+
+    fn read_params(&self, names: Option<&[String]>) -> Result<BTreeMap<String, WireValue>, Error> {
+        let all = self.params();
+        match names {
+            None => Ok(all.into_iter().map(|p| (p.name, p.value)).collect()),
+            Some(names) => names
+                .iter()
+                .map(|name| {
+                    all.iter()
+                        .find(|p| &p.name == name)
+                        .map(|p| (name.clone(), p.value.clone()))
+                        .ok_or_else(|| Error::not_found(format!("unknown parameter '{name}'")))
+                })
+                .collect(),
+        }
+    }
+
+    fn apply_control(&mut self, cmd: ControlCmd, key: String, to: Option<Reply>) {
+        if let Err(e) = cmd.validate() {
+            return self.reject(e, &key, &cmd, to);
+        }
+        match cmd {
+            ControlCmd::Pause {} => {
+                let interrupted = match std::mem::replace(&mut self.state, RunState::Paused) {
+                    RunState::Stepping { run, .. } => Some(("step", run)),
+                    RunState::Until { run, .. } => Some(("run_until", run)),
+                    RunState::Running | RunState::Paused => None,
+                };
+                if let Some((what, run)) = interrupted {
+                    reply(
+                        run.reply,
+                        Err(Error::incorrect_state(format!(
+                            "{what} interrupted by pause at tick {}",
+                            self.sim.tick()
+                        ))),
+                    );
+                }
+                self.enter(RunState::Paused);
+                self.control_event(EventKind::Paused, &key, &cmd, to);
+            }
+            ControlCmd::Resume {} => {
+                if matches!(self.state, RunState::Stepping { .. }) {
+                    return self.reject(
+                        Error::incorrect_state("a step is in progress"),
+                        &key,
+                        &cmd,
+                        to,
+                    );
+                }
+                // A `run_until` in progress goes on; otherwise the loop runs.
+                let next = match std::mem::replace(&mut self.state, RunState::Running) {
+                    until @ RunState::Until { .. } => until,
+                    _ => RunState::Running,
+                };
+                self.enter(next);
+                self.control_event(EventKind::Resumed, &key, &cmd, to);
+            }
+            ControlCmd::Reset {} => {
+                if let Some(run) = self.state.interrupt() {
+                    reply(
+                        run.reply,
+                        Err(Error::incorrect_state("interrupted by reset")),
+                    );
+                }
+                self.record(RecordedCommand::Control(cmd.clone()));
+                self.sim.reset();
+                self.publish_frame();
+                lock(&self.shared.board).rtf.clear();
+                self.refresh_board();
+                self.pacer.restart();
+                self.control_event(EventKind::Reset, &key, &cmd, to);
+            }
+            ControlCmd::Step { n } => {
+                let refusal = match self.state {
+                    RunState::Paused => None,
+                    RunState::Running | RunState::Until { .. } => {
+                        Some("step runs only while paused; pause first")
+                    }
+                    RunState::Stepping { .. } => Some("a step is already in progress"),
+                };
+                if let Some(refusal) = refusal {
+                    return self.reject(Error::incorrect_state(refusal), &key, &cmd, to);
+                }
+                let event = self.event(EventKind::Applied, &key, &cmd);
+                self.emit(event);
+                self.state = RunState::Stepping {
+                    remaining: n,
+                    run: Run {
+                        reply: to,
+                        key,
+                        cmd,
+                    },
+                };
+            }
+            ControlCmd::RunUntil { t } => {
+                if matches!(self.state, RunState::Stepping { .. }) {
+                    return self.reject(
+                        Error::incorrect_state("a step is in progress"),
+                        &key,
+                        &cmd,
+                        to,
+                    );
+                }
+                if let RunState::Until { run, .. } = &mut self.state {
+                    reply(
+                        run.reply.take(),
+                        Err(Error::incorrect_state("replaced by a later run_until")),
+                    );
+                }
+                let event = self.event(EventKind::Applied, &key, &cmd);
+                self.emit(event);
+                let run = Run {
+                    reply: to,
+                    key,
+                    cmd,
+                };
+                if until_reached(&self.sim, t) {
+                    self.finish_until(run);
+                } else {
+                    self.enter(RunState::Until { t, run });
+                }
+            }
+        }
+    }
+
+    fn control_event(&mut self, kind: EventKind, key: &str, cmd: &ControlCmd, to: Option<Reply>) {
+        let event = self.event(kind, key, cmd);
+        self.emit(event.clone());
+        reply(to, Ok(protocol::encode(&event)));
+    }
+}

@@ -1,0 +1,364 @@
+//! The stepping thread: owns the simulation, applies queued commands at step boundaries, paces.
+//!
+//! Nothing else touches the simulation. Commands arrive on a bounded queue and are applied
+//! only between steps, at most `max_per_step` at a boundary; each outcome goes out as an
+//! [`Event`] and, for a command sent as a query, as the reply. After every step the newest
+//! state is copied into a latest-value slot ([`Shared::frame`]) that the publishers read at
+//! their own rate: the thread never waits on the bus.
+//!
+//! The loop is here; beside it: the run state (`state`), the application of commands
+//! (`commands`), failed and blown-up steps (`failure`), the hand-off to the publishers
+//! (`shared`) and what the daemon says of itself (`describe`).
+
+mod commands;
+mod describe;
+mod failure;
+mod shared;
+mod state;
+
+use std::sync::atomic::AtomicBool;
+use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use tokio::sync::{mpsc, oneshot};
+
+use super::apply::RecordedCommand;
+use super::clock::{Pacer, QuantileWindow, RtfMeter, SystemClock};
+use super::drags::Drags;
+use super::protocol::{
+    Cg, Code, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace, Newton, ParamCmd,
+};
+use super::record::Recorder;
+use super::sync::lock;
+use crate::sim::guard::{Blowup, Guard};
+use crate::sim::Simulation;
+use shared::energy;
+pub use shared::{Board, Frame, Shared, StateView};
+use state::RunState;
+
+/// Where a query's answer goes: the encoded reply, or the error for `reply_err`.
+pub type Reply = oneshot::Sender<Result<Vec<u8>, Error>>;
+
+/// What the bus asks of the stepping thread.
+#[derive(Debug)]
+pub enum Command {
+    Force(ForceCmd),
+    Param(ParamCmd),
+    Control(ControlCmd),
+    /// A client's liveliness token went away: release its forces.
+    Release {
+        client: String,
+    },
+    /// Drag puts for `id`, coalesced on the bus side: apply the newest one waiting for
+    /// `ticket` in [`Shared::drags`], if a later command has not superseded it.
+    Drag {
+        id: String,
+        ticket: u64,
+    },
+    Info,
+    Snapshot,
+    Shutdown,
+}
+
+/// A command, the key it came on, and (for a query) where the reply goes.
+#[derive(Debug)]
+pub struct Request {
+    pub command: Command,
+    pub key: String,
+    pub reply: Option<Reply>,
+}
+
+/// Samples kept for the step-time and lateness quantiles.
+const WINDOW: usize = 1024;
+
+/// How long a paused thread waits for a command before looking at the shutdown flag.
+const PAUSED_POLL: Duration = Duration::from_millis(20);
+
+/// The loop's configuration.
+#[derive(Debug, Clone)]
+pub struct StepperOptions {
+    pub name: String,
+    pub keys: KeySpace,
+    pub rtf: f64,
+    pub spin_margin: Duration,
+    pub max_per_step: usize,
+    /// Start paused instead of running.
+    pub paused: bool,
+    /// What to do about blow-ups.
+    pub guard: super::config::Guard,
+}
+
+/// The stepping loop and everything it owns.
+pub struct Stepper {
+    sim: Simulation,
+    opts: StepperOptions,
+    rx: Receiver<Request>,
+    shared: Arc<Shared>,
+    events: mpsc::Sender<Event>,
+    pacer: Pacer,
+    rtf_target: f64,
+    state: RunState,
+    /// A `Shutdown` came, or every sender is gone: the loop ends at the next boundary.
+    stop: bool,
+    guard: Guard,
+    /// A command changed the energy: take a new reference before the next step.
+    rebase: bool,
+    /// dt halvings the `halve_dt` policy has made.
+    halvings: u32,
+    /// Where applied commands and states are recorded, if anywhere.
+    recorder: Option<Recorder>,
+    /// A drag request held over to the next boundary: its id was already dragged at this one.
+    carry: Option<Request>,
+    /// The ids dragged at the current boundary: the first `n_dragged` slots.
+    dragged: Vec<String>,
+    n_dragged: usize,
+}
+
+impl Stepper {
+    /// Builds the loop; fails if `dt / rtf` cannot be paced.
+    pub fn new(
+        sim: Simulation,
+        opts: StepperOptions,
+        rx: Receiver<Request>,
+        events: mpsc::Sender<Event>,
+    ) -> Result<(Stepper, Arc<Shared>), super::clock::ClockError> {
+        let pacer = Pacer::new(sim.dt(), opts.rtf, opts.spin_margin)?;
+        let n = sim.system.len();
+        let frame = Frame {
+            version: 0,
+            tick: sim.tick(),
+            t: sim.time(),
+            x: vec![[0.0; 3]; n],
+            v: vec![[0.0; 3]; n],
+        };
+        let board = Board {
+            step_us: QuantileWindow::new(WINDOW),
+            late_us: QuantileWindow::new(WINDOW),
+            rtf: RtfMeter::new(Duration::from_secs(1)),
+            missed: 0,
+            tick: sim.tick(),
+            t: sim.time(),
+            paused: opts.paused,
+            integrator: sim.method(),
+            dt: sim.dt(),
+            rtf_target: opts.rtf,
+            deriv_evals: 0,
+            cg: None,
+            newton: None,
+            unconverged: 0,
+            energy: energy(&sim),
+            particles: n as u32,
+        };
+        let shared = Arc::new(Shared {
+            frame: Mutex::new(frame),
+            board: Mutex::new(board),
+            energy_wanted: AtomicBool::new(false),
+            frame_ready: tokio::sync::Notify::new(),
+            drags: Drags::default(),
+        });
+        let guard = Guard::new(&sim, opts.guard.energy_factor);
+        let mut stepper = Stepper {
+            guard,
+            rebase: false,
+            halvings: 0,
+            recorder: None,
+            rtf_target: opts.rtf,
+            state: if opts.paused {
+                RunState::Paused
+            } else {
+                RunState::Running
+            },
+            sim,
+            opts,
+            rx,
+            shared: shared.clone(),
+            events,
+            pacer,
+            stop: false,
+            carry: None,
+            dragged: Vec::new(),
+            n_dragged: 0,
+        };
+        stepper.publish_frame();
+        Ok((stepper, shared))
+    }
+
+    /// Records every applied command and the states (every K ticks, from this one on).
+    pub fn with_recorder(mut self, mut recorder: Recorder) -> Self {
+        recorder.state_of(&self.sim);
+        self.recorder = Some(recorder);
+        self
+    }
+
+    fn record(&mut self, command: RecordedCommand) {
+        if let Some(r) = &mut self.recorder {
+            r.command(self.sim.tick(), self.sim.time(), command);
+        }
+    }
+
+    /// Runs until a `Shutdown` command arrives or every sender is gone.
+    pub fn run(mut self) {
+        while !self.stop {
+            if matches!(self.state, RunState::Paused) {
+                if self.carry.is_some() {
+                    self.drain();
+                }
+                match self.rx.recv_timeout(PAUSED_POLL) {
+                    Ok(request) => {
+                        self.handle(request);
+                        self.drain();
+                    }
+                    Err(RecvTimeoutError::Timeout) => {}
+                    Err(RecvTimeoutError::Disconnected) => break,
+                }
+                self.serve_energy();
+                self.pacer.restart();
+                continue;
+            }
+            // `step n` runs back to back; running follows the schedule.
+            let start = if matches!(self.state, RunState::Stepping { .. }) {
+                None
+            } else {
+                Some(self.pacer.wait(&SystemClock))
+            };
+            self.drain();
+            if self.stop || matches!(self.state, RunState::Paused) {
+                continue;
+            }
+            self.step_once(start.map(|s| s.late));
+        }
+        // Anything still waiting learns that the daemon stopped.
+        let stopped = || Error::new(Code::Internal, "the daemon is shutting down");
+        if let Some(run) = std::mem::replace(&mut self.state, RunState::Paused).into_run() {
+            reply(run.reply, Err(stopped()));
+        }
+        for request in self.carry.take().into_iter().chain(self.rx.try_iter()) {
+            reply(request.reply, Err(stopped()));
+        }
+        if let Some(mut recorder) = self.recorder.take() {
+            recorder.final_state_of(&self.sim);
+            match recorder.finish() {
+                Ok(stats) => tracing::info!("recording closed: {stats:?}"),
+                Err(e) => tracing::error!("recording not closed cleanly: {e}"),
+            }
+        }
+    }
+
+    /// Applies up to `max_per_step` queued commands, and at most one drag per force id: a
+    /// second drag request for an id already dragged at this boundary waits for the next one
+    /// (by then it carries the newest target), so a mouse stream costs one application and one
+    /// `applied` event per step however fast it arrives.
+    fn drain(&mut self) {
+        self.n_dragged = 0;
+        for _ in 0..self.opts.max_per_step {
+            let request = match self.carry.take() {
+                Some(request) => request,
+                None => match self.rx.try_recv() {
+                    Ok(request) => request,
+                    Err(TryRecvError::Empty) => break,
+                    Err(TryRecvError::Disconnected) => {
+                        self.stop = true;
+                        break;
+                    }
+                },
+            };
+            if let Command::Drag { id, .. } = &request.command {
+                // While paused no step follows to coalesce for: apply it now, in order.
+                let stepping = !matches!(self.state, RunState::Paused);
+                if stepping && self.dragged[..self.n_dragged].iter().any(|d| d == id) {
+                    self.carry = Some(request);
+                    break;
+                }
+                // Reuse the slots' strings: no allocation once an id has been seen.
+                match self.dragged.get_mut(self.n_dragged) {
+                    Some(slot) => slot.clone_from(id),
+                    None => self.dragged.push(id.clone()),
+                }
+                self.n_dragged += 1;
+            }
+            self.handle(request);
+            if self.stop {
+                break;
+            }
+        }
+    }
+
+    fn step_once(&mut self, late: Option<Duration>) {
+        if std::mem::take(&mut self.rebase) {
+            self.guard.rebase(&self.sim);
+        }
+        self.guard.before_step(&self.sim);
+        let started = Instant::now();
+        let result = self.sim.step();
+        let took = started.elapsed();
+        match result {
+            Ok(report) => {
+                if let Err(blowup) = self.guard.check(&self.sim, self.sim.dt()) {
+                    self.blow_up(blowup);
+                    return;
+                }
+                if !self.publish_frame() {
+                    self.blow_up(Blowup::NonFinite {
+                        tick: self.sim.tick(),
+                    });
+                    return;
+                }
+                let mut board = lock(&self.shared.board);
+                board.step_us.record_micros(took);
+                if let Some(late) = late {
+                    board.late_us.record_micros(late);
+                }
+                board.missed = self.pacer.missed();
+                board.rtf.record(Instant::now(), self.sim.time());
+                board.tick = self.sim.tick();
+                board.t = self.sim.time();
+                board.deriv_evals = report.deriv_evals as u64;
+                let implicit = self.sim.method().is_implicit();
+                board.cg = implicit.then_some(Cg {
+                    iters: report.cg_iters,
+                    residual: report.cg_residual,
+                });
+                board.unconverged += u64::from(!report.converged);
+                board.newton = implicit.then_some(Newton {
+                    iters: report.newton_iters,
+                    backtracks: report.line_search_backtracks,
+                    converged: report.converged,
+                    residual: report.newton_residual,
+                    unconverged: board.unconverged,
+                });
+            }
+            Err(e) => {
+                if let Some(r) = &mut self.recorder {
+                    r.step_failed(self.sim.tick(), self.sim.time(), &e.to_string());
+                }
+                self.fail(e.to_string());
+                return;
+            }
+        }
+        self.serve_energy();
+        self.after_step();
+    }
+
+    fn event<C: Serialize>(&self, kind: EventKind, key: &str, cmd: &C) -> Event {
+        Event::new(self.sim.tick(), self.sim.time(), kind)
+            .with_key(key)
+            .with_cmd(cmd)
+    }
+
+    /// Publishes an event; if the events queue is full the event is dropped (the stepping
+    /// thread never waits on the bus) and counted in the log.
+    fn emit(&self, event: Event) {
+        if self.events.try_send(event).is_err() {
+            tracing::warn!("events queue full: an event was dropped");
+        }
+    }
+}
+
+fn reply(to: Option<Reply>, result: Result<Vec<u8>, Error>) {
+    if let Some(to) = to {
+        // The asker may have given up (timed out); nothing to do then.
+        let _ = to.send(result);
+    }
+}

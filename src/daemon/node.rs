@@ -587,11 +587,6 @@ impl DaemonHandle {
         &self.keys
     }
 
-    /// The Zenoh session id, for diagnostics.
-    pub fn zid(&self) -> String {
-        self.session.zid().to_string()
-    }
-
     /// Stops cleanly: the stepping thread finishes its step, the keys are undeclared, the
     /// session is closed.
     pub async fn shutdown(mut self) -> Result<(), DaemonError> {

@@ -27,7 +27,8 @@ use super::protocol::{
     self, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace, ParamCmd, ProtocolError,
 };
 use super::rejections::Rejections;
-use super::stepper::{lock, Command, Request, Shared, Stepper, StepperOptions};
+use super::stepper::{Command, Request, Shared, Stepper, StepperOptions};
+use super::sync::lock;
 use crate::sim::Scene;
 
 /// Everything a daemon needs to start.
@@ -584,11 +585,6 @@ impl DaemonHandle {
 
     pub fn keys(&self) -> &KeySpace {
         &self.keys
-    }
-
-    /// The Zenoh session id, for diagnostics.
-    pub fn zid(&self) -> String {
-        self.session.zid().to_string()
     }
 
     /// Stops cleanly: the stepping thread finishes its step, the keys are undeclared, the

@@ -1,0 +1,42 @@
+//! `particled bench`: the work-precision report, written into a folder.
+
+use anyhow::Result;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Output folder.
+    #[arg(long, default_value = "report")]
+    out: PathBuf,
+    /// Fewer, coarser points (a smoke run of under a minute).
+    #[arg(long)]
+    quick: bool,
+    /// Timed runs per point after the warm-up (their median is reported).
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
+    repeats: u64,
+    /// Only these scenes, comma-separated (oscillator, particle_on_line, chain_1e4,
+    /// chain_1e6, cloth, bouncing).
+    #[arg(long, value_delimiter = ',')]
+    scenes: Option<Vec<String>>,
+}
+
+/// Runs the report and prints the files it wrote.
+pub fn bench(args: BenchArgs) -> Result<()> {
+    let command_line = std::env::args()
+        .enumerate()
+        .map(|(i, a)| if i == 0 { "particled".to_string() } else { a })
+        .collect::<Vec<_>>()
+        .join(" ");
+    let opts = particled::bench::Options {
+        out: args.out,
+        quick: args.quick,
+        repeats: args.repeats as usize,
+        scenes: args.scenes,
+        command_line,
+    };
+    let files = particled::bench::run(&opts)?;
+    for f in files {
+        println!("{}", f.display());
+    }
+    Ok(())
+}

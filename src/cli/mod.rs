@@ -1,0 +1,83 @@
+//! The `particled` command line's verbs, one module per group: the daemon (`run`,
+//! `replay`), `simulate`, `bench`, and the client verbs (`info`, `watch`, `force`, `param`,
+//! `ctl`). `main` parses and dispatches; the verbs do the work.
+
+pub mod bench;
+pub mod client;
+pub mod daemon;
+pub mod simulate;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "particled",
+    version,
+    about = "Particle-dynamics simulation service"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Run the daemon: step a scene at a fixed rate and serve it over Zenoh.
+    Run(daemon::RunArgs),
+    /// Run a scene headless and write its trajectory.
+    Simulate(simulate::SimulateArgs),
+    /// Measure every integrator's error against its cost and write the report.
+    Bench(bench::BenchArgs),
+    /// Re-run a recording (particled run --record) and check its states bit for bit.
+    Replay(daemon::ReplayArgs),
+    /// Show what a running daemon simulates: integrator, keys, and every parameter.
+    Info(client::info::InfoArgs),
+    /// Print a daemon's state, stats or events as they are published, one line each.
+    Watch(client::watch::WatchArgs),
+    /// Apply, move or clear user forces on a running daemon.
+    Force(client::force::ForceArgs),
+    /// Set or read a running daemon's parameters.
+    Param(client::param::ParamArgs),
+    /// Run control: pause, resume, reset, step, run until a time.
+    Ctl(client::ctl::CtlArgs),
+}
+
+impl Command {
+    /// The log filter when RUST_LOG is unset. The client verbs report their own errors;
+    /// Zenoh's connection warnings would repeat them.
+    pub fn default_log_filter(&self) -> &'static str {
+        match self {
+            Command::Run(_) | Command::Simulate(_) | Command::Bench(_) => "info,zenoh=warn",
+            _ => "warn,zenoh=error",
+        }
+    }
+}
+
+/// Logs to stderr, as RUST_LOG says, else as `default_filter` does.
+pub fn init_logging(default_filter: &str) {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter)),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+}
+
+/// Resolves on SIGINT or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .expect("a SIGTERM handler");
+        tokio::select! {
+            _ = ctrl_c => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = ctrl_c.await;
+    }
+}

@@ -1,0 +1,187 @@
+//! The scene's particles: the listed ones, then the chains and grids it generates (with
+//! their springs), in file order.
+
+use super::check::Check;
+use super::spec::SceneSpec;
+use super::{SceneError, MAX_PARTICLES};
+use crate::sim::force::{Force, Springs, MAX_STIFFNESS};
+use crate::sim::particles::Particles;
+use crate::sim::system::NamedForce;
+use crate::sim::Vec3;
+
+/// The particles of `spec`, and the springs of its chains and grids, one named force each.
+/// The chains' and grids' ids go into `taken`.
+pub(super) fn bodies(
+    c: &Check,
+    spec: &SceneSpec,
+    taken: &mut Vec<String>,
+) -> Result<(Particles, Vec<NamedForce>), SceneError> {
+    // Particles: listed ones first, then chains, then grids, in file order.
+    let mut total = spec.particles.len();
+    for (k, ch) in spec.chains.iter().enumerate() {
+        if ch.count < 2 {
+            return Err(c.err(
+                format!("chains[{k}].count"),
+                "a chain needs at least 2 particles",
+            ));
+        }
+        total = total.saturating_add(ch.count);
+    }
+    for (k, g) in spec.grids.iter().enumerate() {
+        if g.rows < 2 || g.cols < 2 {
+            return Err(c.err(
+                format!("grids[{k}]"),
+                "a grid needs at least 2 rows and 2 columns",
+            ));
+        }
+        total = total.saturating_add(g.rows.saturating_mul(g.cols));
+    }
+    if total == 0 {
+        return Err(c.err("particles", "the scene has no particles"));
+    }
+    if total > MAX_PARTICLES {
+        return Err(c.err(
+            "particles",
+            format!("{total} particles is more than the limit of {MAX_PARTICLES}"),
+        ));
+    }
+    let mut particles = Particles::with_capacity(total);
+    for (k, p) in spec.particles.iter().enumerate() {
+        let f = format!("particles[{k}]");
+        let x = c.vec(&format!("{f}.x"), p.x)?;
+        let v = c.vec(&format!("{f}.v"), p.v)?;
+        let m = c.positive(&format!("{f}.mass"), p.mass)?;
+        particles.push(x, v, m, p.pinned);
+    }
+    let mut forces = Vec::new();
+    for (k, ch) in spec.chains.iter().enumerate() {
+        let f = format!("chains[{k}]");
+        c.name(&format!("{f}.id"), &ch.id, taken)?;
+        let start = c.vec(&format!("{f}.start"), ch.start)?;
+        let end = c.vec(&format!("{f}.end"), ch.end)?;
+        let m = c.positive(&format!("{f}.mass"), ch.mass)?;
+        let ks = c.stiffness(&format!("{f}.ks"), ch.ks, MAX_STIFFNESS)?;
+        let kd = c.non_negative(&format!("{f}.kd"), ch.kd)?;
+        if let Some(&bad) = ch.pinned.iter().find(|&&i| i >= ch.count) {
+            return Err(c.err(
+                format!("{f}.pinned"),
+                format!("index {bad} is outside the chain of {}", ch.count),
+            ));
+        }
+        let step = (end - start) / (ch.count - 1) as f64;
+        if step.norm() < 1e-12 {
+            return Err(c.err(
+                format!("{f}.end"),
+                "start and end coincide: the springs would have zero rest length",
+            ));
+        }
+        let pinned = pin_mask(ch.count, ch.pinned.iter().copied());
+        let base = particles.len() as u32;
+        for (i, &pin) in pinned.iter().enumerate() {
+            particles.push(start + step * i as f64, Vec3::zeros(), m, pin);
+        }
+        let pairs: Vec<[u32; 2]> = (0..ch.count as u32 - 1)
+            .map(|i| [base + i, base + i + 1])
+            .collect();
+        let rest = vec![step.norm(); pairs.len()];
+        forces.push(NamedForce {
+            name: ch.id.clone(),
+            force: Force::Springs(Springs {
+                ks,
+                kd,
+                pairs,
+                rest,
+                edge_base: 0,
+            }),
+        });
+    }
+    for (k, g) in spec.grids.iter().enumerate() {
+        let f = format!("grids[{k}]");
+        c.name(&format!("{f}.id"), &g.id, taken)?;
+        let origin = c.vec(&format!("{f}.origin"), g.origin)?;
+        let dr = c.vec(&format!("{f}.row_step"), g.row_step)?;
+        let dc = c.vec(&format!("{f}.col_step"), g.col_step)?;
+        if dr.cross(&dc).norm() < 1e-12 * (dr.norm() * dc.norm()).max(1e-300)
+            || dr.norm() < 1e-12
+            || dc.norm() < 1e-12
+        {
+            return Err(c.err(
+                format!("{f}.row_step"),
+                "row_step and col_step must be non-zero and not parallel",
+            ));
+        }
+        let m = c.positive(&format!("{f}.mass"), g.mass)?;
+        let ks = c.stiffness(&format!("{f}.ks"), g.ks, MAX_STIFFNESS)?;
+        let kd = c.non_negative(&format!("{f}.kd"), g.kd)?;
+        if let Some(bad) = g
+            .pinned
+            .iter()
+            .find(|[r, col]| *r >= g.rows || *col >= g.cols)
+        {
+            return Err(c.err(
+                format!("{f}.pinned"),
+                format!("{bad:?} is outside the {} x {} grid", g.rows, g.cols),
+            ));
+        }
+        let pinned = pin_mask(
+            g.rows * g.cols,
+            g.pinned.iter().map(|&[r, col]| r * g.cols + col),
+        );
+        let base = particles.len() as u32;
+        for r in 0..g.rows {
+            for col in 0..g.cols {
+                let x = origin + dr * r as f64 + dc * col as f64;
+                particles.push(x, Vec3::zeros(), m, pinned[r * g.cols + col]);
+            }
+        }
+        let at = |r: usize, col: usize| base + (r * g.cols + col) as u32;
+        let mut pairs = Vec::new();
+        for r in 0..g.rows {
+            for col in 0..g.cols {
+                if col + 1 < g.cols {
+                    pairs.push([at(r, col), at(r, col + 1)]);
+                }
+                if r + 1 < g.rows {
+                    pairs.push([at(r, col), at(r + 1, col)]);
+                }
+                if g.shear && r + 1 < g.rows && col + 1 < g.cols {
+                    pairs.push([at(r, col), at(r + 1, col + 1)]);
+                    pairs.push([at(r, col + 1), at(r + 1, col)]);
+                }
+                if g.bend && col + 2 < g.cols {
+                    pairs.push([at(r, col), at(r, col + 2)]);
+                }
+                if g.bend && r + 2 < g.rows {
+                    pairs.push([at(r, col), at(r + 2, col)]);
+                }
+            }
+        }
+        pairs.retain(|&[a, b]| !(particles.pinned[a as usize] && particles.pinned[b as usize]));
+        let rest = pairs
+            .iter()
+            .map(|&[a, b]| (particles.x[a as usize] - particles.x[b as usize]).norm())
+            .collect();
+        forces.push(NamedForce {
+            name: g.id.clone(),
+            force: Force::Springs(Springs {
+                ks,
+                kd,
+                pairs,
+                rest,
+                edge_base: 0,
+            }),
+        });
+    }
+    Ok((particles, forces))
+}
+
+/// Which of `count` particles are pinned, from their indices (already checked to be below
+/// `count`): one pass over the list, where a search of it per particle would cost
+/// count x pinned.
+fn pin_mask(count: usize, pinned: impl Iterator<Item = usize>) -> Vec<bool> {
+    let mut mask = vec![false; count];
+    for i in pinned {
+        mask[i] = true;
+    }
+    mask
+}

@@ -1,0 +1,191 @@
+//! Scene descriptions (TOML text) turned into simulations, with validation.
+//!
+//! A scene lists particles (one by one, or generated as chains and grids), named force
+//! objects and colliders, and how to run it. It holds only what it declares. Every
+//! mistake is reported with the file, the field and the reason; see `config/scenes/` and
+//! the README for the format.
+//!
+//! The file's schema is in `spec`; validation builds the particles (`bodies`), then the
+//! force objects and colliders (`objects`), with the field checks of `check`.
+
+mod bodies;
+mod check;
+mod objects;
+mod spec;
+
+pub use spec::{
+    ChainSpec, ColliderSpec, ForceSpec, GridSpec, LineSpec, ParticleSpec, PlaneSpec, RunSpec,
+    SceneSpec,
+};
+
+use super::integrate::{Method, Settings};
+use super::simulation::{Simulation, MAX_DT};
+use super::system::ParticleSystem;
+use check::Check;
+use std::fmt;
+
+/// Most particles a scene may hold.
+pub const MAX_PARTICLES: usize = 1_000_000;
+/// Most springs a scene may hold.
+pub const MAX_SPRINGS: usize = 4_000_000;
+
+/// A scene that failed to load: which file, which field, and why.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub struct SceneError {
+    pub file: String,
+    pub field: String,
+    pub reason: String,
+}
+
+impl fmt::Display for SceneError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.field.is_empty() {
+            write!(f, "{}: {}", self.file, self.reason)
+        } else {
+            write!(f, "{}: {}: {}", self.file, self.field, self.reason)
+        }
+    }
+}
+
+/// A validated scene, ready to build simulations from (as often as needed: each build is
+/// the scene at t = 0).
+#[derive(Clone, Debug)]
+pub struct Scene {
+    pub name: String,
+    pub description: String,
+    pub method: Method,
+    pub dt: f64,
+    pub rtf: f64,
+    pub settings: Settings,
+    system: ParticleSystem,
+}
+
+impl Scene {
+    /// Parses and validates scene text; `file` names it in errors.
+    pub fn parse(text: &str, file: &str) -> Result<Scene, SceneError> {
+        let check = Check { file };
+        let de = toml::Deserializer::parse(text).map_err(|e| {
+            check.err(
+                "",
+                format!("{} ({})", e.message(), location(text, e.span())),
+            )
+        })?;
+        let spec: SceneSpec = serde_path_to_error::deserialize(de).map_err(|e| {
+            let field = e.path().to_string();
+            let inner = e.into_inner();
+            let field = if field == "." { String::new() } else { field };
+            check.err(field, inner.message().to_string())
+        })?;
+        Scene::from_spec(&spec, file)
+    }
+
+    /// Validates a parsed description.
+    pub fn from_spec(spec: &SceneSpec, file: &str) -> Result<Scene, SceneError> {
+        let c = Check { file };
+        let mut taken = Vec::new();
+        if spec.name.is_empty()
+            || !spec
+                .name
+                .chars()
+                .all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-')
+        {
+            return Err(c.err(
+                "name",
+                "must be non-empty letters, digits, '_' or '-' (it becomes a key segment)",
+            ));
+        }
+        let run = &spec.run;
+        let method: Method = run
+            .integrator
+            .parse()
+            .map_err(|e: super::integrate::UnknownMethod| c.err("run.integrator", e.to_string()))?;
+        let dt = c.positive("run.dt", run.dt)?;
+        if dt > MAX_DT {
+            return Err(c.err("run.dt", format!("must be <= {MAX_DT} s, got {dt}")));
+        }
+        let rtf = c.non_negative("run.rtf", run.rtf)?;
+        let mut settings = Settings::default();
+        if let Some(tol) = run.tol {
+            settings.rtol = c.positive("run.tol", tol)?;
+        }
+        if let Some(atol) = run.atol {
+            settings.atol = c.positive("run.atol", atol)?;
+        }
+        if let Some(cg_tol) = run.cg_tol {
+            settings.cg_tol = c.positive("run.cg_tol", cg_tol)?;
+        }
+        if let Some(it) = run.cg_max_iter {
+            if it == 0 {
+                return Err(c.err("run.cg_max_iter", "must be >= 1"));
+            }
+            settings.cg_max_iter = it;
+        }
+        // The same ranges as the parameters integrator.newton_tol / newton_max_iter.
+        if let Some(tol) = run.newton_tol {
+            c.finite("run.newton_tol", tol)?;
+            if !(1e-16..=0.1).contains(&tol) {
+                return Err(c.err(
+                    "run.newton_tol",
+                    format!("must be in [1e-16, 0.1], got {tol}"),
+                ));
+            }
+            settings.newton_tol = tol;
+        }
+        if let Some(it) = run.newton_max_iter {
+            if !(1..=1000).contains(&it) {
+                return Err(c.err(
+                    "run.newton_max_iter",
+                    format!("must be in [1, 1000], got {it}"),
+                ));
+            }
+            settings.newton_max_iter = it;
+        }
+
+        let (particles, mut forces) = bodies::bodies(&c, spec, &mut taken)?;
+        objects::add_forces(&c, &spec.forces, &particles, &mut forces, &mut taken)?;
+        let planes = objects::planes(&c, &spec.colliders, &mut taken)?;
+
+        Ok(Scene {
+            name: spec.name.clone(),
+            description: spec.description.clone(),
+            method,
+            dt,
+            rtf,
+            settings,
+            system: ParticleSystem::new(particles, forces, planes),
+        })
+    }
+
+    /// The particle system at t = 0.
+    pub fn system(&self) -> &ParticleSystem {
+        &self.system
+    }
+
+    /// A fresh simulation of the scene at t = 0 with its own integrator and step.
+    pub fn build(&self) -> Simulation {
+        Simulation::new(self.system.clone(), self.method, self.dt, self.settings)
+    }
+
+    /// The same, with another integrator or step.
+    pub fn build_with(&self, method: Option<Method>, dt: Option<f64>) -> Simulation {
+        Simulation::new(
+            self.system.clone(),
+            method.unwrap_or(self.method),
+            dt.unwrap_or(self.dt),
+            self.settings,
+        )
+    }
+}
+
+/// "line L, column C" for a byte span in `text`.
+fn location(text: &str, span: Option<std::ops::Range<usize>>) -> String {
+    match span {
+        Some(span) => {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let col = before.len() - before.rfind('\n').map(|i| i + 1).unwrap_or(0) + 1;
+            format!("line {line}, column {col}")
+        }
+        None => "unknown position".into(),
+    }
+}

@@ -3,16 +3,14 @@
 //! against a reference and cost, and writes the CSV, the plots and index.md.
 //!
 //! - [`suite`]: the scenes and their sweeps.
+//! - [`measure`]: what a measurement is: samples, references, points, the guard factor.
 //! - [`run`]: one measured point, and the references.
 //! - [`peer`]: ode_solvers on the same problems (feature `peer`).
 //! - [`metrics`]: errors, quantiles, the cost of reaching an error level, ratios.
 //! - [`plot`]: SVG plots.
 //! - [`stability`], [`penalty`]: stability maps and the penalty-stiffness report.
 
-/// The blow-up guard's energy factor in every bench run: the daemon's default
-/// `guard.energy_factor`, so that "blew up" means what it means for a running daemon.
-pub const GUARD_FACTOR: f64 = 100.0;
-
+pub mod measure;
 pub mod metrics;
 #[cfg(feature = "peer")]
 pub mod peer;
@@ -25,12 +23,14 @@ pub mod suite;
 use crate::sim::Method;
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use measure::{Point, Reference};
 use metrics::Reach;
-use run::{Point, Reference};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::Instant;
 use suite::BenchScene;
+
+pub use measure::GUARD_FACTOR;
 
 /// What `particled bench` runs and where it writes.
 #[derive(Clone, Debug)]

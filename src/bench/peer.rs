@@ -1,8 +1,8 @@
 //! The peer: ode_solvers' Dopri5, Dop853 and Rk4 on the same scenes, through the same
 //! `ParticleSystem::derive`, measured the same way as particled's integrators.
 
+use super::measure::{Point, Reference, Samples, GUARD_FACTOR};
 use super::metrics;
-use super::run::{Point, Reference, Samples, GUARD_FACTOR};
 use super::suite::BenchScene;
 use crate::sim::guard::Guard;
 use crate::sim::{ParticleSystem, Vec3};

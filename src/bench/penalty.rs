@@ -41,7 +41,7 @@ const SCENE: &str = include_str!("../../config/scenes/particle_on_line.toml");
 /// Allowed |y| over the run, in multiples of f_max / k: loose on purpose, so that it
 /// catches a particle torn off its line, not the overshoot of a stable but coarse step.
 pub const DRIFT_BOUND: f64 = 10.0;
-pub use super::GUARD_FACTOR;
+pub use super::measure::GUARD_FACTOR;
 /// The largest step tried (s); a method that holds there is reported as "at least" it.
 pub const H_CAP: f64 = 0.5;
 /// Wall-time repeats per cost figure (the median is reported).

@@ -1,7 +1,7 @@
 //! Work-precision plots: log-log error against wall time and against derivative
 //! evaluations, one curve per integrator, as SVG.
 
-use super::run::Point;
+use super::measure::Point;
 use anyhow::{anyhow, Result};
 use plotters::prelude::*;
 use std::path::Path;

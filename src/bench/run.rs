@@ -1,51 +1,13 @@
 //! One work-precision point: a warm-up run that checks for blow-up and measures the error,
 //! then timed repeats; and the reference trajectories the errors are measured against.
 
-use super::metrics::{self, Spread};
+use super::metrics;
 use super::suite::{BenchScene, ReferenceKind};
 use crate::sim::guard::{Blowup, Guard};
-use crate::sim::{Method, Simulation, StepError, Vec3};
+use crate::sim::{Method, Simulation, StepError};
 use std::time::Instant;
 
-pub use super::GUARD_FACTOR;
-
-/// Positions at the sample times t_k = k T / S, k = 0..=S, flattened (S + 1) x n.
-#[derive(Clone, Debug)]
-pub struct Samples {
-    pub particles: usize,
-    pub x: Vec<Vec3>,
-}
-
-impl Samples {
-    pub fn zeros(samples: u64, particles: usize) -> Self {
-        Samples {
-            particles,
-            x: vec![Vec3::zeros(); (samples as usize + 1) * particles],
-        }
-    }
-
-    pub fn at(&self, k: usize) -> &[Vec3] {
-        &self.x[k * self.particles..(k + 1) * self.particles]
-    }
-
-    pub fn at_mut(&mut self, k: usize) -> &mut [Vec3] {
-        &mut self.x[k * self.particles..(k + 1) * self.particles]
-    }
-
-    pub fn count(&self) -> usize {
-        self.x.len() / self.particles.max(1)
-    }
-
-    /// (final error, time-series error) against `reference`: RMS over free particles at
-    /// the last sample, and the RMS over samples 1..=S of that.
-    pub fn errors(&self, reference: &Samples, pinned: &[bool]) -> (f64, f64) {
-        let s = self.count().min(reference.count());
-        let per: Vec<f64> = (1..s)
-            .map(|k| metrics::rms_error(self.at(k), reference.at(k), pinned))
-            .collect();
-        (per.last().copied().unwrap_or(f64::NAN), metrics::rms(&per))
-    }
-}
+pub use super::measure::{Point, Reference, Samples, GUARD_FACTOR};
 
 /// Why a run stopped early.
 #[derive(Clone, Debug)]
@@ -109,64 +71,6 @@ pub fn build(bs: &BenchScene, method: Method, value: f64) -> (Simulation, u64) {
     }
 }
 
-/// A measured work-precision point, one CSV row.
-#[derive(Clone, Debug)]
-pub struct Point {
-    pub scene: String,
-    pub solver: String,
-    pub library: &'static str,
-    pub implicit: bool,
-    /// "dt" or "tol".
-    pub param: &'static str,
-    pub value: f64,
-    pub final_error: f64,
-    pub series_error: f64,
-    /// None when the run blew up, failed or was skipped.
-    pub wall: Option<Spread>,
-    pub repeats: usize,
-    pub deriv_evals: u64,
-    pub cg_iters: u64,
-    pub blew_up: bool,
-    /// ok, blowup, failed: reason, or skipped: reason.
-    pub status: String,
-    /// Seconds the warm-up took (guard included): what the sweep's budget looks at.
-    pub warmup: f64,
-}
-
-impl Point {
-    pub fn skipped(
-        bs: &BenchScene,
-        solver: &str,
-        library: &'static str,
-        implicit: bool,
-        param: &'static str,
-        value: f64,
-        why: &str,
-    ) -> Point {
-        Point {
-            scene: bs.name.to_string(),
-            solver: solver.to_string(),
-            library,
-            implicit,
-            param,
-            value,
-            final_error: f64::NAN,
-            series_error: f64::NAN,
-            wall: None,
-            repeats: 0,
-            deriv_evals: 0,
-            cg_iters: 0,
-            blew_up: false,
-            status: format!("skipped: {why}"),
-            warmup: 0.0,
-        }
-    }
-
-    pub fn is_ok(&self) -> bool {
-        self.status == "ok"
-    }
-}
-
 /// Measures particled's `method` at one sweep value: a guarded warm-up for the error and
 /// counts, then `repeats` timed runs of the stepping alone.
 pub fn particled_point(
@@ -220,19 +124,6 @@ pub fn particled_point(
     point.repeats = repeats;
     point.status = "ok".into();
     point
-}
-
-/// The trajectory errors are measured against, with its own estimated error.
-#[derive(Clone, Debug)]
-pub struct Reference {
-    pub samples: Samples,
-    /// How it was computed.
-    pub method: String,
-    /// How it was checked, and the estimated (final, time-series) error of the reference.
-    pub check: String,
-    pub error: (f64, f64),
-    /// Seconds spent computing and checking it.
-    pub wall: f64,
 }
 
 /// Dormand-Prince at rtol = atol = `tol` over `ticks` ticks.

@@ -58,7 +58,7 @@ const WINDOW: usize = STEPS / 10;
 pub const GROWTH_RATE: f64 = 1e-4;
 /// Excess fraction of sign-changing steps above which a run is oscillating.
 pub const EXCESS_FLIPS: f64 = 0.1;
-pub use super::GUARD_FACTOR;
+pub use super::measure::GUARD_FACTOR;
 /// Amplitude ratios past which a run stops early: exploded, or decayed to nothing.
 const BLOWN: f64 = 1e6;
 const VANISHED: f64 = 1e-100;

@@ -7,12 +7,7 @@ use super::sparse::BlockSparse;
 use super::Vec3;
 use serde::Serialize;
 
-/// A force object with the name a scene gave it (the prefix of its parameters).
-#[derive(Clone, Debug)]
-pub struct NamedForce {
-    pub name: String,
-    pub force: Force,
-}
+pub use super::force::NamedForce;
 
 /// A plane collider with the name a scene gave it.
 #[derive(Clone, Debug)]

@@ -2,8 +2,14 @@
 
 use super::Force;
 use crate::sim::params::{ParamError, Value};
-use crate::sim::system::NamedForce;
 use std::ops::Deref;
+
+/// A force object with the name a scene gave it (the prefix of its parameters).
+#[derive(Clone, Debug)]
+pub struct NamedForce {
+    pub name: String,
+    pub force: Force,
+}
 
 /// A system's force objects and the coupling edges of their springs, in order: the
 /// Jacobian pattern. The two are kept together so that the pattern always covers every

@@ -15,7 +15,7 @@ mod user;
 pub use drag::Drag;
 pub use field::{Radial, Wind};
 pub use gravity::Gravity;
-pub use list::{ForceMut, Forces};
+pub use list::{ForceMut, Forces, NamedForce};
 pub use penalty::{Penalty, PenaltyShape};
 pub use spring::Springs;
 pub use user::{

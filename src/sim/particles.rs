@@ -1,6 +1,6 @@
 //! Particle state in structure-of-arrays form: position, velocity, force accumulator, mass.
 
-use super::{Mat3, Vec3};
+use super::Vec3;
 use serde::{Deserialize, Serialize};
 
 /// The particles of a system, one entry per particle in each array.
@@ -66,20 +66,6 @@ impl Particles {
         }
     }
 
-    /// Sets the phase-space state from `y` (length `dim()`); pinned particles keep theirs.
-    pub fn set_state(&mut self, y: &[f64]) {
-        let n = self.len();
-        assert_eq!(y.len(), 6 * n, "phase-space buffer has the wrong length");
-        let (xs, vs) = y.split_at(3 * n);
-        for i in 0..n {
-            if self.pinned[i] {
-                continue;
-            }
-            self.x[i] = Vec3::from_column_slice(&xs[3 * i..3 * i + 3]);
-            self.v[i] = Vec3::from_column_slice(&vs[3 * i..3 * i + 3]);
-        }
-    }
-
     /// Kinetic energy, sum of m v^2 / 2 over free particles.
     pub fn kinetic_energy(&self) -> f64 {
         self.v
@@ -89,10 +75,5 @@ impl Particles {
             .filter(|(_, &p)| !p)
             .map(|((v, m), _)| 0.5 * m * v.norm_squared())
             .sum()
-    }
-
-    /// The 3x3 mass block of particle `i` (zero for a pinned one, which is filtered anyway).
-    pub fn mass_block(&self, i: usize) -> Mat3 {
-        Mat3::identity() * self.mass[i]
     }
 }

@@ -18,9 +18,7 @@ pub use gravity::Gravity;
 pub use list::{ForceMut, Forces, NamedForce};
 pub use penalty::{Penalty, PenaltyShape};
 pub use spring::Springs;
-pub use user::{
-    ConstantForce, MouseSpring, UserForce, UserForceError, UserForceKind, UserForceView, UserForces,
-};
+pub use user::{ConstantForce, MouseSpring, UserForce, UserForceError, UserForceKind, UserForces};
 
 use super::params::{Param, ParamError, Value};
 use super::sparse::BlockSparse;

@@ -4,7 +4,6 @@ use super::{no_field, vec3, Eval, JacobianMode};
 use crate::sim::params::{Param, ParamError, Value};
 use crate::sim::sparse::BlockSparse;
 use crate::sim::{Mat3, Vec3};
-use serde::Serialize;
 
 /// A constant force added to each listed particle: the course notes' dragging force.
 #[derive(Clone, Debug, PartialEq)]
@@ -141,27 +140,6 @@ pub struct UserForce {
     pub id: String,
     pub client: Option<String>,
     pub kind: UserForceKind,
-}
-
-/// A client force as shown in a snapshot.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct UserForceView {
-    pub id: String,
-    pub op: &'static str,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub client: Option<String>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub particles: Option<Vec<u32>>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub force: Option<[f64; 3]>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub particle: Option<u32>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub target: Option<[f64; 3]>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub stiffness: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub damping_ratio: Option<f64>,
 }
 
 /// The forces clients add while a simulation runs, by id, and one-step impulses.
@@ -364,39 +342,5 @@ impl UserForces {
                 m.jacobian(s, mode, jx, jv);
             }
         }
-    }
-
-    /// The active client forces, for snapshots.
-    pub fn views(&self) -> Vec<UserForceView> {
-        self.forces
-            .iter()
-            .map(|u| {
-                let mut view = UserForceView {
-                    id: u.id.clone(),
-                    op: "set",
-                    client: u.client.clone(),
-                    particles: None,
-                    force: None,
-                    particle: None,
-                    target: None,
-                    stiffness: None,
-                    damping_ratio: None,
-                };
-                match &u.kind {
-                    UserForceKind::Constant(c) => {
-                        view.particles = Some(c.particles.clone());
-                        view.force = Some(vec3(&c.force));
-                    }
-                    UserForceKind::Mouse(m) => {
-                        view.op = "drag";
-                        view.particle = Some(m.particle);
-                        view.target = Some(vec3(&m.target));
-                        view.stiffness = Some(m.stiffness);
-                        view.damping_ratio = Some(m.damping_ratio);
-                    }
-                }
-                view
-            })
-            .collect()
     }
 }

@@ -1,6 +1,6 @@
 //! The largest step that holds against k, per method.
 
-use super::{Bound, Case, Experiment, Row};
+use super::experiment::{Bound, Case, Experiment, Row, H_CAP};
 use crate::sim::Method;
 use plotters::prelude::*;
 use std::path::Path;
@@ -38,7 +38,7 @@ pub fn draw(path: &Path, exp: &Experiment, table: &[(Case, Vec<Row>)]) -> anyhow
         .map(|(_, h)| h)
         .fold(f64::INFINITY, f64::min)
         .min(2.0 / exp.rate(k_hi));
-    let (h_lo, h_hi) = (h_min / 3.0, super::H_CAP * 3.0);
+    let (h_lo, h_hi) = (h_min / 3.0, H_CAP * 3.0);
     let root = SVGBackend::new(path, (900, 640)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
@@ -80,7 +80,7 @@ pub fn draw(path: &Path, exp: &Experiment, table: &[(Case, Vec<Row>)]) -> anyhow
             .iter()
             .any(|(_, rows)| matches!(rows[m].bound, Some(Bound::AtLeast(_))));
         let label = if capped {
-            format!("{method} (holds at the {} s cap)", super::H_CAP)
+            format!("{method} (holds at the {} s cap)", H_CAP)
         } else {
             method.to_string()
         };

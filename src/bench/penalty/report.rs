@@ -1,8 +1,7 @@
 //! The penalty experiment's text: penalty.md and its section of index.md.
 
-use super::{
-    Bound, Case, Experiment, Row, DISPLAY_STEPS, DRIFT_BOUND, GUARD_FACTOR, H_CAP, REPEATS,
-};
+use super::experiment::{Bound, Case, Experiment, Row, DISPLAY_STEPS, DRIFT_BOUND, H_CAP, REPEATS};
+use crate::bench::measure::GUARD_FACTOR;
 use crate::sim::Method;
 use std::fmt::Write as _;
 

@@ -29,13 +29,22 @@
 //! h w = 0.168). The adaptive integrator is not mapped: its controller picks its own
 //! substeps inside every step h, so a map over h would only show its tolerance.
 
-use crate::sim::force::{Drag, Force, Penalty, PenaltyShape, Targets};
-use crate::sim::guard::Guard;
-use crate::sim::system::NamedForce;
-use crate::sim::{Method, ParticleSystem, Particles, Settings, Simulation, Vec3};
+mod map;
+mod mode;
+mod plot;
+mod report;
+
+use crate::sim::Method;
 use anyhow::Context;
 use indicatif::ProgressBar;
+use map::Map;
+use mode::H_RANGE;
 use std::path::{Path, PathBuf};
+
+pub use map::{
+    classify, largest_bounded_hw, Bound, Cell, Class, EXCESS_FLIPS, GROWTH_RATE, SEARCH, STEPS,
+};
+pub use mode::{theoretical_limit, theoretical_onset, Limit, Mode};
 
 /// What the driver asks for.
 pub struct Options {
@@ -49,332 +58,7 @@ pub struct Summary {
     pub markdown: String,
 }
 
-/// Steps per cell.
-pub const STEPS: usize = 2000;
-/// Steps in each of the two windows whose amplitude maxima give the growth rate.
-const WINDOW: usize = STEPS / 10;
-/// Growth per step (of ln A) above which a run is exploding.
-pub const GROWTH_RATE: f64 = 1e-4;
-/// Excess fraction of sign-changing steps above which a run is oscillating.
-pub const EXCESS_FLIPS: f64 = 0.1;
 pub use super::measure::GUARD_FACTOR;
-/// Amplitude ratios past which a run stops early: exploded, or decayed to nothing.
-const BLOWN: f64 = 1e6;
-const VANISHED: f64 = 1e-100;
-/// Particle mass (kg).
-const MASS: f64 = 1.0;
-
-/// The two test modes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Mode {
-    /// Penalty spring without damping: eigenvalues on the imaginary axis.
-    Oscillator,
-    /// Strong drag: an eigenvalue on the negative real axis.
-    Decay,
-}
-
-impl Mode {
-    pub const ALL: [Mode; 2] = [Mode::Oscillator, Mode::Decay];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Mode::Oscillator => "oscillator",
-            Mode::Decay => "decay",
-        }
-    }
-
-    /// |eigenvalue| w of the mode for stiffness (or drag coefficient) k.
-    pub fn rate(self, k: f64) -> f64 {
-        match self {
-            Mode::Oscillator => (k / MASS).sqrt(),
-            Mode::Decay => k / MASS,
-        }
-    }
-
-    /// The stiffness that gives |eigenvalue| w.
-    pub fn stiffness(self, w: f64) -> f64 {
-        match self {
-            Mode::Oscillator => w * w * MASS,
-            Mode::Decay => w * MASS,
-        }
-    }
-
-    /// The one-particle system of this mode.
-    pub fn system(self, k: f64) -> ParticleSystem {
-        let mut p = Particles::default();
-        let (force, x0, v0) = match self {
-            Mode::Oscillator => (
-                Force::Penalty(Penalty {
-                    k,
-                    kd: 0.0,
-                    shape: PenaltyShape::Plane {
-                        point: Vec3::zeros(),
-                        normal: Vec3::x(),
-                    },
-                    targets: Targets::All,
-                }),
-                1.0,
-                0.0,
-            ),
-            Mode::Decay => (
-                Force::Drag(Drag {
-                    kd: k,
-                    targets: Targets::All,
-                }),
-                0.0,
-                1.0,
-            ),
-        };
-        p.push(
-            Vec3::new(x0, 0.0, 0.0),
-            Vec3::new(v0, 0.0, 0.0),
-            MASS,
-            false,
-        );
-        let named = NamedForce {
-            name: self.name().to_string(),
-            force,
-        };
-        ParticleSystem::new(p, vec![named], vec![])
-    }
-
-    /// The mode's amplitude at a state.
-    fn amplitude(self, k: f64, x: &Vec3, v: &Vec3) -> f64 {
-        match self {
-            Mode::Oscillator => (k * x.x * x.x + MASS * v.x * v.x).sqrt(),
-            Mode::Decay => v.x.abs(),
-        }
-    }
-
-    /// The coordinate whose sign changes are counted.
-    fn coordinate(self, x: &Vec3, v: &Vec3) -> f64 {
-        match self {
-            Mode::Oscillator => x.x,
-            Mode::Decay => v.x,
-        }
-    }
-
-    /// How many times the exact solution's coordinate changes sign over (0, t].
-    fn exact_sign_changes(self, k: f64, t: f64) -> f64 {
-        match self {
-            // x = cos(w t): zeros at w t = pi/2 + j pi.
-            Mode::Oscillator => (self.rate(k) * t / std::f64::consts::PI + 0.5).floor(),
-            Mode::Decay => 0.0,
-        }
-    }
-
-    /// The k axis: its label and its range.
-    fn k_axis(self) -> (&'static str, f64, f64) {
-        match self {
-            Mode::Oscillator => ("penalty stiffness k (N/m), w = sqrt(k/m)", 1.0, 1e6),
-            Mode::Decay => ("drag coefficient k (N s/m), w = k/m", 1.0, 1e4),
-        }
-    }
-
-    fn axis(self) -> &'static str {
-        match self {
-            Mode::Oscillator => "imaginary",
-            Mode::Decay => "negative real",
-        }
-    }
-}
-
-/// The range of h on both maps (s).
-const H_RANGE: (f64, f64) = (1e-4, 1.0);
-
-/// What theory says of a method's step limit on a mode (h times |eigenvalue|).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Limit {
-    /// Bounded for h w below this constant.
-    At(f64),
-    /// Growing for every h > 0.
-    Never,
-    /// Bounded for every h.
-    Always,
-    /// Not stated here.
-    Unknown,
-}
-
-/// The theoretical limits (DESIGN.md: "Integrators: facts to build and test against").
-pub fn theoretical_limit(method: Method, mode: Mode) -> Limit {
-    match (method, mode) {
-        (Method::Euler | Method::Midpoint, Mode::Decay) => Limit::At(2.0),
-        (Method::Euler | Method::Midpoint, Mode::Oscillator) => Limit::Never,
-        (Method::SymplecticEuler, _) => Limit::At(2.0),
-        (Method::Rk4, Mode::Decay) => Limit::At(2.7853),
-        (Method::Rk4, Mode::Oscillator) => Limit::At(2.8284),
-        (Method::Dopri5, Mode::Decay) => Limit::At(3.3066),
-        _ if method.is_implicit() => Limit::Always,
-        _ => Limit::Unknown,
-    }
-}
-
-/// Where spurious oscillation starts in theory (h w), for the methods whose decay factor
-/// turns negative: 1 - h w for explicit and symplectic Euler.
-pub fn theoretical_onset(method: Method, mode: Mode) -> Option<f64> {
-    match (method, mode) {
-        (Method::Euler | Method::SymplecticEuler, Mode::Decay) => Some(1.0),
-        _ => None,
-    }
-}
-
-/// The class of one run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Class {
-    Stable,
-    Oscillating,
-    Exploding,
-}
-
-impl Class {
-    pub fn name(self) -> &'static str {
-        match self {
-            Class::Stable => "stable",
-            Class::Oscillating => "oscillating",
-            Class::Exploding => "exploding",
-        }
-    }
-}
-
-/// One classified run and the measurements behind its class.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Cell {
-    pub class: Class,
-    /// Measured growth of ln A per step (negative when decaying).
-    pub growth_rate: f64,
-    /// Steps on which q changed sign, less the exact solution's sign changes over the same
-    /// time, as a fraction of the steps.
-    pub excess_flips: f64,
-    /// Steps run (fewer than [`STEPS`] when the run stopped early).
-    pub steps: usize,
-    /// The guard fired.
-    pub guard_fired: bool,
-    /// A step returned an error.
-    pub step_failed: bool,
-}
-
-/// Runs `method` on `mode` with stiffness `k` and step `h`, and classifies the run.
-pub fn classify(method: Method, mode: Mode, k: f64, h: f64) -> Cell {
-    let mut sim = Simulation::new(mode.system(k), method, h, Settings::default());
-    let mut guard = Guard::new(&sim, GUARD_FACTOR);
-    let a0 = mode.amplitude(k, &sim.x()[0], &sim.v()[0]);
-    let (mut first, mut last) = (a0, 0.0_f64);
-    let mut q_prev = mode.coordinate(&sim.x()[0], &sim.v()[0]);
-    let mut flips = 0usize;
-    let (mut guard_fired, mut step_failed, mut blown) = (false, false, false);
-    let mut a = a0;
-    let mut steps = 0;
-    for n in 1..=STEPS {
-        if sim.step().is_err() {
-            step_failed = true;
-            break;
-        }
-        steps = n;
-        if guard.check(&sim, h).is_err() {
-            guard_fired = true;
-            break;
-        }
-        let (x, v) = (&sim.x()[0], &sim.v()[0]);
-        a = mode.amplitude(k, x, v);
-        if a.is_nan() || a > BLOWN * a0 {
-            blown = true;
-            break;
-        }
-        if n <= WINDOW {
-            first = first.max(a);
-        }
-        if n > STEPS - WINDOW {
-            last = last.max(a);
-        }
-        let q = mode.coordinate(x, v);
-        if q * q_prev < 0.0 {
-            flips += 1;
-        }
-        if q != 0.0 {
-            q_prev = q;
-        }
-        if a < VANISHED * a0 {
-            break;
-        }
-    }
-    let growth_rate = if steps == STEPS {
-        (last / first).ln() / (STEPS - WINDOW) as f64
-    } else if steps > 0 {
-        (a / a0).ln() / steps as f64
-    } else {
-        f64::INFINITY
-    };
-    let excess_flips = if steps > 0 {
-        (flips as f64 - mode.exact_sign_changes(k, steps as f64 * h)) / steps as f64
-    } else {
-        0.0
-    };
-    let exploding =
-        guard_fired || step_failed || blown || growth_rate.is_nan() || growth_rate > GROWTH_RATE;
-    let class = if exploding {
-        Class::Exploding
-    } else if excess_flips > EXCESS_FLIPS {
-        Class::Oscillating
-    } else {
-        Class::Stable
-    };
-    Cell {
-        class,
-        growth_rate,
-        excess_flips,
-        steps,
-        guard_fired,
-        step_failed,
-    }
-}
-
-/// What a bisection found for the largest h w at which a run is not exploding.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Bound {
-    /// The boundary, to the bisection's precision.
-    At(f64),
-    /// Exploding already at the smallest h w searched.
-    Below(f64),
-    /// Bounded still at the largest h w searched.
-    Above(f64),
-}
-
-impl Bound {
-    pub fn show(self) -> String {
-        match self {
-            Bound::At(x) => format!("{x:.4}"),
-            Bound::Below(x) => format!("< {x:.0e}"),
-            Bound::Above(x) => format!("> {x:.0e}"),
-        }
-    }
-}
-
-/// The span of h w the bisection searches.
-pub const SEARCH: (f64, f64) = (1e-3, 1e3);
-
-/// Largest h w at which `method` on `mode` with |eigenvalue| `w` is not exploding: a
-/// bisection on log h between [`SEARCH`]'s ends, to a relative width of `rel`. It assumes
-/// one boundary in the span (true of every method here).
-pub fn largest_bounded_hw(method: Method, mode: Mode, w: f64, rel: f64) -> Bound {
-    let k = mode.stiffness(w);
-    let bounded = |hw: f64| classify(method, mode, k, hw / w).class != Class::Exploding;
-    let (mut lo, mut hi) = SEARCH;
-    if !bounded(lo) {
-        return Bound::Below(lo);
-    }
-    if bounded(hi) {
-        return Bound::Above(hi);
-    }
-    while hi / lo > 1.0 + rel {
-        let mid = (lo * hi).sqrt();
-        if bounded(mid) {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    Bound::At((lo * hi).sqrt())
-}
 
 /// The methods mapped: every fixed-step one.
 pub fn mapped_methods() -> Vec<Method> {
@@ -407,14 +91,6 @@ fn log_points(lo: f64, hi: f64, n: usize) -> Vec<f64> {
 pub fn runs(opts: &Options) -> u64 {
     let n = resolution(opts) as u64;
     Mode::ALL.len() as u64 * mapped_methods().len() as u64 * (n * n + 1)
-}
-
-/// One mode's map: every method's cells, and its bisection.
-struct Map {
-    mode: Mode,
-    ks: Vec<f64>,
-    hs: Vec<f64>,
-    panels: Vec<(Method, Vec<Cell>, Bound)>,
 }
 
 /// Writes `stability_<mode>.svg` for each mode into `out` and returns the index section.
@@ -460,9 +136,6 @@ pub fn write(out: &Path, opts: &Options, progress: &ProgressBar) -> anyhow::Resu
         markdown: report::markdown(&maps, n),
     })
 }
-
-mod plot;
-mod report;
 
 #[cfg(test)]
 mod tests {

@@ -1,6 +1,7 @@
 //! The maps as SVG: one panel per method, cells coloured by class, the limits as lines.
 
-use super::{theoretical_limit, theoretical_onset, Bound, Cell, Class, Limit, Mode, H_RANGE};
+use super::map::{Bound, Cell, Class};
+use super::mode::{theoretical_limit, theoretical_onset, Limit, Mode, H_RANGE};
 use crate::sim::Method;
 use plotters::prelude::*;
 use std::path::Path;

@@ -1,8 +1,8 @@
 //! The stability maps' section of index.md.
 
-use super::{
-    theoretical_limit, Class, Limit, Map, EXCESS_FLIPS, GROWTH_RATE, GUARD_FACTOR, STEPS, WINDOW,
-};
+use super::map::{Class, Map, EXCESS_FLIPS, GROWTH_RATE, STEPS, WINDOW};
+use super::mode::{theoretical_limit, Limit};
+use crate::bench::measure::GUARD_FACTOR;
 use std::fmt::Write as _;
 
 fn show_limit(limit: Limit) -> String {

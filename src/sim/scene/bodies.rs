@@ -1,13 +1,15 @@
 //! The scene's particles: the listed ones, then the chains and grids it generates (with
 //! their springs), in file order.
 
-use super::check::Check;
+use super::check::{Check, SceneError};
 use super::spec::SceneSpec;
-use super::{SceneError, MAX_PARTICLES};
 use crate::sim::force::{Force, Springs, MAX_STIFFNESS};
 use crate::sim::particles::Particles;
 use crate::sim::system::NamedForce;
 use crate::sim::Vec3;
+
+/// Most particles a scene may hold.
+pub const MAX_PARTICLES: usize = 1_000_000;
 
 /// The particles of `spec`, and the springs of its chains and grids, one named force each.
 /// The chains' and grids' ids go into `taken`.

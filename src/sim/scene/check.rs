@@ -1,11 +1,29 @@
 //! The field checks every part of a scene's validation uses: each error names the file,
-//! the field and the reason.
+//! the field and the reason ([`SceneError`]).
 
 use super::spec::V3;
-use super::SceneError;
 use crate::sim::force::Targets;
 use crate::sim::simulation::RESERVED_NAMES;
 use crate::sim::Vec3;
+use std::fmt;
+
+/// A scene that failed to load: which file, which field, and why.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub struct SceneError {
+    pub file: String,
+    pub field: String,
+    pub reason: String,
+}
+
+impl fmt::Display for SceneError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.field.is_empty() {
+            write!(f, "{}: {}", self.file, self.reason)
+        } else {
+            write!(f, "{}: {}: {}", self.file, self.field, self.reason)
+        }
+    }
+}
 
 /// Collects the file name for errors.
 pub(super) struct Check<'a> {

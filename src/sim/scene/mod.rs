@@ -13,6 +13,9 @@ mod check;
 mod objects;
 mod spec;
 
+pub use bodies::MAX_PARTICLES;
+pub use check::SceneError;
+pub use objects::MAX_SPRINGS;
 pub use spec::{
     ChainSpec, ColliderSpec, ForceSpec, GridSpec, LineSpec, ParticleSpec, PlaneSpec, RunSpec,
     SceneSpec,
@@ -22,30 +25,6 @@ use super::integrate::{Method, Settings};
 use super::simulation::{Simulation, MAX_DT};
 use super::system::ParticleSystem;
 use check::Check;
-use std::fmt;
-
-/// Most particles a scene may hold.
-pub const MAX_PARTICLES: usize = 1_000_000;
-/// Most springs a scene may hold.
-pub const MAX_SPRINGS: usize = 4_000_000;
-
-/// A scene that failed to load: which file, which field, and why.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-pub struct SceneError {
-    pub file: String,
-    pub field: String,
-    pub reason: String,
-}
-
-impl fmt::Display for SceneError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if self.field.is_empty() {
-            write!(f, "{}: {}", self.file, self.reason)
-        } else {
-            write!(f, "{}: {}: {}", self.file, self.field, self.reason)
-        }
-    }
-}
 
 /// A validated scene, ready to build simulations from (as often as needed: each build is
 /// the scene at t = 0).

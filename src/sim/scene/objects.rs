@@ -1,8 +1,7 @@
 //! The scene's named objects: its force objects and its colliders.
 
-use super::check::Check;
+use super::check::{Check, SceneError};
 use super::spec::{ColliderSpec, ForceSpec};
-use super::{SceneError, MAX_SPRINGS};
 use crate::sim::collide::Plane;
 use crate::sim::force::{
     ConstantForce, Drag, Force, Gravity, MouseSpring, Penalty, PenaltyShape, Radial, Springs, Wind,
@@ -11,6 +10,9 @@ use crate::sim::force::{
 use crate::sim::particles::Particles;
 use crate::sim::system::{NamedForce, NamedPlane};
 use std::collections::BTreeMap;
+
+/// Most springs a scene may hold.
+pub const MAX_SPRINGS: usize = 4_000_000;
 
 /// Appends the force objects of `specs` to `forces` (the generated springs, so far) for
 /// these `particles`; their names go into `taken`.

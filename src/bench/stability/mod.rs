@@ -28,6 +28,8 @@
 //! it grows less than the threshold and the map shows it stable (midpoint likewise below
 //! h w = 0.168). The adaptive integrator is not mapped: its controller picks its own
 //! substeps inside every step h, so a map over h would only show its tolerance.
+//!
+//! [`Guard`]: crate::sim::guard::Guard
 
 mod map;
 mod mode;

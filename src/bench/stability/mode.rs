@@ -6,7 +6,7 @@ use crate::sim::system::NamedForce;
 use crate::sim::{Method, ParticleSystem, Particles, Vec3};
 
 /// Particle mass (kg).
-pub(super) const MASS: f64 = 1.0;
+const MASS: f64 = 1.0;
 
 /// The two test modes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

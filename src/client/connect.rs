@@ -1,11 +1,10 @@
 //! The connection options every client verb shares, and the Zenoh configuration they make.
 
-use super::ClientError;
+use super::error::ClientError;
+use super::parse::parse_seconds;
 use crate::daemon::bus::{self, BusOptions, Mode};
 use std::path::PathBuf;
 use std::time::Duration;
-
-use super::parse_seconds;
 
 /// The endpoint `particled run` listens on, and clients connect to, by default.
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";

@@ -12,8 +12,8 @@ use zenoh::query::{ConsolidationMode, QueryTarget, ReplyError};
 use zenoh::sample::Sample;
 use zenoh::Session;
 
-use super::error::{without_source_locations, zenoh_error};
-use super::{ClientError, ConnectArgs};
+use super::connect::ConnectArgs;
+use super::error::{without_source_locations, zenoh_error, ClientError};
 use crate::daemon::bus::{self, msgpack, BusError};
 use crate::daemon::protocol::{
     self, ControlCmd, Event, ForceCmd, Info, KeySpace, Message, ParamCmd, Snapshot, WireValue,

@@ -15,12 +15,10 @@ mod user;
 pub use drag::Drag;
 pub use field::{Radial, Wind};
 pub use gravity::Gravity;
-pub use list::{ForceMut, Forces};
+pub use list::{ForceMut, Forces, NamedForce};
 pub use penalty::{Penalty, PenaltyShape};
 pub use spring::Springs;
-pub use user::{
-    ConstantForce, MouseSpring, UserForce, UserForceError, UserForceKind, UserForceView, UserForces,
-};
+pub use user::{ConstantForce, MouseSpring, UserForce, UserForceError, UserForceKind, UserForces};
 
 use super::params::{Param, ParamError, Value};
 use super::sparse::BlockSparse;

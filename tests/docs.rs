@@ -322,6 +322,11 @@ fn every_command_line_names_real_verbs_and_flags() {
         loop {
             let verb = helps.entry(path.clone()).or_insert_with(|| help(&path));
             match rest.first() {
+                // `particled help VERB` takes verb names, not flags.
+                Some(&"help") => {
+                    rest = &[];
+                    break;
+                }
                 Some(word) if verb.verbs.iter().any(|v| v == word) => {
                     path.push(word.to_string());
                     rest = &rest[1..];

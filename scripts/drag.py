@@ -1,17 +1,18 @@
 #!/usr/bin/env python3
 """Apply, move or clear a dragging force on a running particled simulation.
 
-Usage:
+Usage (with a Python that has the particled_client package: .venv/bin/python, made by
+scripts/test, or any environment where `pip install clients/python` ran):
     # a constant dragging force of [0, 10, 0] N on particle 0 (stays until cleared)
-    python3 scripts/drag.py --force 0,10,0 --particles 0
+    python scripts/drag.py --force 0,10,0 --particles 0
     # a mouse spring pulling particle 0 toward (0, 0.5, 0), k = 200 1/s^2 per unit mass
-    python3 scripts/drag.py --target 0,0.5,0 --stiffness 200
+    python scripts/drag.py --target 0,0.5,0 --stiffness 200
     # the same, held only while this script runs (released on Ctrl-C or if it dies)
-    python3 scripts/drag.py --target 0,0.5,0 --stiffness 200 --client me
+    python scripts/drag.py --target 0,0.5,0 --stiffness 200 --client me
     # move the spring's target around a circle of radius 0.2 for 10 s at 30 Hz
-    python3 scripts/drag.py --move --target 0,0,0 --radius 0.2 --period 2 --seconds 10
+    python scripts/drag.py --move --target 0,0,0 --radius 0.2 --period 2 --seconds 10
     # remove it (by id; --all removes every client force)
-    python3 scripts/drag.py --clear --id drag
+    python scripts/drag.py --clear --id drag
 """
 
 import argparse
@@ -20,7 +21,11 @@ import sys
 import threading
 import time
 
-import particled_client as pc
+try:
+    import particled_client as pc
+except ImportError as e:  # a Python without the package
+    sys.exit(f"error: {e}: this script needs the particled_client package; run it with "
+             ".venv/bin/python (scripts/test makes .venv) or pip install clients/python")
 
 EPILOG = """\
 Forces (ForceCmd on <prefix>/<sim>/cmd/force):
@@ -50,7 +55,10 @@ Move mode (--move):
   At the end the spring is cleared unless --keep is given. With --client the token is held
   while moving (and --keep cannot keep it: the daemon releases it when the token goes).
 
-Exit status: 0 ok, 1 error reply, 3 no daemon answered, 130 Ctrl-C during a move.
+Exit status (the particled CLI's): 0 ok (also at the Ctrl-C that ends a hold or a move
+without --seconds), 1 no daemon answered or another failure, 2 bad arguments or an error
+reply from the daemon, 130 Ctrl-C (SIGINT) before the --seconds of a hold or a move were up
+(the force is cleared first).
 """
 
 
@@ -195,8 +203,10 @@ def main():
             print(f"holding it as client {args.client!r} "
                   f"({'for %g s' % args.seconds if args.seconds else 'Ctrl-C to release'})",
                   flush=True)
-            hold(args.seconds)  # Ctrl-C is the normal way to end here
+            interrupted = hold(args.seconds)  # without --seconds, Ctrl-C is the way to end
             release(c, args)
+            if interrupted and args.seconds:
+                raise KeyboardInterrupt  # cut short: exit as interrupted, the force released
             return 0
 
     return pc.main_guard(run)
@@ -228,7 +238,7 @@ def move(c, args):
                 break
             nxt = start + sent * period
             time.sleep(max(0.0, nxt - time.monotonic()))
-            c.put("cmd/force", spring(args, path_point(args, time.monotonic() - start)))
+            c.put(c.keys.force, spring(args, path_point(args, time.monotonic() - start)))
             sent += 1
     except KeyboardInterrupt:
         interrupted = True
@@ -239,7 +249,9 @@ def move(c, args):
     else:
         print(f"{args.id}: {sent} updates sent", flush=True)
         release(c, args)
-    return pc.EXIT_INTERRUPTED if interrupted else 0
+    if interrupted and seconds:
+        raise KeyboardInterrupt  # cut short: exit as interrupted, the spring released
+    return 0
 
 
 if __name__ == "__main__":

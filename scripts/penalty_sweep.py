@@ -34,12 +34,15 @@ never stable undamped); symplectic Euler's undamped limit is h w = 2; implicit E
 stable at any h. RK4's region bulges past 2.83 just left of the imaginary axis, which is
 why lightly damped modes reach h w of about 2.95.
 
-Usage:
-    python3 scripts/penalty_sweep.py --k 100,1000,10000 --force 10
-    python3 scripts/penalty_sweep.py --k 100,1000 --force 10 --integrator euler --zeta 0.5
-    python3 scripts/penalty_sweep.py --k 1e2,1e3,1e4,1e5 --png sweep.png --json
+Usage (with a Python that has the particled_client package: .venv/bin/python, made by
+scripts/test, or any environment where `pip install "clients/python[plot]"` ran):
+    python scripts/penalty_sweep.py --k 100,1000,10000 --force 10
+    python scripts/penalty_sweep.py --k 100,1000 --force 10 --integrator euler --zeta 0.5
+    python scripts/penalty_sweep.py --k 1e2,1e3,1e4,1e5 --png sweep.png --json
 
-Exit status: 0 when the sweep ran, 1 on an error reply, 3 when no daemon answers.
+Exit status (the particled CLI's): 0 when the sweep ran, 1 when no daemon answers or the
+simulation lacks what the sweep needs, 2 on bad arguments or an error reply from the daemon,
+130 on Ctrl-C (SIGINT; the daemon is restored first).
 """
 
 import argparse
@@ -48,7 +51,11 @@ import json
 import math
 import sys
 
-import particled_client as pc
+try:
+    import particled_client as pc
+except ImportError as e:  # a Python without the package
+    sys.exit(f"error: {e}: this script needs the particled_client package; run it with "
+             ".venv/bin/python (scripts/test makes .venv) or pip install clients/python")
 
 #: A trial whose deviation amplitude fell below this (in units of f/k) is stable.
 DECAYED = 1e-12
@@ -224,10 +231,10 @@ class Sweep:
         names = {p["name"]: p for p in info["params"]}
         for n in (self.kname, self.kdname):
             if n not in names:
-                raise pc.DaemonError(
+                raise pc.ClientError(
                     "not_found", f"the simulation has no parameter '{n}' (see --penalty)")
         if args.via == "param" and args.pull_param not in names:
-            raise pc.DaemonError(
+            raise pc.ClientError(
                 "not_found", f"the simulation has no parameter '{args.pull_param}'")
         if args.extra_damping is not None:
             self.extra = args.extra_damping
@@ -240,7 +247,7 @@ class Sweep:
         self.integrators = info["integrators"]
         self.stab_integrator = args.integrator or info["integrator"]
         if self.stab_integrator not in self.integrators:
-            raise pc.DaemonError(
+            raise pc.ClientError(
                 "bad_request", f"unknown integrator '{self.stab_integrator}' (known: "
                 + ", ".join(self.integrators) + ")")
         self.offset_integrator = info["integrator"]
@@ -256,7 +263,7 @@ class Sweep:
         s = self.c.snapshot()
         i = self.a.particle
         if i >= len(s["x"]):
-            raise pc.DaemonError("not_found", f"no particle {i} (the scene has {len(s['x'])})")
+            raise pc.ClientError("not_found", f"no particle {i} (the scene has {len(s['x'])})")
         return s["t"], s["x"][i][1], s["v"][i][1]
 
     def run_steps(self, n):
@@ -483,7 +490,7 @@ def main():
             original = c.param_get(restore_names)
             snap = c.snapshot()
             if args.via == "force" and any(f.get("id") == args.force_id for f in snap["forces"]):
-                raise pc.DaemonError(
+                raise pc.ClientError(
                     "incorrect_state",
                     f"a force with id '{args.force_id}' is already active; clear it or "
                     "choose --force-id")
@@ -514,7 +521,7 @@ def main():
                     c.reset()
                     if not was_paused and not args.leave_paused:
                         c.resume()
-                except pc.DaemonError as e:
+                except pc.ClientError as e:
                     sys.stderr.write(f"warning: restoring the daemon failed: {e}\n")
             doc = {
                 "sim": c.root,

@@ -1,12 +1,13 @@
 #!/usr/bin/env python3
 """Watch a particled daemon live: one line per State (or --stats) message, or a plot.
 
-Usage:
-    python3 scripts/watch.py                          # state lines until Ctrl-C
-    python3 scripts/watch.py --stats                  # stats lines (10 Hz)
-    python3 scripts/watch.py --particles 0,3 --seconds 5
-    python3 scripts/watch.py --seconds 2 --png y.png  # record 2 s headless, plot y(t)
-    python3 scripts/watch.py --seconds 2 --png x.png --coord x --quiet
+Usage (with a Python that has the particled_client package: .venv/bin/python, made by
+scripts/test, or any environment where `pip install "clients/python[plot]"` ran):
+    python scripts/watch.py                          # state lines until Ctrl-C
+    python scripts/watch.py --stats                  # stats lines (10 Hz)
+    python scripts/watch.py --particles 0,3 --seconds 5
+    python scripts/watch.py --seconds 2 --png y.png  # record 2 s headless, plot y(t)
+    python scripts/watch.py --seconds 2 --png x.png --coord x --quiet
 
 State lines show the tick, the simulated time t, and for each chosen particle its position
 (and velocity, when the daemon publishes velocities). Stats lines show the tick, t, paused,
@@ -18,7 +19,9 @@ The daemon publishes a State only when the simulation moved: a paused daemon sen
 matplotlib's Agg backend (no display needed) and saves one curve per chosen particle of the
 chosen coordinate against t; it fails (status 1) if no state arrived.
 
-Exit status: 0 ok, 1 error (or nothing recorded for --png), 3 no daemon answered.
+Exit status (the particled CLI's): 0 ok (also at the Ctrl-C that ends watching), 1 no
+daemon answered, nothing recorded for --png, or another failure, 2 bad arguments or an error
+reply, 130 Ctrl-C (SIGINT) before watching began.
 """
 
 import argparse
@@ -27,7 +30,11 @@ import queue
 import sys
 import time
 
-import particled_client as pc
+try:
+    import particled_client as pc
+except ImportError as e:  # a Python without the package
+    sys.exit(f"error: {e}: this script needs the particled_client package; run it with "
+             ".venv/bin/python (scripts/test makes .venv) or pip install clients/python")
 
 COORDS = {"x": 0, "y": 1, "z": 2}
 
@@ -123,7 +130,7 @@ def main():
     def run():
         with pc.connect(args) as c:
             c.info()  # fail early (and clearly) if the simulation does not answer
-            key = c.key("stats" if args.stats else "state")
+            key = c.keys.stats if args.stats else c.keys.state
             inbox = queue.Queue()
             sub = c.session.declare_subscriber(
                 key, lambda sample: inbox.put(sample.payload.to_bytes()))
@@ -153,7 +160,7 @@ def main():
                 sub.undeclare()
             if args.png:
                 if not records:
-                    raise pc.DaemonError(
+                    raise pc.ClientError(
                         "no_data", f"no State message on {key} while recording (is the "
                         "simulation paused? it publishes only when it moves)")
                 save_png(args.png, records, args.particles, args.coord, c.root)

@@ -130,3 +130,17 @@ impl Rng {
         )
     }
 }
+
+/// The Python that runs the project's Python clients in the tests: `$PARTICLED_PYTHON` when
+/// set (scripts/test sets it), else the checkout's `.venv/bin/python` (which scripts/test
+/// makes). Fails the test, in one line, when there is neither.
+pub fn python() -> std::path::PathBuf {
+    if let Some(path) = std::env::var_os("PARTICLED_PYTHON").filter(|p| !p.is_empty()) {
+        return path.into();
+    }
+    let venv = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
+    if venv.exists() {
+        return venv;
+    }
+    panic!("the Python test environment is missing: run scripts/test (it makes .venv)");
+}

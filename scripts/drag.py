@@ -55,10 +55,10 @@ Move mode (--move):
   At the end the spring is cleared unless --keep is given. With --client the token is held
   while moving (and --keep cannot keep it: the daemon releases it when the token goes).
 
-Exit status (the particled CLI's): 0 ok (also at the Ctrl-C that ends a hold or a move
-without --seconds), 1 no daemon answered or another failure, 2 bad arguments or an error
-reply from the daemon, 130 Ctrl-C (SIGINT) before the --seconds of a hold or a move were up
-(the force is cleared first).
+Exit status (the particled CLI's): 0 ok (also at the Ctrl-C that ends a --client hold
+without --seconds, or a --move --seconds 0), 1 no daemon answered or another failure, 2 bad
+arguments or an error reply from the daemon, 130 Ctrl-C (SIGINT) before the seconds of a
+hold or a move were up (the force is cleared first).
 """
 
 

@@ -17,6 +17,8 @@ use particled::daemon::protocol::{
 use particled::sim::scene::Scene;
 use serde_json::Value;
 
+mod common;
+
 /// One fenced code block of a markdown file.
 struct Block {
     file: String,
@@ -483,5 +485,89 @@ fn every_project_path_named_exists() {
         named >= 30,
         "the pages name the project's files: found {named}"
     );
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// The Python command lines in the docs: `python3 scripts/X.py ...`, `.venv/bin/python
+/// scripts/X.py ...`, `python -m particled_client ...`, in code blocks or inline code: the
+/// program (a script path or `-m particled_client`) and its words.
+fn python_lines() -> Vec<(String, Vec<String>, String)> {
+    let mut found = Vec::new();
+    for page in pages() {
+        let text = std::fs::read_to_string(&page).expect("a readable page");
+        for (i, line) in text.lines().enumerate() {
+            for span in line.split('`') {
+                let span = span.split(" #").next().unwrap_or(span);
+                let words: Vec<&str> = span.split_whitespace().collect();
+                let Some(at) = words
+                    .iter()
+                    .position(|w| matches!(*w, "python" | "python3" | ".venv/bin/python"))
+                else {
+                    continue;
+                };
+                let program: Vec<String> = match words.get(at + 1..at + 3) {
+                    Some(["-m", "particled_client"]) => {
+                        vec!["-m".into(), "particled_client".into()]
+                    }
+                    _ => match words.get(at + 1) {
+                        Some(s) if s.starts_with("scripts/") && s.ends_with(".py") => {
+                            vec![s.to_string()]
+                        }
+                        _ => continue,
+                    },
+                };
+                let rest = words[at + 1 + program.len()..].join(" ");
+                found.push((format!("{}:{}", name(&page), i + 1), program, rest));
+            }
+        }
+    }
+    found
+}
+
+#[test]
+fn every_python_command_line_names_real_options() {
+    let lines = python_lines();
+    assert!(
+        lines.len() >= 5,
+        "the docs run the Python clients: found {}",
+        lines.len()
+    );
+    let python = common::python();
+    let mut helps: HashMap<Vec<String>, String> = HashMap::new();
+    let mut failures = Vec::new();
+    for (origin, program, rest) in &lines {
+        let help = helps.entry(program.clone()).or_insert_with(|| {
+            let output = Command::new(&python)
+                .args(program)
+                .arg("--help")
+                .current_dir(root())
+                .output()
+                .expect("the project's Python runs");
+            assert!(
+                output.status.success(),
+                "{} --help fails: {}",
+                program.join(" "),
+                String::from_utf8_lossy(&output.stderr)
+            );
+            String::from_utf8_lossy(&output.stdout).into_owned()
+        });
+        for word in rest.split_whitespace() {
+            for piece in word.split(['[', ']', '(', ')', '|']) {
+                let Some(flag) = piece.strip_prefix("--") else {
+                    continue;
+                };
+                let flag = format!("--{}", flag.split('=').next().unwrap_or(flag));
+                let offered = help
+                    .split(|c: char| c.is_whitespace() || c == ',' || c == '[')
+                    .any(|w| w == flag);
+                if flag.len() > 2 && !offered {
+                    failures.push(format!(
+                        "{origin}: `{} {rest}` has no option {flag}",
+                        program.join(" ")
+                    ));
+                }
+            }
+        }
+    }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }

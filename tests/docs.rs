@@ -440,10 +440,12 @@ fn every_relative_link_points_at_a_file_and_heading() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
-/// Paths the pages tell a user to make (kept out of git), so not in a clone.
-const MADE_BY_THE_USER: [&str; 2] = [
+/// Paths the pages tell a user to make (kept out of git), so not in a clone, and what is under
+/// them.
+const MADE_BY_THE_USER: [&str; 3] = [
     "config/zenoh/credentials.txt",
     "config/zenoh/secure-client.local.json5",
+    "config/zenoh/certs",
 ];
 
 #[test]
@@ -471,7 +473,9 @@ fn every_project_path_named_exists() {
                     continue;
                 }
                 let path = word[start..].trim_end_matches(['.', ':', '*']);
-                if path.contains(['<', '>', '{', '$', '*']) || MADE_BY_THE_USER.contains(&path) {
+                if path.contains(['<', '>', '{', '$', '*'])
+                    || MADE_BY_THE_USER.iter().any(|m| path.starts_with(m))
+                {
                     continue;
                 }
                 named += 1;

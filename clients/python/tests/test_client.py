@@ -1,5 +1,5 @@
 """Unit tests of particled_client that need no daemon: the key space from `info`, the exit
-statuses, the Zenoh configuration and the argument types. tests/python_scripts.rs runs them
+statuses, the Zenoh configuration and the argument types. tests/python_scripts/ runs them
 (`python -m unittest discover -s clients/python/tests`)."""
 
 import argparse

@@ -3,7 +3,7 @@
 //! step its energy passes the allowance; at a factor of 2, a chain driven by a dragging
 //! force, a moving mouse spring and impulses never trips it with any integrator, and the
 //! work of radial fields and impulses is counted as it should be. (Explosions past the step
-//! limits, caught before any NaN, are in tests/hard_cases.rs.)
+//! limits, caught before any NaN, are in tests/hard_cases/.)
 
 use particled::headless::load_scene;
 use particled::sim::guard::{Blowup, Guard};

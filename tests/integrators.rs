@@ -1,6 +1,6 @@
 //! Integrators against known answers: convergence orders, exact per-step energy factors,
 //! stability of explicit Euler on a linear decay, adaptive tolerance, and stability
-//! regions. (The course notes' rotation system is in tests/hard_cases.rs.)
+//! regions. (The course notes' rotation system is in tests/hard_cases/.)
 
 mod common;
 

@@ -19,6 +19,7 @@ use common::{dense, Rng};
 use nalgebra::{Cholesky, DMatrix};
 use particled::headless::load_scene;
 use particled::sim::force::{Force, JacobianMode};
+use particled::sim::lanes::Lanes;
 use particled::sim::sparse::BlockSparse;
 use particled::sim::{Mat3, ParticleSystem, Scene, Vec3};
 use std::path::{Path, PathBuf};
@@ -295,6 +296,26 @@ fn system_matrix(sys: &ParticleSystem, jx: &BlockSparse, jv: &BlockSparse, h: f6
     a
 }
 
+/// The largest difference between two matrices of one pattern, relative to their largest
+/// entry.
+fn max_gap(a: &BlockSparse, b: &BlockSparse) -> f64 {
+    let blocks = |m: &BlockSparse| -> Vec<Mat3> {
+        m.diag
+            .iter()
+            .chain(&m.upper)
+            .chain(&m.lower)
+            .copied()
+            .collect()
+    };
+    let (a, b) = (blocks(a), blocks(b));
+    let scale = b.iter().map(|m| m.amax()).fold(f64::MIN_POSITIVE, f64::max);
+    a.iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).amax())
+        .fold(0.0, f64::max)
+        / scale
+}
+
 /// The filtered matrix: free particles only, numbered in order (`free[i]` for particle i).
 struct Filtered<'a> {
     a: &'a BlockSparse,
@@ -460,9 +481,52 @@ fn check_scene(scene: &Scene, rng: &mut Rng) -> Vec<String> {
             &mut jx,
             &mut jv,
         );
+        let mut jxv = vec![Vec3::zeros(); sys.len()];
+        jx.mul(&state.v, &mut jxv);
+        let mut sjx = sys.jacobian_pattern();
+        let mut sjv = sys.jacobian_pattern();
+        sys.jacobian(
+            state.t,
+            &state.x,
+            &state.v,
+            JacobianMode::Symmetric,
+            &mut sjx,
+            &mut sjv,
+        );
         for h in hs {
             let what = format!("{}, {}, h = {h}", scene.name, state.what);
-            let a = system_matrix(&sys, &jx, &jv, h);
+            let blocks = system_matrix(&sys, &jx, &jv, h);
+            // The matrix the solver assembles in one pass (one block per spring), and
+            // df/dx v beside it, are the same as those built from the Jacobians.
+            let mut assembled = sys.system_matrix();
+            let mut jxw = vec![Vec3::zeros(); sys.len()];
+            sys.assemble_system(
+                (state.t, &state.x, &state.v),
+                h,
+                false,
+                Some((&state.v, &mut jxw)),
+                &mut assembled,
+                &Lanes::serial(),
+            );
+            let a = assembled.to_block_sparse(sys.forces().edges());
+            let gap = max_gap(&a, &blocks);
+            if !(gap <= 1e-12) {
+                failures.push(format!(
+                    "{what}: assembled A differs from M - h Jv - h^2 Jx by {gap:.3e} (relative)"
+                ));
+            }
+            let scale = jxv.iter().map(|v| v.amax()).fold(1e-300, f64::max);
+            let off = jxw
+                .iter()
+                .zip(&jxv)
+                .map(|(a, b)| (a - b).amax())
+                .fold(0.0, f64::max)
+                / scale;
+            if !(off <= 1e-12) {
+                failures.push(format!(
+                    "{what}: assembled df/dx v differs by {off:.3e} (relative)"
+                ));
+            }
             let filtered = Filtered::new(&a, &sys.particles.pinned);
             checked += 1;
             if !a.is_symmetric(SYMMETRY_TOL) {

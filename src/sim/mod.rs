@@ -8,6 +8,7 @@
 //! - [`collide`]: point-plane contact.
 //! - [`system`]: the particle system, derivEval and energy.
 //! - [`integrate`]: explicit, adaptive and implicit integrators, CG.
+//! - [`lanes`]: deterministic chunked parallelism for the implicit solve.
 //! - [`simulation`]: a system with its integrator, stepped tick by tick; parameters.
 //! - [`scene`]: scene descriptions (TOML) with validation.
 
@@ -15,6 +16,7 @@ pub mod collide;
 pub mod force;
 pub mod guard;
 pub mod integrate;
+pub mod lanes;
 pub mod params;
 pub mod particles;
 pub mod scene;

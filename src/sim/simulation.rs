@@ -2,6 +2,7 @@
 
 use super::force::UserForceError;
 use super::integrate::{CgReport, Integrator, Method, Settings, StepError, StepReport};
+use super::lanes::MAX_THREADS;
 use super::params::{Param, ParamError, Value};
 use super::system::{Energy, ParticleSystem};
 use super::Vec3;
@@ -30,7 +31,7 @@ pub struct Simulation {
 
 impl Simulation {
     pub fn new(system: ParticleSystem, method: Method, dt: f64, settings: Settings) -> Self {
-        let integrator = Integrator::new(method, &system);
+        let integrator = build(method, &system, &settings);
         Simulation {
             initial_x: system.particles.x.clone(),
             initial_v: system.particles.v.clone(),
@@ -116,7 +117,7 @@ impl Simulation {
     /// Switches the integrator between steps; the state carries over unchanged.
     pub fn set_method(&mut self, method: Method) {
         if method != self.method() {
-            self.integrator = Integrator::new(method, &self.system);
+            self.integrator = build(method, &self.system, &self.settings);
         }
     }
 
@@ -138,7 +139,7 @@ impl Simulation {
         self.system.user.end_step();
         self.tick = 0;
         self.last = StepReport::default();
-        self.integrator = Integrator::new(self.method(), &self.system);
+        self.integrator = build(self.method(), &self.system, &self.settings);
     }
 
     /// Puts back a state taken earlier at `tick` (the last good one after a blow-up, say):
@@ -213,6 +214,13 @@ impl Simulation {
             )
             .at_least(1.0)
             .at_most(1000.0),
+            Param::int(
+                "integrator.threads",
+                s.threads as i64,
+                "implicit integrators: threads for assembly and CG (same result on any number)",
+            )
+            .at_least(1.0)
+            .at_most(MAX_THREADS as f64),
         ];
         for named in &self.system.forces {
             named.force.params(&named.name, &mut out);
@@ -277,6 +285,16 @@ impl Simulation {
             "integrator.newton_tol" => self.settings.newton_tol = value.as_f64(),
             "integrator.newton_max_iter" => {
                 self.settings.newton_max_iter = value.as_f64() as u32;
+            }
+            "integrator.threads" => {
+                let threads = value.as_f64() as u32;
+                self.integrator
+                    .set_threads(threads)
+                    .map_err(|e| ParamError::Invalid {
+                        name: name.to_string(),
+                        reason: e.to_string(),
+                    })?;
+                self.settings.threads = threads;
             }
             _ => {
                 let (object, field) = name.split_once('.').ok_or_else(|| ParamError::NotFound {
@@ -361,4 +379,14 @@ impl Simulation {
         }
         ids
     }
+}
+
+/// An integrator for `method` with its solves on `settings.threads` threads (on the
+/// stepping thread alone if that many cannot be started: the result is the same).
+fn build(method: Method, system: &ParticleSystem, settings: &Settings) -> Integrator {
+    let mut integrator = Integrator::new(method, system);
+    if integrator.set_threads(settings.threads).is_err() {
+        let _ = integrator.set_threads(1);
+    }
+    integrator
 }

@@ -2,6 +2,8 @@
 
 use super::collide::{Contacts, Plane};
 use super::force::{Eval, Force, ForceMut, Forces, JacobianMode, UserForces};
+use super::integrate::SystemMatrix;
+use super::lanes::Lanes;
 use super::particles::Particles;
 use super::sparse::BlockSparse;
 use super::Vec3;
@@ -227,6 +229,85 @@ impl ParticleSystem {
         self.counters.jacobians += 1;
         let s = self.current();
         assemble(&self.forces, &self.user, &s, mode, jx, jv);
+    }
+
+    /// An empty system matrix (`integrate::matrix`) with this system's pattern.
+    pub fn system_matrix(&self) -> SystemMatrix {
+        SystemMatrix::new(self.len(), self.forces.edges())
+    }
+
+    /// Whether a force other than the springs has Jacobian blocks (its diagonal ones).
+    fn has_own_jacobian(&self) -> bool {
+        !self.user.is_empty()
+            || self
+                .forces
+                .iter()
+                .any(|f| f.force.has_jacobian() && !matches!(f.force, Force::Springs(_)))
+    }
+
+    /// Assembles the implicit step's matrix A = M - g df/dv - g^2 df/dx (solver Jacobians)
+    /// at the given state into `a`, and, when `w` is given, df/dx w into its second part:
+    /// one pass over the springs, one over the particles, on `lanes`. `exact` keeps the
+    /// compressed springs' negative transverse stiffness (A may then be indefinite; its
+    /// preconditioner is still the clamped one's). (The caller counts it in
+    /// `counters.jacobians`.)
+    pub fn assemble_system(
+        &self,
+        state: (f64, &[Vec3], &[Vec3]),
+        g: f64,
+        exact: bool,
+        w: Option<(&[Vec3], &mut [Vec3])>,
+        a: &mut SystemMatrix,
+        lanes: &Lanes,
+    ) {
+        assert!(
+            a.dim() == self.len() && a.edges() == self.forces.edges().len(),
+            "a system matrix of {} particles and {} edges for a system of {} and {}",
+            a.dim(),
+            a.edges(),
+            self.len(),
+            self.forces.edges().len()
+        );
+        let (t, x, v) = state;
+        let s = Eval {
+            t,
+            x,
+            v,
+            mass: &self.particles.mass,
+        };
+        let w_in = w.as_ref().map(|(w, _)| *w);
+        for named in self.forces.iter() {
+            if let Force::Springs(k) = &named.force {
+                let slots = k.edge_base..k.edge_base + k.pairs.len();
+                let mut scratch = std::mem::take(&mut a.partials_for_springs);
+                k.solver_blocks(
+                    &s,
+                    g,
+                    exact,
+                    w_in,
+                    &mut a.blocks[slots.clone()],
+                    &mut a.jxw_edge[slots],
+                    &mut scratch,
+                    lanes,
+                );
+                a.partials_for_springs = scratch;
+            }
+        }
+        let own = self.has_own_jacobian();
+        if own {
+            a.own_jx.clear();
+            a.own_jv.clear();
+            for named in self.forces.iter() {
+                if named.force.has_jacobian() && !matches!(named.force, Force::Springs(_)) {
+                    named
+                        .force
+                        .jacobian(&s, JacobianMode::Solver, &mut a.own_jx, &mut a.own_jv);
+                }
+            }
+            self.user
+                .jacobian(&s, JacobianMode::Solver, &mut a.own_jx, &mut a.own_jv);
+        }
+        a.finish(&self.particles.mass, g, own, w, lanes);
     }
 
     /// Detects and resolves plane contacts after a step; `v_before` holds the velocities at

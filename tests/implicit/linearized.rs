@@ -5,45 +5,58 @@ use crate::common::dense;
 use crate::{hanging_chain, hanging_equilibrium_energy, CHAIN};
 use nalgebra::{DMatrix, DVector};
 use particled::sim::force::JacobianMode;
-use particled::sim::integrate::{Cg, Filter};
+use particled::sim::integrate::{Cg, Filter, Start};
+use particled::sim::lanes::Lanes;
 use particled::sim::params::Value;
-use particled::sim::{Mat3, Method, ParticleSystem, Settings, Simulation, Vec3};
+use particled::sim::{Method, ParticleSystem, Settings, Simulation, Vec3};
 
-/// The linearized Baraff-Witkin step written out from the public pieces: derivEval and the
-/// solver Jacobians at the start, A = M - h Jv - h^2 Jx, b = h (f0 + h Jx v0), CG on the free
-/// rows, v1 = v0 + dv, x1 = x0 + h v1.
-fn linearized_step_by_hand(sys: &mut ParticleSystem, h: f64, settings: &Settings, cg: &mut Cg) {
+/// The linearized Baraff-Witkin step written out from the public pieces: derivEval at the
+/// start, A = M - h Jv - h^2 Jx and df/dx v0 assembled in one pass (the solver Jacobians),
+/// b = h (f0 + h Jx v0), CG on the free rows started from the last step's dv (`warm`, none
+/// at the first step), v1 = v0 + dv, x1 = x0 + h v1.
+fn linearized_step_by_hand(
+    sys: &mut ParticleSystem,
+    h: f64,
+    settings: &Settings,
+    cg: &mut Cg,
+    warm: &mut Option<Vec<Vec3>>,
+) {
     let n = sys.len();
     let mut accel = vec![Vec3::zeros(); n];
     sys.derive_current(&mut accel);
-    let (mut jx, mut jv, mut a) = (
-        sys.jacobian_pattern(),
-        sys.jacobian_pattern(),
-        sys.jacobian_pattern(),
+    let mut a = sys.system_matrix();
+    let mut jxv = vec![Vec3::zeros(); n];
+    let p = &sys.particles;
+    sys.assemble_system(
+        (sys.t, &p.x, &p.v),
+        h,
+        false,
+        Some((&p.v, &mut jxv)),
+        &mut a,
+        &Lanes::serial(),
     );
-    sys.jacobian_current(JacobianMode::Solver, &mut jx, &mut jv);
-    let h2 = h * h;
-    for i in 0..n {
-        a.diag[i] = Mat3::identity() * sys.particles.mass[i] - h * jv.diag[i] - h2 * jx.diag[i];
-    }
-    for e in 0..a.edges.len() {
-        a.upper[e] = -h * jv.upper[e] - h2 * jx.upper[e];
-        a.lower[e] = -h * jv.lower[e] - h2 * jx.lower[e];
-    }
     let p = &mut sys.particles;
     let mut rhs = vec![Vec3::zeros(); n];
-    jx.mul(&p.v, &mut rhs);
-    for (r, f) in rhs.iter_mut().zip(&p.f) {
-        *r = h * (f + h * *r);
+    for ((r, f), j) in rhs.iter_mut().zip(&p.f).zip(&jxv) {
+        *r = h * (f + h * j);
     }
-    let mut dv = vec![Vec3::zeros(); n];
+    let filter = Filter::pinned(&p.pinned);
+    let (mut dv, start) = match warm.take() {
+        Some(mut w) => {
+            filter.apply(&mut w);
+            (w, Start::Given)
+        }
+        None => (vec![Vec3::zeros(); n], Start::Zero),
+    };
     cg.solve(
-        &a,
+        &mut a,
         &rhs,
         &mut dv,
-        &Filter::pinned(&p.pinned),
+        start,
+        &filter,
         settings.cg_tol,
         settings.cg_max_iter,
+        &Lanes::serial(),
     )
     .unwrap();
     for (((x, v), dv), &pinned) in p.x.iter_mut().zip(p.v.iter_mut()).zip(&dv).zip(&p.pinned) {
@@ -52,6 +65,7 @@ fn linearized_step_by_hand(sys: &mut ParticleSystem, h: f64, settings: &Settings
             *x += h * *v;
         }
     }
+    *warm = Some(dv);
     sys.t += h;
 }
 
@@ -76,6 +90,7 @@ fn newton_max_iter_1_is_the_linearized_step_bit_for_bit() {
     assert_eq!(sim.settings.newton_max_iter, 1);
     let mut by_hand = hanging_chain(n, spacing, mass, ks);
     let mut cg = Cg::new(n);
+    let mut warm = None;
     let bits = |v: &[Vec3]| -> Vec<u64> {
         v.iter()
             .flat_map(|p| p.iter().map(|c| c.to_bits()))
@@ -84,7 +99,7 @@ fn newton_max_iter_1_is_the_linearized_step_bit_for_bit() {
     for step in 0..120 {
         let r = sim.step().unwrap();
         assert_eq!((r.newton_iters, r.deriv_evals), (1, 1), "step {step}");
-        linearized_step_by_hand(&mut by_hand, h, &sim.settings, &mut cg);
+        linearized_step_by_hand(&mut by_hand, h, &sim.settings, &mut cg, &mut warm);
         assert_eq!(
             bits(sim.x()),
             bits(&by_hand.particles.x),

@@ -10,6 +10,7 @@
 mod common;
 
 mod bdf2;
+mod cloth;
 mod compressed;
 mod energy;
 mod linearized;

@@ -1,6 +1,8 @@
 //! Damped springs in bulk: one object holds every spring of a chain or a cloth.
 
 use super::{no_field, Eval, JacobianMode};
+use crate::sim::integrate::EdgeBlock;
+use crate::sim::lanes::Lanes;
 use crate::sim::params::{Param, ParamError, Value};
 use crate::sim::sparse::BlockSparse;
 use crate::sim::{Mat3, Vec3};
@@ -116,6 +118,57 @@ impl Springs {
                 m.lower[e] -= blk;
             }
         }
+    }
+
+    /// This object's part of the implicit step's system matrix (see
+    /// `integrate::matrix`): for each spring its block B = -(g Kv + g^2 Kx) as
+    /// (n, alpha, beta), into `blocks` (this object's slots of the pattern), and, when `w`
+    /// is given, Kx (w_a - w_b) into `jxw`. Kx is the solver-mode stiffness (transverse
+    /// stretch 1 - r/l clamped at zero) unless `exact`, which keeps a compressed spring's
+    /// negative transverse stiffness (the true Hessian of its energy). Springs are
+    /// independent, so the chunks run on `lanes` in any order with the same result.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solver_blocks(
+        &self,
+        s: &Eval,
+        g: f64,
+        exact: bool,
+        w: Option<&[Vec3]>,
+        blocks: &mut [EdgeBlock],
+        jxw: &mut [Vec3],
+        partials: &mut [f64],
+        lanes: &Lanes,
+    ) {
+        let (ks, kd, g2) = (self.ks, self.kd, g * g);
+        let (pairs, rest) = (&self.pairs, &self.rest);
+        lanes.map2(blocks, jxw, partials, |springs, out, q| {
+            for (k, e) in springs.enumerate() {
+                let [a, b] = pairs[e];
+                let (a, b) = (a as usize, b as usize);
+                let d = s.x[a] - s.x[b];
+                let l = d.norm();
+                if l < DEGENERATE {
+                    out[k] = EdgeBlock::default();
+                    q[k] = Vec3::zeros();
+                    continue;
+                }
+                let n = d / l;
+                let mut stretch = 1.0 - rest[e] / l;
+                if !exact {
+                    stretch = stretch.max(0.0);
+                }
+                out[k] = EdgeBlock {
+                    n,
+                    alpha: g2 * ks * stretch,
+                    beta: g * kd + g2 * ks * (1.0 - stretch),
+                };
+                if let Some(w) = w {
+                    let dw = w[a] - w[b];
+                    q[k] = -ks * (stretch * dw + ((1.0 - stretch) * n.dot(&dw)) * n);
+                }
+            }
+            0.0
+        });
     }
 
     pub fn params(&self, prefix: &str, out: &mut Vec<Param>) {

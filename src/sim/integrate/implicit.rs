@@ -5,6 +5,7 @@
 use super::cg::CgReport;
 use super::newton::Newton;
 use super::{Settings, StepError, StepReport};
+use crate::sim::lanes::LanesError;
 use crate::sim::system::ParticleSystem;
 
 /// Backward Euler, v1 = v0 + dv, x1 = x0 + h v1, with dv a root of the residual
@@ -53,6 +54,15 @@ impl ImplicitEuler {
     /// The report of the last CG solve (the last Newton iteration's).
     pub fn last_cg(&self) -> CgReport {
         self.0.last_cg()
+    }
+
+    /// Runs the linear solves on `threads` threads, with the same result bit for bit.
+    pub fn set_threads(&mut self, threads: u32) -> Result<(), LanesError> {
+        self.0.set_threads(threads)
+    }
+
+    pub fn threads(&self) -> u32 {
+        self.0.threads()
     }
 
     /// The (particle, plane) contacts held in the last step, index particle * planes + plane,
@@ -122,6 +132,15 @@ impl Bdf2 {
     /// The report of the last CG solve (the last Newton iteration's).
     pub fn last_cg(&self) -> CgReport {
         self.0.last_cg()
+    }
+
+    /// Runs the linear solves on `threads` threads, with the same result bit for bit.
+    pub fn set_threads(&mut self, threads: u32) -> Result<(), LanesError> {
+        self.0.set_threads(threads)
+    }
+
+    pub fn threads(&self) -> u32 {
+        self.0.threads()
     }
 
     /// The (particle, plane) contacts held in the last step, index particle * planes + plane,

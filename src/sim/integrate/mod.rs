@@ -9,12 +9,14 @@ mod contact;
 mod dopri5;
 mod explicit;
 mod implicit;
+mod matrix;
 mod newton;
 
-pub use cg::{Cg, CgError, CgReport, Filter};
+pub use cg::{Cg, CgError, CgReport, Filter, Start};
 pub use dopri5::Dopri5;
 pub use explicit::{Euler, Midpoint, Rk4, SymplecticEuler};
 pub use implicit::{Bdf2, ImplicitEuler};
+pub use matrix::{EdgeBlock, SystemMatrix};
 
 use super::system::ParticleSystem;
 use super::Vec3;
@@ -131,6 +133,9 @@ pub struct Settings {
     pub newton_max_iter: u32,
     /// Most adaptive substeps in one step before the step fails.
     pub max_substeps: u32,
+    /// Threads the implicit integrators' assembly and linear solves run on (1: the
+    /// stepping thread alone). Any number gives the same result bit for bit.
+    pub threads: u32,
 }
 
 impl Default for Settings {
@@ -143,6 +148,7 @@ impl Default for Settings {
             newton_tol: 1e-4,
             newton_max_iter: 20,
             max_substeps: 100_000,
+            threads: 1,
         }
     }
 }
@@ -302,6 +308,16 @@ impl Integrator {
             Integrator::ImplicitEuler(i) => i.solve_contacts(),
             Integrator::Bdf2(i) => i.solve_contacts(),
             _ => None,
+        }
+    }
+
+    /// Runs an implicit integrator's linear solves on `threads` threads (the others have
+    /// none to run); the result is the same bit for bit on any number.
+    pub fn set_threads(&mut self, threads: u32) -> Result<(), crate::sim::lanes::LanesError> {
+        match self {
+            Integrator::ImplicitEuler(i) => i.set_threads(threads),
+            Integrator::Bdf2(i) => i.set_threads(threads),
+            _ => Ok(()),
         }
     }
 

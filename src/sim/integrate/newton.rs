@@ -2,13 +2,13 @@
 //! incremental potential, with the definiteness-clamped Hessian, a backtracking line search,
 //! and the best iterate taken (and the step marked) when it cannot converge.
 
-use super::cg::{Cg, CgError, CgReport, Filter};
+use super::cg::{Cg, CgError, CgReport, Filter, Start};
 use super::contact::Contacts;
+use super::matrix::SystemMatrix;
 use super::{Settings, StepError, StepReport, BDF2_ENERGY_SLACK};
-use crate::sim::force::JacobianMode;
-use crate::sim::sparse::BlockSparse;
+use crate::sim::lanes::{Lanes, LanesError};
 use crate::sim::system::ParticleSystem;
-use crate::sim::{Mat3, Vec3};
+use crate::sim::Vec3;
 
 /// Armijo's sufficient-decrease constant.
 const ARMIJO: f64 = 1e-4;
@@ -67,9 +67,13 @@ pub(super) struct Newton {
     /// BDF2's o = (x0 - x_1) / 3 + g v0 and M (v0 - v_1) / 3, per particle.
     offset: Vec<Vec3>,
     memory: Vec<Vec3>,
-    jx: BlockSparse,
-    jv: BlockSparse,
-    a: BlockSparse,
+    /// The step's matrix M - g Jv - g^2 Jx, and Jx w for the right-hand side.
+    a: SystemMatrix,
+    jxw: Vec<Vec3>,
+    /// The last step's velocity change: where the next step's first solve starts.
+    warm: Vec<Vec3>,
+    has_warm: bool,
+    lanes: Lanes,
     accel: Vec<Vec3>,
     /// The right-hand side of the current solve: b, then -R at the current iterate (all
     /// free rows, unfiltered: the normal rows of contacts hold their reaction).
@@ -105,9 +109,11 @@ impl Newton {
             history_h: f64::NAN,
             offset: history.clone(),
             memory: history,
-            jx: system.jacobian_pattern(),
-            jv: system.jacobian_pattern(),
-            a: system.jacobian_pattern(),
+            a: system.system_matrix(),
+            jxw: z.clone(),
+            warm: z.clone(),
+            has_warm: false,
+            lanes: Lanes::serial(),
             accel: z.clone(),
             rhs: z.clone(),
             dv: z.clone(),
@@ -126,6 +132,19 @@ impl Newton {
 
     pub(super) fn last_cg(&self) -> CgReport {
         self.last
+    }
+
+    /// Runs the solves on `threads` threads (1: the stepping thread alone). The result is
+    /// the same bit for bit on any number.
+    pub(super) fn set_threads(&mut self, threads: u32) -> Result<(), LanesError> {
+        if threads != self.lanes.threads() {
+            self.lanes = Lanes::new(threads)?;
+        }
+        Ok(())
+    }
+
+    pub(super) fn threads(&self) -> u32 {
+        self.lanes.threads()
     }
 
     /// The (particle, plane) contacts held during the last step, if any were.
@@ -191,8 +210,6 @@ impl Newton {
         // The linearized step at (t, x0, v0). f0 is left in the accumulators by derivEval.
         sys.derive_current(&mut self.accel);
         self.contacts.find(sys, &mut self.filter);
-        sys.jacobian_current(JacobianMode::Solver, &mut self.jx, &mut self.jv);
-        self.assemble(sys, g);
         let p = &sys.particles;
         if self.bdf2 {
             for i in 0..p.len() {
@@ -209,16 +226,34 @@ impl Newton {
             for (i, s) in self.filter.contacts() {
                 self.offset[i] = s * (p.x[i] - self.prev_x[i]) / 3.0 + g * p.v[i];
             }
+        }
+        // A, and df/dx w with w = o (BDF2) or v0 (backward Euler).
+        sys.counters.jacobians += 1;
+        let p = &sys.particles;
+        let w = if self.bdf2 { &self.offset } else { &p.v };
+        sys.assemble_system(
+            (sys.t, &p.x, &p.v),
+            g,
+            false,
+            Some((w, &mut self.jxw)),
+            &mut self.a,
+            &self.lanes,
+        );
+        if self.bdf2 {
             // rhs = M (v0 - v_1) / 3 + g (f0 + df/dx o)
-            self.jx.mul(&self.offset, &mut self.rhs);
-            for ((r, f), m) in self.rhs.iter_mut().zip(&p.f).zip(&self.memory) {
-                *r = m + g * (f + *r);
+            for (((r, f), m), j) in self
+                .rhs
+                .iter_mut()
+                .zip(&p.f)
+                .zip(&self.memory)
+                .zip(&self.jxw)
+            {
+                *r = m + g * (f + j);
             }
         } else {
             // rhs = h (f0 + h df/dx v0)
-            self.jx.mul(&p.v, &mut self.rhs);
-            for (r, f) in self.rhs.iter_mut().zip(&p.f) {
-                *r = h * (f + h * *r);
+            for ((r, f), j) in self.rhs.iter_mut().zip(&p.f).zip(&self.jxw) {
+                *r = h * (f + h * j);
             }
         }
         // The start: dv = z, the velocity change that stops the contacts' normal motion
@@ -228,7 +263,7 @@ impl Newton {
         if !self.contacts.is_empty() {
             self.contacts
                 .stop_normal_motion(&self.filter, &p.v, &mut self.dv);
-            self.a.mul(&self.dv, &mut self.delta);
+            self.a.mul(&self.dv, &mut self.delta, &self.lanes);
             for (r, d) in self.rhs.iter_mut().zip(&self.delta) {
                 *r -= d;
             }
@@ -240,7 +275,23 @@ impl Newton {
             ..StepReport::default()
         };
         let b = self.filtered_norm(&self.rhs, &p.pinned);
-        self.solve(settings.cg_tol, settings, &mut report)?;
+        // The first solve starts from the last step's velocity change (filtered). With
+        // Newton iterations to follow, it need only be as accurate as their acceptance
+        // test asks of the step: a tenth of `newton_tol` times the step's impulse scale.
+        let start = if self.has_warm {
+            self.delta.copy_from_slice(&self.warm);
+            self.filter.apply(&mut self.delta);
+            Start::Given
+        } else {
+            Start::Zero
+        };
+        let tol = if settings.newton_max_iter <= 1 || b <= 0.0 {
+            settings.cg_tol
+        } else {
+            let impulse = g * self.filtered_norm(&p.f, &p.pinned);
+            (0.1 * settings.newton_tol * b.max(impulse) / b).max(settings.cg_tol)
+        };
+        self.solve(tol, start, settings, &mut report)?;
         report.deriv_evals = 1;
         if settings.newton_max_iter <= 1 {
             for (d, e) in self.dv.iter_mut().zip(&self.delta) {
@@ -248,7 +299,7 @@ impl Newton {
             }
             if self.contacts.has_friction(sys) {
                 // The reaction the linearized step needed: -R = b - A dv.
-                self.a.mul(&self.delta, &mut self.x1);
+                self.a.mul(&self.delta, &mut self.x1, &self.lanes);
                 for (r, d) in self.rhs.iter_mut().zip(&self.x1) {
                     *r -= d;
                 }
@@ -281,6 +332,8 @@ impl Newton {
             self.left_v.copy_from_slice(&p.v);
             self.history_h = h;
         }
+        self.warm.copy_from_slice(&self.dv);
+        self.has_warm = true;
         Ok(report)
     }
 
@@ -326,12 +379,21 @@ impl Newton {
         // The first direction was solved with the Jacobian at the step's start, not at the
         // start iterate: where it is no descent direction, one solved there replaces it.
         let mut stale = true;
+        // Whether the last direction used the exact curvature: where it fails, the
+        // clamped one (always a descent direction) is tried before giving up.
+        let mut exact = false;
         loop {
             match self.line_search(sys, h, t1, &current, report) {
                 Some(point) => current = point,
                 None if stale && report.newton_iters < settings.newton_max_iter => {
                     stale = false;
-                    self.direction(sys, t1, g, current.r / start, settings, report)?;
+                    exact = true;
+                    self.direction(sys, t1, g, current.r / start, true, settings, report)?;
+                    continue;
+                }
+                None if exact && report.newton_iters < settings.newton_max_iter => {
+                    exact = false;
+                    self.direction(sys, t1, g, current.r / start, false, settings, report)?;
                     continue;
                 }
                 None => {
@@ -354,33 +416,57 @@ impl Newton {
                 report.converged = false;
                 return Ok(());
             }
-            self.direction(sys, t1, g, current.r / start, settings, report)?;
+            exact = true;
+            self.direction(sys, t1, g, current.r / start, true, settings, report)?;
         }
     }
 
     /// The Newton direction at the current iterate: the solver Jacobians there, and the
     /// correction solved only as far as the iteration has come (inexact Newton: the forcing
     /// term |R_k| / |R_0|, at most 0.1, never below cg_tol).
+    ///
+    /// With `exact`, the matrix keeps the compressed springs' negative transverse
+    /// stiffness: the true Hessian of the incremental potential (but for the damping's
+    /// position derivative), under which Newton converges fast where the clamped one
+    /// crawls (a folded cloth). It may be indefinite: CG stops at the first direction of
+    /// non-positive curvature (Steihaug) with its iterate, which is still a descent
+    /// direction; when that happens at once, the direction is solved with the clamped
+    /// matrix instead.
+    #[allow(clippy::too_many_arguments)]
     fn direction(
         &mut self,
         sys: &mut ParticleSystem,
         t1: f64,
         g: f64,
         progress: f64,
+        exact: bool,
         settings: &Settings,
         report: &mut StepReport,
     ) -> Result<(), StepError> {
-        sys.jacobian(
-            t1,
-            &self.x1,
-            &self.v1,
-            JacobianMode::Solver,
-            &mut self.jx,
-            &mut self.jv,
+        let forcing = progress.min(0.1).max(settings.cg_tol);
+        sys.counters.jacobians += 1;
+        sys.assemble_system(
+            (t1, &self.x1, &self.v1),
+            g,
+            exact,
+            None,
+            &mut self.a,
+            &self.lanes,
         );
-        self.assemble(sys, g);
-        let forcing = progress.min(0.1);
-        self.solve(forcing.max(settings.cg_tol), settings, report)
+        self.solve(forcing, Start::Zero, settings, report)?;
+        if exact && self.last.breakdown && self.last.iters == 0 {
+            sys.counters.jacobians += 1;
+            sys.assemble_system(
+                (t1, &self.x1, &self.v1),
+                g,
+                false,
+                None,
+                &mut self.a,
+                &self.lanes,
+            );
+            self.solve(forcing, Start::Zero, settings, report)?;
+        }
+        Ok(())
     }
 
     /// One linear solve S A S delta = S rhs by CG, counted as one Newton iterate. A solve
@@ -391,27 +477,25 @@ impl Newton {
     fn solve(
         &mut self,
         tol: f64,
+        start: Start,
         settings: &Settings,
         report: &mut StepReport,
     ) -> Result<(), StepError> {
         let cg = self
             .cg
             .solve(
-                &self.a,
+                &mut self.a,
                 &self.rhs,
                 &mut self.delta,
+                start,
                 &self.filter,
                 tol,
                 settings.cg_max_iter,
+                &self.lanes,
             )
             .map_err(|CgError::NonFinite { .. }| StepError::NonFinite)?;
-        if cg.breakdown && cg.iters == 0 {
-            let c = self
-                .a
-                .diag
-                .iter()
-                .map(|a| a.amax())
-                .fold(f64::MIN_POSITIVE, f64::max);
+        if cg.breakdown && cg.iters == 0 && !cg.converged {
+            let c = self.a.max_diagonal();
             for (d, r) in self.delta.iter_mut().zip(&self.rhs) {
                 *d = r / c;
             }
@@ -576,50 +660,20 @@ impl Newton {
     }
 
     /// The residual that rounding x1 to the nearest double can produce by itself:
-    /// 16 eps h max|Jx_ii| max|x_i| sqrt(n_free), with Jx the solver Jacobian at the start.
-    fn rounding_floor(&self, sys: &ParticleSystem, h: f64) -> f64 {
+    /// 16 eps g max|A_ii - m_i I| / g^2 max|x_i| sqrt(n_free), with A the step's matrix at
+    /// its start (|A_ii - m_i I| / g^2 bounds the stiffness |Jx_ii|, with the damping's
+    /// |Jv_ii| / g added).
+    fn rounding_floor(&self, sys: &ParticleSystem, g: f64) -> f64 {
         let p = &sys.particles;
         let (mut stiffness, mut extent, mut free) = (0.0f64, 0.0f64, 0usize);
-        for ((jx, x), &pinned) in self.jx.diag.iter().zip(&p.x).zip(&p.pinned) {
-            if !pinned {
-                stiffness = stiffness.max(jx.amax());
+        for (i, (a, x)) in self.a.diag.iter().zip(&p.x).enumerate() {
+            if !p.pinned[i] {
+                let own = a - crate::sim::Mat3::identity() * p.mass[i];
+                stiffness = stiffness.max(own.amax());
                 extent = extent.max(x.amax());
                 free += 1;
             }
         }
-        16.0 * f64::EPSILON * h * stiffness * extent * (free as f64).sqrt()
-    }
-
-    /// A = M - h Jv - h^2 Jx, block by block.
-    fn assemble(&mut self, sys: &ParticleSystem, h: f64) {
-        let h2 = h * h;
-        for (((a, jx), jv), &m) in self
-            .a
-            .diag
-            .iter_mut()
-            .zip(&self.jx.diag)
-            .zip(&self.jv.diag)
-            .zip(&sys.particles.mass)
-        {
-            *a = Mat3::identity() * m - h * jv - h2 * jx;
-        }
-        for ((a, jx), jv) in self
-            .a
-            .upper
-            .iter_mut()
-            .zip(&self.jx.upper)
-            .zip(&self.jv.upper)
-        {
-            *a = -h * jv - h2 * jx;
-        }
-        for ((a, jx), jv) in self
-            .a
-            .lower
-            .iter_mut()
-            .zip(&self.jx.lower)
-            .zip(&self.jv.lower)
-        {
-            *a = -h * jv - h2 * jx;
-        }
+        16.0 * f64::EPSILON * (stiffness / g) * extent * (free as f64).sqrt()
     }
 }

@@ -24,6 +24,7 @@ pub use spec::{
 use super::integrate::{Method, Settings};
 use super::simulation::{Simulation, MAX_DT};
 use super::system::ParticleSystem;
+use crate::sim::lanes::MAX_THREADS;
 use check::Check;
 
 /// A validated scene, ready to build simulations from (as often as needed: each build is
@@ -118,6 +119,16 @@ impl Scene {
                 ));
             }
             settings.newton_max_iter = it;
+        }
+        // The same range as the parameter integrator.threads.
+        if let Some(threads) = run.threads {
+            if !(1..=MAX_THREADS).contains(&threads) {
+                return Err(c.err(
+                    "run.threads",
+                    format!("must be in [1, {MAX_THREADS}], got {threads}"),
+                ));
+            }
+            settings.threads = threads;
         }
 
         let (particles, mut forces) = bodies::bodies(&c, spec, &mut taken)?;

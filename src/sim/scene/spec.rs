@@ -23,6 +23,7 @@ pub struct RunSpec {
     pub cg_max_iter: Option<u32>,
     pub newton_tol: Option<f64>,
     pub newton_max_iter: Option<u32>,
+    pub threads: Option<u32>,
 }
 
 fn default_integrator() -> String {
@@ -47,6 +48,7 @@ impl Default for RunSpec {
             cg_max_iter: None,
             newton_tol: None,
             newton_max_iter: None,
+            threads: None,
         }
     }
 }

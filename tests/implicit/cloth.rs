@@ -1,0 +1,130 @@
+//! The implicit step on a folding cloth: its solves give the same bits on any number of
+//! threads, and Newton converges at the default settings where the clamped-curvature
+//! iteration crawled.
+
+use particled::sim::{Method, Scene, Settings, Simulation, StepReport};
+
+const CLOTH: &str = include_str!("../../config/scenes/cloth.toml");
+
+/// config/scenes/cloth.toml with an n x n grid 0.01 apart, pinned at its first row's ends.
+fn cloth(n: usize) -> Scene {
+    let mut table: toml::Table = toml::from_str(CLOTH).expect("cloth.toml parses");
+    let grid = table["grids"]
+        .as_array_mut()
+        .and_then(|g| g.first_mut())
+        .and_then(|g| g.as_table_mut())
+        .expect("cloth.toml has a grid");
+    let side = n as i64;
+    let step = |axis: usize| {
+        let mut v = vec![toml::Value::from(0.0); 3];
+        v[axis] = 0.01.into();
+        toml::Value::Array(v)
+    };
+    grid.insert("rows".into(), side.into());
+    grid.insert("cols".into(), side.into());
+    grid.insert("row_step".into(), step(2));
+    grid.insert("col_step".into(), step(0));
+    let corner = |c: i64| toml::Value::Array(vec![0.into(), c.into()]);
+    grid.insert(
+        "pinned".into(),
+        toml::Value::Array(vec![corner(0), corner(side - 1)]),
+    );
+    Scene::parse(&toml::to_string(&table).unwrap(), "cloth.toml").expect("the cloth is valid")
+}
+
+fn run(scene: &Scene, method: Method, threads: u32, steps: usize) -> (Simulation, Vec<StepReport>) {
+    let settings = Settings {
+        threads,
+        ..Settings::default()
+    };
+    let mut sim = Simulation::new(scene.system().clone(), method, scene.dt, settings);
+    let reports = (0..steps).map(|_| sim.step().expect("a step")).collect();
+    (sim, reports)
+}
+
+fn bits(sim: &Simulation) -> Vec<u64> {
+    sim.x()
+        .iter()
+        .chain(sim.v())
+        .flat_map(|v| v.iter().map(|e| e.to_bits()).collect::<Vec<_>>())
+        .collect()
+}
+
+#[test]
+fn every_thread_count_steps_the_cloth_to_the_same_bits() {
+    // 30 x 30 particles: 900 rows, several chunks of the parallel passes.
+    let scene = cloth(30);
+    for method in [Method::ImplicitEuler, Method::Bdf2] {
+        let (serial, serial_reports) = run(&scene, method, 1, 40);
+        for threads in [2, 3] {
+            let (parallel, reports) = run(&scene, method, threads, 40);
+            assert_eq!(reports, serial_reports, "{method} on {threads} threads");
+            assert!(
+                bits(&parallel) == bits(&serial),
+                "{method} on {threads} threads"
+            );
+        }
+    }
+}
+
+#[test]
+fn changing_the_thread_count_mid_run_changes_no_bit() {
+    let scene = cloth(24);
+    let (plain, _) = run(&scene, Method::ImplicitEuler, 1, 30);
+    let mut sim = Simulation::new(
+        scene.system().clone(),
+        Method::ImplicitEuler,
+        scene.dt,
+        Settings::default(),
+    );
+    for k in 0..30 {
+        if k % 10 == 5 {
+            let threads = if k == 15 { 1 } else { 2 };
+            sim.set_params(&[(
+                "integrator.threads".into(),
+                particled::sim::params::Value::Int(threads),
+            )])
+            .unwrap();
+            assert_eq!(
+                sim.get_param("integrator.threads").unwrap(),
+                particled::sim::params::Value::Int(threads)
+            );
+        }
+        sim.step().unwrap();
+    }
+    assert!(bits(&sim) == bits(&plain));
+    // Out of range: refused, nothing changed.
+    let before = sim.get_param("integrator.threads").unwrap();
+    for bad in [0, 65] {
+        assert!(sim
+            .set_params(&[(
+                "integrator.threads".into(),
+                particled::sim::params::Value::Int(bad)
+            )])
+            .is_err());
+    }
+    assert_eq!(sim.get_param("integrator.threads").unwrap(), before);
+}
+
+#[test]
+fn newton_converges_on_the_folding_cloth_at_the_default_settings() {
+    // A 32 x 32 cloth 0.01 apart falls from horizontal and folds: a quarter of its springs
+    // end up compressed. With their transverse stiffness clamped at zero in every Newton
+    // direction the residual fell by about 10 % an iterate and most steps ended
+    // unconverged at newton_max_iter = 20; with the exact curvature (and the clamped
+    // matrix only where CG meets negative curvature at once) every step converges.
+    let scene = cloth(32);
+    let (sim, reports) = run(&scene, Method::ImplicitEuler, 1, 150);
+    let unconverged = reports.iter().filter(|r| !r.converged).count();
+    let iterates: u32 = reports.iter().map(|r| r.newton_iters).sum();
+    assert_eq!(unconverged, 0, "{unconverged} of 150 steps unconverged");
+    assert!(
+        reports
+            .iter()
+            .all(|r| r.newton_residual <= Settings::default().newton_tol * (1.0 + 1e-6)),
+        "a converged step's residual is within newton_tol"
+    );
+    let mean = iterates as f64 / reports.len() as f64;
+    assert!(mean < 10.0, "{mean} Newton iterates a step");
+    assert!(sim.x().iter().all(|x| x.iter().all(|e| e.is_finite())));
+}

@@ -510,7 +510,7 @@ fn check_scene(scene: &Scene, rng: &mut Rng) -> Vec<String> {
             );
             let a = assembled.to_block_sparse(sys.forces().edges());
             let gap = max_gap(&a, &blocks);
-            if !(gap <= 1e-12) {
+            if gap.is_nan() || gap > 1e-12 {
                 failures.push(format!(
                     "{what}: assembled A differs from M - h Jv - h^2 Jx by {gap:.3e} (relative)"
                 ));
@@ -522,7 +522,7 @@ fn check_scene(scene: &Scene, rng: &mut Rng) -> Vec<String> {
                 .map(|(a, b)| (a - b).amax())
                 .fold(0.0, f64::max)
                 / scale;
-            if !(off <= 1e-12) {
+            if off.is_nan() || off > 1e-12 {
                 failures.push(format!(
                     "{what}: assembled df/dx v differs by {off:.3e} (relative)"
                 ));

@@ -1,7 +1,7 @@
 //! A simulation: a particle system, its integrator and step size, stepped tick by tick.
 
 use super::force::UserForceError;
-use super::integrate::{CgReport, Integrator, Method, Settings, StepError, StepReport};
+use super::integrate::{CgReport, Curvature, Integrator, Method, Settings, StepError, StepReport};
 use super::lanes::MAX_THREADS;
 use super::params::{Param, ParamError, Value};
 use super::system::{Energy, ParticleSystem};
@@ -214,6 +214,12 @@ impl Simulation {
             )
             .at_least(1.0)
             .at_most(1000.0),
+            Param::choice(
+                "integrator.newton_curvature",
+                s.curvature.name(),
+                &Curvature::NAMES,
+                "implicit integrators: the Newton corrections' curvature (clamped: energy never rises; exact: fast on folding cloth)",
+            ),
             Param::int(
                 "integrator.threads",
                 s.threads as i64,
@@ -285,6 +291,15 @@ impl Simulation {
             "integrator.newton_tol" => self.settings.newton_tol = value.as_f64(),
             "integrator.newton_max_iter" => {
                 self.settings.newton_max_iter = value.as_f64() as u32;
+            }
+            "integrator.newton_curvature" => {
+                if let Value::Str(s) = value {
+                    self.settings.curvature =
+                        Curvature::parse(s).ok_or_else(|| ParamError::Invalid {
+                            name: name.to_string(),
+                            reason: format!("unknown curvature '{s}' (known: clamped, exact)"),
+                        })?;
+                }
             }
             "integrator.threads" => {
                 let threads = value.as_f64() as u32;

@@ -133,6 +133,9 @@ pub struct Settings {
     pub newton_max_iter: u32,
     /// Most adaptive substeps in one step before the step fails.
     pub max_substeps: u32,
+    /// The curvature of the implicit integrators' Newton directions after the first
+    /// (see [`Curvature`]).
+    pub curvature: Curvature,
     /// Threads the implicit integrators' assembly and linear solves run on (1: the
     /// stepping thread alone). Any number gives the same result bit for bit.
     pub threads: u32,
@@ -148,7 +151,45 @@ impl Default for Settings {
             newton_tol: 1e-4,
             newton_max_iter: 20,
             max_substeps: 100_000,
+            curvature: Curvature::Clamped,
             threads: 1,
+        }
+    }
+}
+
+/// Which curvature the implicit integrators' Newton corrections use (the first direction,
+/// the linearized Baraff-Witkin step, is always the clamped one).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Curvature {
+    /// The definiteness-clamped Hessian: a compressed spring's transverse stiffness at
+    /// zero. Symmetric positive definite, so every direction is a descent direction, and
+    /// backward Euler never raises the energy of a system without external work.
+    Clamped,
+    /// The exact Hessian of the springs' energy (the compressed springs' negative
+    /// transverse stiffness kept), possibly indefinite: CG stops at the first direction of
+    /// non-positive curvature (Steihaug) and the clamped matrix takes over where that
+    /// leaves nothing. Newton converges in a few iterates on a folding cloth where the
+    /// clamped one crawls, but the energy of a nonconvex step may rise, and the
+    /// trajectory differs. Not used while particles are held in resting contact.
+    Exact,
+}
+
+impl Curvature {
+    pub const NAMES: [&'static str; 2] = ["clamped", "exact"];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Curvature::Clamped => "clamped",
+            Curvature::Exact => "exact",
+        }
+    }
+
+    pub fn parse(name: &str) -> Option<Curvature> {
+        match name {
+            "clamped" => Some(Curvature::Clamped),
+            "exact" => Some(Curvature::Exact),
+            _ => None,
         }
     }
 }

@@ -5,7 +5,7 @@
 use super::cg::{Cg, CgError, CgReport, Filter, Start};
 use super::contact::Contacts;
 use super::matrix::SystemMatrix;
-use super::{Settings, StepError, StepReport, BDF2_ENERGY_SLACK};
+use super::{Curvature, Settings, StepError, StepReport, BDF2_ENERGY_SLACK};
 use crate::sim::lanes::{Lanes, LanesError};
 use crate::sim::system::ParticleSystem;
 use crate::sim::Vec3;
@@ -275,9 +275,8 @@ impl Newton {
             ..StepReport::default()
         };
         let b = self.filtered_norm(&self.rhs, &p.pinned);
-        // The first solve starts from the last step's velocity change (filtered). With
-        // Newton iterations to follow, it need only be as accurate as their acceptance
-        // test asks of the step: a tenth of `newton_tol` times the step's impulse scale.
+        // The first solve starts from the last step's velocity change (filtered): between
+        // steps of a smooth motion it is most of the answer.
         let start = if self.has_warm {
             self.delta.copy_from_slice(&self.warm);
             self.filter.apply(&mut self.delta);
@@ -285,13 +284,7 @@ impl Newton {
         } else {
             Start::Zero
         };
-        let tol = if settings.newton_max_iter <= 1 || b <= 0.0 {
-            settings.cg_tol
-        } else {
-            let impulse = g * self.filtered_norm(&p.f, &p.pinned);
-            (0.1 * settings.newton_tol * b.max(impulse) / b).max(settings.cg_tol)
-        };
-        self.solve(tol, start, settings, &mut report)?;
+        self.solve(settings.cg_tol, start, settings, &mut report)?;
         report.deriv_evals = 1;
         if settings.newton_max_iter <= 1 {
             for (d, e) in self.dv.iter_mut().zip(&self.delta) {
@@ -376,9 +369,21 @@ impl Newton {
             return Ok(());
         }
         let mut accepted_any = false;
+        // How far each correction's CG solve goes (inexact Newton): its relative residual
+        // is the progress so far |R_k| / |R_0|, at most 0.1. (A floor at what acceptance
+        // still asks, newton_tol s / |R_k| / 2, saved a fifth of the CG iterations on a
+        // folding cloth but doubled the marked steps of a dragged cloth on a floor.)
+        let forcing = |r: f64, _scale: f64| (r / start).min(0.1);
         // The first direction was solved with the Jacobian at the step's start, not at the
         // start iterate: where it is no descent direction, one solved there replaces it.
         let mut stale = true;
+        // With `Curvature::Exact`, the corrections use the exact curvature (see
+        // `direction`): on a folding cloth, clamping the compressed springs' transverse
+        // stiffness makes every Newton step too short (the residual fell by about 10 % an
+        // iterate). Not while particles are held in resting contact: there the exact
+        // directions were rejected by the line search at most steps (a dragged cloth on a
+        // floor: 198 backtracks in 360 steps, against 2), and the clamped ones converge.
+        let curvature_exact = settings.curvature == Curvature::Exact && self.contacts.is_empty();
         // Whether the last direction used the exact curvature: where it fails, the
         // clamped one (always a descent direction) is tried before giving up.
         let mut exact = false;
@@ -387,13 +392,29 @@ impl Newton {
                 Some(point) => current = point,
                 None if stale && report.newton_iters < settings.newton_max_iter => {
                     stale = false;
-                    exact = true;
-                    self.direction(sys, t1, g, current.r / start, true, settings, report)?;
+                    exact = curvature_exact;
+                    self.direction(
+                        sys,
+                        t1,
+                        g,
+                        forcing(current.r, scale),
+                        exact,
+                        settings,
+                        report,
+                    )?;
                     continue;
                 }
                 None if exact && report.newton_iters < settings.newton_max_iter => {
                     exact = false;
-                    self.direction(sys, t1, g, current.r / start, false, settings, report)?;
+                    self.direction(
+                        sys,
+                        t1,
+                        g,
+                        forcing(current.r, scale),
+                        false,
+                        settings,
+                        report,
+                    )?;
                     continue;
                 }
                 None => {
@@ -416,8 +437,16 @@ impl Newton {
                 report.converged = false;
                 return Ok(());
             }
-            exact = true;
-            self.direction(sys, t1, g, current.r / start, true, settings, report)?;
+            exact = curvature_exact;
+            self.direction(
+                sys,
+                t1,
+                g,
+                forcing(current.r, scale),
+                exact,
+                settings,
+                report,
+            )?;
         }
     }
 
@@ -438,12 +467,12 @@ impl Newton {
         sys: &mut ParticleSystem,
         t1: f64,
         g: f64,
-        progress: f64,
+        forcing: f64,
         exact: bool,
         settings: &Settings,
         report: &mut StepReport,
     ) -> Result<(), StepError> {
-        let forcing = progress.min(0.1).max(settings.cg_tol);
+        let forcing = forcing.max(settings.cg_tol);
         sys.counters.jacobians += 1;
         sys.assemble_system(
             (t1, &self.x1, &self.v1),

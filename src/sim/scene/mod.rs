@@ -21,7 +21,7 @@ pub use spec::{
     SceneSpec,
 };
 
-use super::integrate::{Method, Settings};
+use super::integrate::{Curvature, Method, Settings};
 use super::simulation::{Simulation, MAX_DT};
 use super::system::ParticleSystem;
 use crate::sim::lanes::MAX_THREADS;
@@ -119,6 +119,14 @@ impl Scene {
                 ));
             }
             settings.newton_max_iter = it;
+        }
+        if let Some(name) = &run.newton_curvature {
+            settings.curvature = Curvature::parse(name).ok_or_else(|| {
+                c.err(
+                    "run.newton_curvature",
+                    format!("must be \"clamped\" or \"exact\", got \"{name}\""),
+                )
+            })?;
         }
         // The same range as the parameter integrator.threads.
         if let Some(threads) = run.threads {

@@ -24,6 +24,7 @@ pub struct RunSpec {
     pub newton_tol: Option<f64>,
     pub newton_max_iter: Option<u32>,
     pub threads: Option<u32>,
+    pub newton_curvature: Option<String>,
 }
 
 fn default_integrator() -> String {
@@ -49,6 +50,7 @@ impl Default for RunSpec {
             newton_tol: None,
             newton_max_iter: None,
             threads: None,
+            newton_curvature: None,
         }
     }
 }

@@ -14,7 +14,7 @@
 //! Baraff-Witkin step, bdf2 as its linearized BDF2 step. With the default Newton iteration
 //! to 1e-6 neither converges in 10 iterates on the 32 x 32 cloth at this step, so a fully
 //! converged step costs several times these figures (up to ~80 iterates for implicit Euler,
-//! ~40 for bdf2 there); dopri5 runs at h = 1e-3 with its default tolerances (rtol
+//! ~40 for bdf2 there); dopri5 and dop853 run at h = 1e-3 with their default tolerances (rtol
 //! 1e-6, atol 1e-9). Every run goes back to the scene's start every [`RESET`] steps, outside
 //! the timed region.
 

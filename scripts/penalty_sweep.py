@@ -177,7 +177,7 @@ def parse_args():
     b = p.add_argument_group("stability search")
     b.add_argument("--integrator", default=None,
                    help="integrator for the stability search (euler, symplectic_euler, "
-                   "midpoint, rk4, dopri5, implicit_euler, bdf2; default: the daemon's "
+                   "midpoint, rk4, dopri5, dop853, implicit_euler, bdf2; default: the daemon's "
                    "current)")
     b.add_argument("--dt-lo", type=pc.positive_float, default=1e-4,
                    help="lower end of the bisection (default 1e-4 s)")

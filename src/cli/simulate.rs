@@ -11,8 +11,8 @@ pub struct SimulateArgs {
     /// Scene file (TOML).
     #[arg(long)]
     scene: PathBuf,
-    /// Integrator (euler, symplectic_euler, midpoint, rk4, dopri5, implicit_euler,
-    /// bdf2); the scene's when absent.
+    /// Integrator (euler, symplectic_euler, midpoint, rk4, dopri5, dop853,
+    /// implicit_euler, bdf2); the scene's when absent.
     #[arg(long)]
     integrator: Option<Method>,
     /// Step size in seconds; the scene's when absent.

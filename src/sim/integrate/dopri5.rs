@@ -1,5 +1,8 @@
-//! Adaptive Dormand-Prince 5(4) with FSAL, Hairer's error norm and a PI step controller.
+//! Adaptive Dormand-Prince 5(4) with FSAL, Hairer's error norm, a PI step controller and
+//! Hairer's continuous extension of order 4 (dopri5.f's CONTD5), which the tick reads
+//! instead of truncating the substep it falls in (see [`super::adaptive`]).
 
+use super::adaptive::{self, Controller, Scratch, Track, MAX_SUBSTEP_TICKS};
 use super::{Settings, StepError, StepReport};
 use crate::sim::system::ParticleSystem;
 use crate::sim::Vec3;
@@ -36,6 +39,16 @@ const A: [[f64; 6]; 7] = [
         11.0 / 84.0,
     ],
 ];
+/// The dense output's weights (dopri5.f's D1 to D7).
+const D: [f64; 7] = [
+    -12715105075.0 / 11282082432.0,
+    0.0,
+    87487479700.0 / 32700410799.0,
+    -10690763975.0 / 1880347072.0,
+    701980252875.0 / 199316789632.0,
+    -1453857185.0 / 822651844.0,
+    69997945.0 / 29380423.0,
+];
 /// Fifth-order minus embedded fourth-order weights.
 const E: [f64; 7] = [
     71.0 / 57600.0,
@@ -49,28 +62,27 @@ const E: [f64; 7] = [
 
 // PI controller (Hairer, Norsett & Wanner, DOPRI5).
 const BETA: f64 = 0.04;
-const ALPHA: f64 = 0.2 - 0.75 * BETA; // 0.17
-const SAFETY: f64 = 0.9;
-const FAC_MIN: f64 = 0.2;
-const FAC_MAX: f64 = 10.0;
+const CONTROLLER: Controller = Controller::new(0.2 - 0.75 * BETA, BETA, 0.9, 0.2, 10.0);
 
-/// Advances one outer step h in as many adaptive substeps as the tolerance asks, landing
-/// exactly on t + h; the controller's step size and the last stage carry over to the next
-/// outer step until `restart`.
+/// Advances the system one outer step h: whole adaptive substeps until its own time passes
+/// t + h, then the continuous extension at t + h. The trajectory, the controller's step size
+/// and the last stage (FSAL) carry over to the next outer step while the system stays where
+/// the step left it, and until `restart`.
 #[derive(Clone, Debug)]
 pub struct Dopri5 {
     /// Stage derivatives: kx[s] = stage velocity, kv[s] = stage acceleration.
     kx: Vec<Vec<Vec3>>,
     kv: Vec<Vec<Vec3>>,
-    x0: Vec<Vec3>,
-    v0: Vec<Vec3>,
+    /// The stage state, then the candidate.
     xs: Vec<Vec3>,
     vs: Vec<Vec3>,
+    /// The dense output of the last accepted substep, for positions and velocities.
+    cx: Vec<Vec<Vec3>>,
+    cv: Vec<Vec<Vec3>>,
+    track: Track,
     /// The step size the controller proposes next.
     h: Option<f64>,
-    /// Whether kx[0], kv[0] hold the derivative at the current state (FSAL).
-    fsal: bool,
-    err_old: f64,
+    controller: Controller,
 }
 
 impl Dopri5 {
@@ -79,19 +91,21 @@ impl Dopri5 {
         Dopri5 {
             kx: vec![z.clone(); 7],
             kv: vec![z.clone(); 7],
-            x0: z.clone(),
-            v0: z.clone(),
             xs: z.clone(),
-            vs: z,
+            vs: z.clone(),
+            cx: vec![z.clone(); 5],
+            cv: vec![z; 5],
+            track: Track::new(n),
             h: None,
-            fsal: false,
-            err_old: 1e-4,
+            controller: CONTROLLER,
         }
     }
 
+    /// Drops the trajectory and the last stage: the next step starts from the system's state
+    /// (its first substep no longer than that step), keeping the proposed step size.
     pub fn restart(&mut self) {
-        self.fsal = false;
-        self.err_old = 1e-4;
+        self.track.drop_state();
+        self.controller.reset();
     }
 
     /// A restart at a kink of the trajectory (a contact edited the state): also drops the
@@ -110,9 +124,10 @@ impl Dopri5 {
 
     /// The stage state y0 + h sum_j A[s][j] k_j into xs, vs.
     fn stage_state(&mut self, s: usize, h: f64) {
-        for i in 0..self.x0.len() {
-            let mut x = self.x0[i];
-            let mut v = self.v0[i];
+        let (x0, v0) = (&self.track.x, &self.track.v);
+        for i in 0..x0.len() {
+            let mut x = x0[i];
+            let mut v = v0[i];
             for (j, &a) in A[s].iter().enumerate().take(s) {
                 if a != 0.0 {
                     x += (h * a) * self.kx[j][i];
@@ -124,6 +139,16 @@ impl Dopri5 {
         }
     }
 
+    /// The six stages after the first of a substep of `h` from the trajectory's state at `t`;
+    /// xs, vs then hold the fifth-order solution.
+    fn stages(&mut self, sys: &mut ParticleSystem, t: f64, h: f64) {
+        for (s, &c) in C.iter().enumerate().skip(1) {
+            self.stage_state(s, h);
+            self.kx[s].copy_from_slice(&self.vs);
+            sys.derive(t + c * h, &self.xs, &self.vs, &mut self.kv[s]);
+        }
+    }
+
     /// Hairer's scaled RMS norm of the error estimate, between y0 and the candidate in xs, vs.
     fn error_norm(&self, h: f64, settings: &Settings) -> f64 {
         let mut sum = 0.0;
@@ -131,7 +156,8 @@ impl Dopri5 {
             let sc = settings.atol + settings.rtol * y0.abs().max(y1.abs());
             (e / sc) * (e / sc)
         };
-        for i in 0..self.x0.len() {
+        let (x0, v0) = (&self.track.x, &self.track.v);
+        for i in 0..x0.len() {
             let mut ex = Vec3::zeros();
             let mut ev = Vec3::zeros();
             for (s, &e) in E.iter().enumerate() {
@@ -139,59 +165,72 @@ impl Dopri5 {
                 ev += e * self.kv[s][i];
             }
             for c in 0..3 {
-                sum += scaled(self.x0[i][c], self.xs[i][c], h * ex[c]);
-                sum += scaled(self.v0[i][c], self.vs[i][c], h * ev[c]);
+                sum += scaled(x0[i][c], self.xs[i][c], h * ex[c]);
+                sum += scaled(v0[i][c], self.vs[i][c], h * ev[c]);
             }
         }
-        let dim = (6 * self.x0.len()).max(1) as f64;
+        let dim = (6 * x0.len()).max(1) as f64;
         (sum / dim).sqrt()
     }
 
-    /// Hairer's starting step guess (one extra derivative evaluation).
-    fn initial_step(
-        &mut self,
-        sys: &mut ParticleSystem,
-        t: f64,
-        h_max: f64,
-        settings: &Settings,
-    ) -> f64 {
-        let norm = |x: &[Vec3], v: &[Vec3], x0: &[Vec3], v0: &[Vec3]| {
-            let mut sum = 0.0;
-            for i in 0..x.len() {
-                for c in 0..3 {
-                    let sx = settings.atol + settings.rtol * x0[i][c].abs();
-                    let sv = settings.atol + settings.rtol * v0[i][c].abs();
-                    sum += (x[i][c] / sx).powi(2) + (v[i][c] / sv).powi(2);
+    /// The continuous extension of the substep of `h` from the trajectory's state to the
+    /// candidate in xs, vs (dopri5.f's CONT, stage 7 being the derivative at the candidate).
+    fn dense(&mut self, h: f64) {
+        let (x0, v0) = (&self.track.x, &self.track.v);
+        for i in 0..x0.len() {
+            let (mut dx, mut dv) = (Vec3::zeros(), Vec3::zeros());
+            for (s, &d) in D.iter().enumerate() {
+                if d != 0.0 {
+                    dx += d * self.kx[s][i];
+                    dv += d * self.kv[s][i];
                 }
             }
-            (sum / (6 * x.len()).max(1) as f64).sqrt()
-        };
-        let d0 = norm(&self.x0, &self.v0, &self.x0, &self.v0);
-        let d1 = norm(&self.kx[0], &self.kv[0], &self.x0, &self.v0);
-        let h0 = if d0 < 1e-5 || d1 < 1e-5 {
-            1e-6
-        } else {
-            0.01 * d0 / d1
-        };
-        let h0 = h0.min(h_max);
-        for i in 0..self.x0.len() {
-            self.xs[i] = self.x0[i] + h0 * self.kx[0][i];
-            self.vs[i] = self.v0[i] + h0 * self.kv[0][i];
+            for (c, y0, y1, k, d) in [
+                (&mut self.cx, x0, &self.xs, &self.kx, dx),
+                (&mut self.cv, v0, &self.vs, &self.kv, dv),
+            ] {
+                let ydiff = y1[i] - y0[i];
+                let bspl = h * k[0][i] - ydiff;
+                c[0][i] = y0[i];
+                c[1][i] = ydiff;
+                c[2][i] = bspl;
+                c[3][i] = ydiff - h * k[6][i] - bspl;
+                c[4][i] = h * d;
+            }
         }
-        sys.derive(t + h0, &self.xs, &self.vs, &mut self.kv[1]);
-        for i in 0..self.x0.len() {
-            self.kx[1][i] = self.vs[i] - self.kx[0][i];
-            let a0 = self.kv[0][i];
-            self.kv[1][i] -= a0;
+    }
+
+    /// The continuous extension at `theta` of the last substep into the output (CONTD5).
+    fn interpolate(&mut self, theta: f64) {
+        let theta1 = 1.0 - theta;
+        for (c, out) in [
+            (&self.cx, &mut self.track.out_x),
+            (&self.cv, &mut self.track.out_v),
+        ] {
+            for (i, y) in out.iter_mut().enumerate() {
+                *y = c[0][i]
+                    + theta * (c[1][i] + theta1 * (c[2][i] + theta * (c[3][i] + theta1 * c[4][i])));
+            }
         }
-        let d2 = norm(&self.kx[1], &self.kv[1], &self.x0, &self.v0) / h0;
-        let dmax = d1.max(d2);
-        let h1 = if dmax <= 1e-15 {
-            (h0 * 1e-3).max(1e-6)
-        } else {
-            (0.01 / dmax).powf(1.0 / 5.0)
-        };
-        (100.0 * h0).min(h1).min(h_max)
+    }
+
+    /// One Dormand-Prince substep of exactly `h` from the system's state, with no error
+    /// control, written into the system (time is the caller's): the method as a fixed-step
+    /// scheme, for order and stability checks. Drops the trajectory.
+    pub fn fixed_substep(&mut self, sys: &mut ParticleSystem, h: f64) -> StepReport {
+        self.restart();
+        self.track.start(sys);
+        let t = sys.t;
+        self.kx[0].copy_from_slice(&self.track.v);
+        sys.derive(t, &self.track.x, &self.track.v, &mut self.kv[0]);
+        self.stages(sys, t, h);
+        sys.particles.x.copy_from_slice(&self.xs);
+        sys.particles.v.copy_from_slice(&self.vs);
+        StepReport {
+            deriv_evals: 7,
+            substeps: 1,
+            ..StepReport::default()
+        }
     }
 
     pub fn step(
@@ -201,85 +240,87 @@ impl Dopri5 {
         settings: &Settings,
     ) -> Result<StepReport, StepError> {
         let mut report = StepReport::default();
-        let t_start = sys.t;
-        let t_end = t_start + h_outer;
-        self.x0.copy_from_slice(&sys.particles.x);
-        self.v0.copy_from_slice(&sys.particles.v);
-        if !self.fsal {
-            self.kx[0].copy_from_slice(&self.v0);
-            sys.derive(t_start, &self.x0, &self.v0, &mut self.kv[0]);
+        let t_end = sys.t + h_outer;
+        if !(h_outer > 0.0) || !t_end.is_finite() {
+            return Err(StepError::StepSizeUnderflow {
+                t: sys.t,
+                h: h_outer,
+            });
+        }
+        let resumed = self.track.resumes(sys);
+        if !resumed {
+            self.restart();
+            self.track.start(sys);
+            self.kx[0].copy_from_slice(&self.track.v);
+            sys.derive(sys.t, &self.track.x, &self.track.v, &mut self.kv[0]);
             report.deriv_evals += 1;
         }
         let mut h = match self.h {
             Some(h) => h,
             None => {
                 report.deriv_evals += 1;
-                self.initial_step(sys, t_start, h_outer, settings)
+                let (first, rest) = self.kv.split_at_mut(1);
+                let (x0, v0, a0) = (&self.track.x, &self.track.v, &first[0]);
+                let scratch = Scratch {
+                    x: &mut self.xs,
+                    v: &mut self.vs,
+                    a: &mut rest[0],
+                };
+                let t = self.track.t;
+                adaptive::initial_step(sys, t, (x0, v0, a0), scratch, h_outer, 5.0, settings)
             }
         };
-        let mut t = t_start;
+        // A restarted trajectory's first substep is no longer than the step, so that steps
+        // restarted every tick (a dragged particle) land on their ticks.
+        if !resumed {
+            h = h.min(h_outer);
+        }
+        let h_max = MAX_SUBSTEP_TICKS * h_outer;
+        h = h.min(h_max);
         let mut last_rejected = false;
-        loop {
+        while self.track.t < t_end {
+            let t = self.track.t;
             if report.substeps + report.rejected >= settings.max_substeps {
-                self.fsal = false;
+                self.track.drop_state();
                 return Err(StepError::TooManySubsteps {
                     limit: settings.max_substeps,
                 });
             }
-            let remaining = t_end - t;
-            // Land on t_end when h reaches it, or falls short of it by no more than t's own
-            // rounding (else the next substep would be of length zero far from t = 0).
-            let lands = h >= remaining * (1.0 - 1e-12)
-                || remaining - h <= 16.0 * f64::EPSILON * t_end.abs();
-            let h_try = if lands { remaining } else { h };
-            if h_try <= 1e-14 * t.abs().max(1.0) {
-                self.fsal = false;
-                return Err(StepError::StepSizeUnderflow { t, h: h_try });
+            if h <= 1e-14 * t.abs().max(1.0) {
+                self.track.drop_state();
+                return Err(StepError::StepSizeUnderflow { t, h });
             }
-            for (s, &c) in C.iter().enumerate().skip(1) {
-                self.stage_state(s, h_try);
-                self.kx[s].copy_from_slice(&self.vs);
-                sys.derive(t + c * h_try, &self.xs, &self.vs, &mut self.kv[s]);
-            }
+            self.stages(sys, t, h);
             report.deriv_evals += 6;
-            // xs, vs now hold the fifth-order solution (stage 7's state).
-            let err = self.error_norm(h_try, settings);
+            let err = self.error_norm(h, settings);
             if !err.is_finite() {
-                self.fsal = false;
+                self.track.drop_state();
                 return Err(StepError::NonFinite);
             }
-            let fac11 = err.powf(ALPHA);
             if err <= 1.0 {
                 report.substeps += 1;
-                let mut fac = fac11 / self.err_old.powf(BETA);
-                fac = (fac / SAFETY).clamp(1.0 / FAC_MAX, 1.0 / FAC_MIN);
-                let mut h_new = h_try / fac;
-                if last_rejected {
-                    h_new = h_new.min(h_try);
-                }
-                self.err_old = err.max(1e-4);
+                let h_new = self.controller.accepted(err, h, last_rejected).min(h_max);
                 last_rejected = false;
-                t = if lands { t_end } else { t + h_try };
-                self.x0.copy_from_slice(&self.xs);
-                self.v0.copy_from_slice(&self.vs);
+                // Only a substep a tick falls inside needs its continuous extension.
+                if t + h > t_end {
+                    self.dense(h);
+                }
+                self.track.advance(h, &self.xs, &self.vs);
                 self.kx.swap(0, 6);
                 self.kv.swap(0, 6);
-                if lands {
-                    // A truncated last substep says little about the step size to come.
-                    self.h = Some(if h_try < h { h.max(h_new) } else { h_new });
-                    break;
-                }
                 h = h_new;
             } else {
                 report.rejected += 1;
-                h = h_try / (1.0 / FAC_MIN).min(fac11 / SAFETY);
+                h = self.controller.rejected(err, h);
                 last_rejected = true;
             }
         }
-        let p = &mut sys.particles;
-        p.x.copy_from_slice(&self.x0);
-        p.v.copy_from_slice(&self.v0);
-        self.fsal = true;
+        match self.track.theta(t_end) {
+            None => self.track.output_state(),
+            Some(theta) => self.interpolate(theta),
+        }
+        self.track.publish(sys, t_end)?;
+        self.h = Some(h);
         Ok(report)
     }
 }

@@ -4,14 +4,17 @@
 //! ones also ask for the force Jacobians. All scratch memory is allocated when an integrator
 //! is built, so stepping allocates nothing.
 
+mod adaptive;
 mod cg;
 mod contact;
+mod dop853;
 mod dopri5;
 mod explicit;
 mod implicit;
 mod newton;
 
 pub use cg::{Cg, CgError, CgReport, Filter};
+pub use dop853::Dop853;
 pub use dopri5::Dopri5;
 pub use explicit::{Euler, Midpoint, Rk4, SymplecticEuler};
 pub use implicit::{Bdf2, ImplicitEuler};
@@ -30,17 +33,19 @@ pub enum Method {
     Midpoint,
     Rk4,
     Dopri5,
+    Dop853,
     ImplicitEuler,
     Bdf2,
 }
 
 impl Method {
-    pub const ALL: [Method; 7] = [
+    pub const ALL: [Method; 8] = [
         Method::Euler,
         Method::SymplecticEuler,
         Method::Midpoint,
         Method::Rk4,
         Method::Dopri5,
+        Method::Dop853,
         Method::ImplicitEuler,
         Method::Bdf2,
     ];
@@ -52,6 +57,7 @@ impl Method {
             Method::Midpoint => "midpoint",
             Method::Rk4 => "rk4",
             Method::Dopri5 => "dopri5",
+            Method::Dop853 => "dop853",
             Method::ImplicitEuler => "implicit_euler",
             Method::Bdf2 => "bdf2",
         }
@@ -68,6 +74,7 @@ impl Method {
             Method::Midpoint | Method::Bdf2 => 2,
             Method::Rk4 => 4,
             Method::Dopri5 => 5,
+            Method::Dop853 => 8,
         }
     }
 
@@ -76,7 +83,7 @@ impl Method {
     }
 
     pub fn is_adaptive(self) -> bool {
-        matches!(self, Method::Dopri5)
+        matches!(self, Method::Dopri5 | Method::Dop853)
     }
 }
 
@@ -88,7 +95,7 @@ impl fmt::Display for Method {
 
 /// An unknown integrator name.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("unknown integrator '{0}' (known: euler, symplectic_euler, midpoint, rk4, dopri5, implicit_euler, bdf2)")]
+#[error("unknown integrator '{0}' (known: euler, symplectic_euler, midpoint, rk4, dopri5, dop853, implicit_euler, bdf2)")]
 pub struct UnknownMethod(pub String);
 
 impl FromStr for Method {
@@ -223,6 +230,7 @@ pub enum Integrator {
     Midpoint(Midpoint),
     Rk4(Rk4),
     Dopri5(Dopri5),
+    Dop853(Dop853),
     /// Boxed: its matrices and Newton buffers make it several times the others' size.
     ImplicitEuler(Box<ImplicitEuler>),
     /// Boxed, as implicit Euler.
@@ -239,6 +247,7 @@ impl Integrator {
             Method::Midpoint => Integrator::Midpoint(Midpoint::new(n)),
             Method::Rk4 => Integrator::Rk4(Rk4::new(n)),
             Method::Dopri5 => Integrator::Dopri5(Dopri5::new(n)),
+            Method::Dop853 => Integrator::Dop853(Dop853::new(n)),
             Method::ImplicitEuler => {
                 Integrator::ImplicitEuler(Box::new(ImplicitEuler::new(system)))
             }
@@ -253,6 +262,7 @@ impl Integrator {
             Integrator::Midpoint(_) => Method::Midpoint,
             Integrator::Rk4(_) => Method::Rk4,
             Integrator::Dopri5(_) => Method::Dopri5,
+            Integrator::Dop853(_) => Method::Dop853,
             Integrator::ImplicitEuler(_) => Method::ImplicitEuler,
             Integrator::Bdf2(_) => Method::Bdf2,
         }
@@ -271,18 +281,21 @@ impl Integrator {
             Integrator::Midpoint(i) => Ok(i.step(system, h)),
             Integrator::Rk4(i) => Ok(i.step(system, h)),
             Integrator::Dopri5(i) => i.step(system, h, settings),
+            Integrator::Dop853(i) => i.step(system, h, settings),
             Integrator::ImplicitEuler(i) => i.step(system, h, settings),
             Integrator::Bdf2(i) => i.step(system, h, settings),
         }
     }
 
-    /// Forgets what the integrator carried between steps (Dormand-Prince's last stage),
+    /// Forgets what the integrator carried between steps (Dormand-Prince's last stage, dopri5's and dop853's),
     /// after anything outside the ODE changed the system: a command, a parameter change.
     pub fn restart(&mut self) {
         // BDF2 (`Bdf2`) needs no restart: it checks at every step that it starts
         // from the state it left, which covers a collision, a reset or a restore.
-        if let Integrator::Dopri5(i) = self {
-            i.restart();
+        match self {
+            Integrator::Dopri5(i) => i.restart(),
+            Integrator::Dop853(i) => i.restart(),
+            _ => {}
         }
     }
 
@@ -290,8 +303,10 @@ impl Integrator {
     /// Dormand-Prince also forgets its step size and estimates a new one from the state
     /// after the contact, rather than carrying a step the smooth motion before it allowed.
     pub fn restart_after_contact(&mut self) {
-        if let Integrator::Dopri5(i) = self {
-            i.restart_after_contact();
+        match self {
+            Integrator::Dopri5(i) => i.restart_after_contact(),
+            Integrator::Dop853(i) => i.restart_after_contact(),
+            _ => {}
         }
     }
 

@@ -150,6 +150,12 @@ fn dopri5_bounces_by_restitution_and_comes_to_rest() {
     check_bounces(Method::Dopri5);
 }
 
+/// DOP853 likewise: a contact drops the trajectory it carries ahead of the tick.
+#[test]
+fn dop853_bounces_by_restitution_and_comes_to_rest() {
+    check_bounces(Method::Dop853);
+}
+
 /// The implicit integrators bounce through the collision pass, then hold the particle on
 /// the floor inside their solve once it rests.
 #[test]

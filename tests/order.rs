@@ -104,6 +104,7 @@ fn sweep(method: Method) -> Vec<f64> {
         Method::Midpoint => halvings(4e-3, 5),
         Method::Rk4 => halvings(1e-2, 4),
         Method::Dopri5 => (3..=9).map(|e| 10f64.powi(-e)).collect(),
+        Method::Dop853 => (3..=8).map(|e| 10f64.powi(-e)).collect(),
         Method::ImplicitEuler => halvings(2.5e-3, 5),
         Method::Bdf2 => halvings(5e-3, 5),
     }
@@ -112,14 +113,18 @@ fn sweep(method: Method) -> Vec<f64> {
 /// Fitted order tolerance: |slope - Method::order| <= ORDER_TOL.
 const ORDER_TOL: f64 = 0.15;
 
+/// An adaptive method's error at tolerance tol lies in [tol / ADAPTIVE_SPAN, tol].
+const ADAPTIVE_SPAN: f64 = 100.0;
+
 /// Every integrator of Method::ALL on the windy chain: the final-time RMS position error
 /// against the reference at each h of its sweep falls monotonically, stays above 100 times
 /// the reference's own uncertainty, and its least-squares log-log slope against h is
 /// Method::order within 0.15. Dormand-Prince, whose step the controller picks, is measured
-/// against its tolerance instead: at rtol = atol = 1e-3 .. 1e-9 the error falls with every
+/// against its tolerance instead: at rtol = atol = 1e-3 .. 1e-9 (dop853: 1e-8) the error falls with every
 /// decade and lies between tol / 100 and tol. Measured (printed): slopes 1.005 (euler),
 /// 1.001 (symplectic_euler), 2.001 (midpoint), 3.958 (rk4), 0.987 (implicit_euler), 1.983
-/// (bdf2); dopri5's error from 0.30 tol (1e-3) to 0.04 tol (1e-9). The reference agrees
+/// (bdf2); dopri5's error from 0.15 tol (1e-3) to 0.04 tol (1e-9), dop853's (1e-3 .. 1e-8)
+/// from 0.02 tol to 0.1 tol. The reference agrees
 /// with its cross-checks to 3e-13; the smallest error measured is 1.3e-9.
 #[test]
 fn every_integrator_converges_at_its_order_on_a_windy_chain() {
@@ -130,9 +135,10 @@ fn every_integrator_converges_at_its_order_on_a_windy_chain() {
         let errors: Vec<f64> = xs
             .iter()
             .map(|&x| {
-                let x_end = match method {
-                    Method::Dopri5 => final_positions(method, 0.1, Some(x)),
-                    _ => final_positions(method, x, None),
+                let x_end = if method.is_adaptive() {
+                    final_positions(method, 0.1, Some(x))
+                } else {
+                    final_positions(method, x, None)
                 };
                 rms_distance(&x_end, reference)
             })
@@ -150,12 +156,12 @@ fn every_integrator_converges_at_its_order_on_a_windy_chain() {
                 "{method}: an error is within 100 times the reference's"
             ));
         }
-        if method == Method::Dopri5 {
-            println!("dopri5 (tol: error): {}", shown.join(", "));
+        if method.is_adaptive() {
+            println!("{method} (tol: error): {}", shown.join(", "));
             for (tol, e) in xs.iter().zip(&errors) {
-                if !(tol / 100.0..=*tol).contains(e) {
+                if !(tol / ADAPTIVE_SPAN..=*tol).contains(e) {
                     failures.push(format!(
-                        "dopri5 at tol {tol:e}: error {e:e} not in [tol/100, tol]"
+                        "{method} at tol {tol:e}: error {e:e} not in [tol/{ADAPTIVE_SPAN}, tol]"
                     ));
                 }
             }
@@ -213,23 +219,15 @@ fn decay(k: f64) -> ParticleSystem {
     ParticleSystem::new(p, vec![named("drag", drag)], vec![])
 }
 
-/// Dopri5 at fixed steps of `h`: after one warm-up step (in which the controller's first
-/// guess, about 1e-6 s, grows tenfold a substep), every step is a single substep of `h`.
-fn fixed_step_dopri5(system: ParticleSystem, h: f64) -> Simulation {
-    let mut sim = Simulation::new(system, Method::Dopri5, h, accept_all());
-    sim.step().unwrap();
-    sim
-}
-
-/// One fixed Dopri5 step on the decay at h k = `hk`: the factor v1 / v0, checked to be one
-/// substep.
+/// One fixed Dopri5 step on the decay at h k = `hk` (a single substep of h with the
+/// controller off, `Dopri5::fixed_substep`): the factor v1 / v0.
 fn dp_factor(hk: f64) -> f64 {
     let k = 10.0;
-    let mut sim = fixed_step_dopri5(decay(k), hk / k);
-    let v0 = sim.v()[0].x;
-    let r = sim.step().unwrap();
+    let mut sys = decay(k);
+    let v0 = sys.particles.v[0].x;
+    let r = Dopri5::new(1).fixed_substep(&mut sys, hk / k);
     assert_eq!((r.substeps, r.rejected), (1, 0), "h k = {hk}");
-    sim.v()[0].x / v0
+    sys.particles.v[0].x / v0
 }
 
 /// Measured on the integrator itself: one fixed step on v' = -k v multiplies v by the
@@ -273,20 +271,19 @@ fn dopri5_real_axis_stability_limit_is_3_3066() {
 fn dopri5_decays_just_below_its_limit_and_grows_just_above() {
     let k = 4.0;
     for (hk, decays) in [(0.99 * DP_LIMIT, true), (1.01 * DP_LIMIT, false)] {
-        let mut sim = fixed_step_dopri5(decay(k), hk / k);
+        let (mut sys, mut dp) = (decay(k), Dopri5::new(1));
         let r = dp_stability(-hk);
-        let v0 = sim.v()[0].x;
+        let v0 = sys.particles.v[0].x;
         for n in 1..=1000 {
-            let before = sim.v()[0].x;
-            let report = sim.step().unwrap();
-            assert_eq!((report.substeps, report.rejected), (1, 0), "step {n}");
-            let after = sim.v()[0].x;
+            let before = sys.particles.v[0].x;
+            dp.fixed_substep(&mut sys, hk / k);
+            let after = sys.particles.v[0].x;
             assert!(
                 (after - r * before).abs() <= 1e-9 * (r * before).abs(),
                 "h k = {hk}, step {n}: {before:e} -> {after:e}, R = {r}"
             );
         }
-        let ratio = (sim.v()[0].x / v0).abs();
+        let ratio = (sys.particles.v[0].x / v0).abs();
         println!("dopri5 decay at h k = {hk:.4}: R = {r:.5}, |v(1000) / v(0)| = {ratio:.3e}");
         if decays {
             assert!(ratio < 1e-3, "h k = {hk}: |v| ratio {ratio:e}");
@@ -299,11 +296,14 @@ fn dopri5_decays_just_below_its_limit_and_grows_just_above() {
 /// The adaptive controller on a stiff decay: v' = -k v, k = 1000, rtol = atol = 1e-3, so
 /// that once v is down at the tolerance only stability limits the step. Stepping one
 /// proposed step at a time (each outer step is the controller's own proposal, so the run is
-/// the free-running controller's) for 20 000 steps: the accepted h k then cycle around the
-/// limit (between about 2.5 and 4.5, a fifth of the proposals rejected), and v neither
-/// decays away nor grows. Measured over the second half, on the steps accepted as proposed:
-/// the geometric mean of h k is the limit 3.3066 within 1 % (measured: 3.332), and v stays
-/// within [1e-6, 1e-1] of its start. (System time is left at 0: the decay is autonomous.)
+/// the free-running controller's) for 20 000 steps: the accepted h k then gather at the
+/// limit, and v neither decays away nor grows. Measured over the second half, on the steps
+/// accepted as proposed: the geometric mean of h k is the limit 3.3066 within 1 %, their range
+/// reaches to within 1 % of it, and v stays within [1e-6, 1e-1] of its start. (System time
+/// advances with every step, as `Simulation::step` advances it, so the integrator's own
+/// trajectory carries over: the PI controller then settles onto the limit, measured 3.3066
+/// with no rejection; when every step restarted its substep at the tick, before dense
+/// output, h k cycled around it between about 2.5 and 4.5 with a fifth rejected.)
 #[test]
 fn dopri5_adaptive_steps_on_a_stiff_decay_hover_at_the_stability_limit() {
     let k = 1000.0;
@@ -315,11 +315,13 @@ fn dopri5_adaptive_steps_on_a_stiff_decay_hover_at_the_stability_limit() {
     };
     let mut dp = Dopri5::new(1);
     dp.step(&mut sys, 1e-3, &settings).unwrap();
+    sys.t += 1e-3;
     let (mut hks, mut other) = (Vec::new(), 0);
     let (mut v_min, mut v_max) = (f64::INFINITY, 0.0f64);
     for n in 0..20_000 {
         let h = dp.proposed_step().expect("a proposal after a step");
         let r = dp.step(&mut sys, h, &settings).unwrap();
+        sys.t += h;
         if n >= 10_000 {
             if (r.substeps, r.rejected) == (1, 0) {
                 hks.push(h * k);
@@ -345,7 +347,7 @@ fn dopri5_adaptive_steps_on_a_stiff_decay_hover_at_the_stability_limit() {
         (geometric - DP_LIMIT).abs() <= 0.01 * DP_LIMIT,
         "geometric mean h k {geometric}, expected {DP_LIMIT} within 1 %"
     );
-    assert!(lo < DP_LIMIT && hi > DP_LIMIT);
+    assert!(lo <= 1.01 * DP_LIMIT && hi >= 0.99 * DP_LIMIT);
     assert!(
         v_min > 1e-6 && v_max < 1e-1,
         "|v| in [{v_min:e}, {v_max:e}]"

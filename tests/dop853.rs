@@ -97,7 +97,7 @@ fn dop853_is_eighth_order_at_fixed_steps() {
     for h in hs {
         let mut sys = oscillator(W, ZETA, X0, V0);
         let mut dp = Dop853::new(1);
-        let n = (t_end / h as f64).round() as usize;
+        let n = (t_end / h).round() as usize;
         for _ in 0..n {
             let r = dp.fixed_substep(&mut sys, h);
             assert_eq!((r.substeps, r.deriv_evals), (1, 12));

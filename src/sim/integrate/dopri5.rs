@@ -241,7 +241,7 @@ impl Dopri5 {
     ) -> Result<StepReport, StepError> {
         let mut report = StepReport::default();
         let t_end = sys.t + h_outer;
-        if !(h_outer > 0.0) || !t_end.is_finite() {
+        if h_outer.is_nan() || h_outer <= 0.0 || !t_end.is_finite() {
             return Err(StepError::StepSizeUnderflow {
                 t: sys.t,
                 h: h_outer,

@@ -237,3 +237,34 @@ impl Track {
         self.out_v.copy_from_slice(&self.v);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// dop853.f's controller: a tiny error grows the step by the factor cap (6), a large one
+    /// shrinks it by at most 1 / 0.333, and no step grows right after a rejection.
+    #[test]
+    fn the_controller_clamps_its_factor() {
+        let mut c = Controller::new(1.0 / 8.0, 0.0, 0.9, 0.333, 6.0);
+        assert!((c.accepted(1e-20, 1.0, false) - 6.0).abs() < 1e-12);
+        assert!((c.rejected(1e20, 1.0) - 0.333).abs() < 1e-12);
+        assert_eq!(c.accepted(1e-20, 1.0, true), 1.0);
+        // At err = 1 the step shrinks by the safety factor: h 0.9 / 1^(1/8).
+        assert!((c.accepted(1.0, 1.0, false) - 0.9).abs() < 1e-12);
+    }
+
+    /// dopri5's PI term remembers the last accepted error: after a large one the next step
+    /// grows more (err_old^beta in the denominator).
+    #[test]
+    fn the_pi_term_remembers_the_last_error() {
+        let base = Controller::new(0.17, 0.04, 0.9, 0.2, 10.0);
+        let (mut fresh, mut after) = (base, base);
+        after.accepted(0.9, 1.0, false);
+        let h_fresh = fresh.accepted(0.5, 1.0, false);
+        let h_after = after.accepted(0.5, 1.0, false);
+        assert!(h_after > h_fresh, "{h_after} vs {h_fresh}");
+        fresh.reset();
+        assert_eq!(fresh.err_old, 1e-4);
+    }
+}

@@ -227,3 +227,47 @@ pub(super) const D: [&[(usize, f64)]; 4] = [
         (15, -0.14972683625798562581422125276E+03),
     ],
 ];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sum(row: &[(usize, f64)]) -> f64 {
+        row.iter().map(|&(_, a)| a).sum()
+    }
+
+    /// Every stage's weights sum to its time (the stage state is consistent to first order),
+    /// stage 13's included (the solution, at c = 1), and each row uses only earlier stages.
+    #[test]
+    fn stage_rows_sum_to_their_times() {
+        for s in 1..ALL_STAGES {
+            assert!(
+                (sum(A[s]) - C[s]).abs() < 1e-13,
+                "row {s}: {} != {}",
+                sum(A[s]),
+                C[s]
+            );
+            assert!(A[s].iter().all(|&(j, _)| j < s), "row {s}");
+        }
+        assert_eq!(B, A[STAGES]);
+        assert!((sum(B) - 1.0).abs() < 1e-14);
+    }
+
+    /// Both embedded solutions are consistent: the error weights sum to zero.
+    #[test]
+    fn error_weights_sum_to_zero() {
+        assert!(sum(E5).abs() < 1e-13, "{}", sum(E5));
+        let bhh: f64 = BHH.iter().map(|&(_, b)| b).sum();
+        assert!((bhh - 1.0).abs() < 1e-14, "{bhh}");
+    }
+
+    /// The eighth-order weights integrate polynomials: sum_j b_j c_j^(k-1) = 1 / k for
+    /// k = 1..8 (the bushy-tree conditions up to order 8).
+    #[test]
+    fn weights_integrate_polynomials_to_degree_7() {
+        for k in 1..=8 {
+            let q: f64 = B.iter().map(|&(j, b)| b * C[j].powi(k - 1)).sum();
+            assert!((q - 1.0 / k as f64).abs() < 1e-13, "k = {k}: {q}");
+        }
+    }
+}

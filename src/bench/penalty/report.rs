@@ -81,8 +81,8 @@ pub(super) fn report(exp: &Experiment, table: &[(Case, Vec<Row>)]) -> String {
          line. A step holds when one second of simulated time never trips the blow-up guard \
          (energy factor {GUARD_FACTOR}), no step fails, and |y| stays within {DRIFT_BOUND} \
          f_max / k. The largest step that holds comes from a bisection on log h between \
-         1e-3 / w and {H_CAP} s. dopri5 is adaptive: its h is only the output interval, so \
-         its cost is given at h = 1/60 with its default tolerances.\n",
+         1e-3 / w and {H_CAP} s. dopri5 and dop853 are adaptive: their h is only the output \
+         interval, so their cost is given at h = 1/60 with their default tolerances.\n",
         exp.mass
     );
     let _ = writeln!(s, "## Largest step that holds, h (s) and (h w)\n");

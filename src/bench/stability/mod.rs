@@ -26,8 +26,8 @@
 //! The growth threshold makes the horizon finite: explicit Euler on the oscillator multiplies
 //! A by (1 + h^2 w^2)^(1/2) every step, unstable for every h in theory, but below h w = 0.0141
 //! it grows less than the threshold and the map shows it stable (midpoint likewise below
-//! h w = 0.168). The adaptive integrator is not mapped: its controller picks its own
-//! substeps inside every step h, so a map over h would only show its tolerance.
+//! h w = 0.168). The adaptive integrators are not mapped: their controller picks its
+//! own substeps inside every step h, so a map over h would only show its tolerance.
 //!
 //! [`Guard`]: crate::sim::guard::Guard
 

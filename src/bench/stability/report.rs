@@ -26,8 +26,8 @@ pub(super) fn markdown(maps: &[Map], n: usize) -> String {
          {STEPS} steps with the blow-up guard watching. Unit mass. `oscillator`: a penalty \
          force -k x, no damping, eigenvalues +-i w with w = sqrt(k/m), amplitude \
          A = sqrt(k x^2 + m v^2). `decay`: viscous drag -k v, eigenvalue -w with w = k/m, \
-         amplitude A = |v|. The adaptive dopri5 is not mapped: it picks its own substeps \
-         inside every step.\n"
+         amplitude A = |v|. The adaptive dopri5 and dop853 are not mapped: they pick their \
+         own substeps inside every step.\n"
     );
     let _ = writeln!(
         s,

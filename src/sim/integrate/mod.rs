@@ -287,8 +287,9 @@ impl Integrator {
         }
     }
 
-    /// Forgets what the integrator carried between steps (Dormand-Prince's last stage, dopri5's and dop853's),
-    /// after anything outside the ODE changed the system: a command, a parameter change.
+    /// Forgets what the integrator carried between steps (dopri5's and dop853's trajectory
+    /// ahead of the system, with its dense output and last stage), after anything outside the
+    /// ODE changed the system: a command, a parameter change.
     pub fn restart(&mut self) {
         // BDF2 (`Bdf2`) needs no restart: it checks at every step that it starts
         // from the state it left, which covers a collision, a reset or a restore.

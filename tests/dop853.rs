@@ -92,7 +92,7 @@ fn dop853_beats_dopri5_at_a_tight_tolerance() {
 #[test]
 fn dop853_is_eighth_order_at_fixed_steps() {
     let t_end = 4.0;
-    let hs = [0.25, 0.125, 0.0625];
+    let hs: [f64; 3] = [0.25, 0.125, 0.0625];
     let mut errors = Vec::new();
     for h in hs {
         let mut sys = oscillator(W, ZETA, X0, V0);

@@ -77,7 +77,6 @@ pub(super) struct Scratch<'a> {
 /// Hairer's starting step (HINIT of dopri5.f and dop853.f, with RMS norms): h0 from the
 /// sizes of y0 and f0, one explicit Euler step to estimate the second derivative, then
 /// h = min(100 h0, (0.01 / max(|f0|, |f'|))^(1 / order), h_max). One derivative evaluation.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn initial_step(
     sys: &mut ParticleSystem,
     t: f64,
@@ -124,7 +123,6 @@ pub(super) fn initial_step(
 }
 
 /// y = base + h sum_j a_j k_j over the nonzero weights `row`, for positions and velocities.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn combine(
     (base_x, base_v): (&[Vec3], &[Vec3]),
     (kx, kv): (&[Vec<Vec3>], &[Vec<Vec3>]),

@@ -6,11 +6,13 @@
 //! - [`measure`]: what a measurement is: samples, references, points, the guard factor.
 //! - [`run`]: one measured point, and the references.
 //! - [`peer`]: ode_solvers on the same problems (feature `peer`).
+//! - [`floor`]: a hand-written flat-array step, the floor particled's step cost is held to.
 //! - [`metrics`]: errors, quantiles, the cost of reaching an error level, ratios.
 //! - [`plot`]: SVG plots.
 //! - [`report`]: the CSV, the tables and index.md.
 //! - [`stability`], [`penalty`]: stability maps and the penalty-stiffness report.
 
+pub mod floor;
 pub mod measure;
 pub mod metrics;
 #[cfg(feature = "peer")]

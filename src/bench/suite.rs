@@ -43,6 +43,10 @@ pub struct BenchScene {
     pub stiff: bool,
     /// What the reference means here, for the report.
     pub note: &'static str,
+    /// The step at which particled's rk4 and symplectic Euler are timed against the floor
+    /// (`bench::tax`): inside both methods' stability limits, so that their states stay
+    /// finite however long they run (a fixed-step method's cost does not depend on h).
+    pub cost_dt: f64,
 }
 
 impl BenchScene {
@@ -120,6 +124,7 @@ pub fn suite(quick: bool) -> Vec<BenchScene> {
             peer: true,
             stiff: false,
             note: "analytic: x(t) = 1 + 0.5 cos(10 t)",
+            cost_dt: 1e-3,
         },
         BenchScene {
             name: "particle_on_line",
@@ -140,6 +145,7 @@ pub fn suite(quick: bool) -> Vec<BenchScene> {
             peer: false,
             stiff: false,
             note: "dopri5 at 1e-12, cross-checked by ode_solvers Dop853 at 1e-13",
+            cost_dt: 1e-3,
         },
         BenchScene {
             name: "chain_1e4",
@@ -160,6 +166,7 @@ pub fn suite(quick: bool) -> Vec<BenchScene> {
             peer: true,
             stiff: true,
             note: "dopri5 at 1e-12, cross-checked by ode_solvers Dop853 at 1e-13",
+            cost_dt: 1e-4,
         },
         BenchScene {
             name: "chain_1e6",
@@ -180,6 +187,7 @@ pub fn suite(quick: bool) -> Vec<BenchScene> {
             peer: true,
             stiff: true,
             note: "dopri5 at 1e-12, cross-checked by ode_solvers Dop853 at 1e-13",
+            cost_dt: 1e-5,
         },
         BenchScene {
             name: "cloth",
@@ -204,6 +212,7 @@ pub fn suite(quick: bool) -> Vec<BenchScene> {
             stiff: true,
             note: "dopri5 at 1e-12 (1e-10 with --quick), cross-checked by ode_solvers Dop853 at \
                    1e-10 (1e-8 with --quick)",
+            cost_dt: 1e-4,
         },
         BenchScene {
             name: "bouncing",
@@ -226,6 +235,7 @@ pub fn suite(quick: bool) -> Vec<BenchScene> {
             note: "contacts are resolved at tick ends, so the reference (dopri5 at 1e-12 with \
                    ticks of 1e-5 s) carries a contact-timing error of order speed x tick; it is \
                    estimated against the same solve with ticks of 5e-6 s",
+            cost_dt: 1e-3,
         },
     ]
 }

@@ -46,16 +46,15 @@ fn compare(bs: &BenchScene, floor: &Floor, method: Method, h: f64) -> bool {
             other => unreachable!("{other}"),
         }
         let (x, v) = flat(&sim);
-        let bad = differing(&fl.x, &x) + differing(&fl.v, &v);
+        let bad = differing(fl.x.as_flattened(), &x) + differing(fl.v.as_flattened(), &v);
         assert_eq!(bad, 0, "{} {method} h = {h} step {step}", bs.name);
         assert_eq!(fl.t.to_bits(), sim.time().to_bits());
     }
-    let finite = fl.x.iter().chain(&fl.v).all(|c| c.is_finite());
+    let finite = fl.x.iter().chain(&fl.v).flatten().all(|c| c.is_finite());
     if finite {
         for (i, _) in fl.pinned().iter().enumerate().filter(|(_, &p)| p) {
-            let j = 3 * i;
-            assert_eq!(&fl.x[j..j + 3], &x0[j..j + 3], "{} pinned {i}", bs.name);
-            assert_eq!(&fl.v[j..j + 3], &[0.0; 3], "{} pinned {i}", bs.name);
+            assert_eq!(fl.x[i], x0[3 * i..3 * i + 3], "{} pinned {i}", bs.name);
+            assert_eq!(fl.v[i], [0.0; 3], "{} pinned {i}", bs.name);
         }
     }
     finite
@@ -95,16 +94,16 @@ fn the_floor_bounces_off_the_planes_as_particled() {
     let mut rose = false;
     let mut below = false;
     for _ in 0..(bs.duration / h) as usize {
-        let vy = floor.v[1];
+        let vy = floor.v[0][1];
         floor.symplectic_euler(h);
-        rose |= vy < 0.0 && floor.v[1] > 0.0;
-        below |= floor.x[1] < -1e-6;
+        rose |= vy < 0.0 && floor.v[0][1] > 0.0;
+        below |= floor.x[0][1] < -1e-6;
     }
     assert!(rose, "particle 0 never bounced");
     assert!(!below, "particle 0 went through the floor");
     floor.reset();
     assert_eq!(floor.t, 0.0);
-    assert_eq!(&floor.x[..3], &[0.0, 1.0, 0.0]);
+    assert_eq!(floor.x[0], [0.0, 1.0, 0.0]);
 }
 
 #[test]

@@ -2,11 +2,12 @@
 //! measured against ("no per-step tax").
 //!
 //! [`Floor::new`] takes the same [`ParticleSystem`] a bench scene builds (as `peer` does for
-//! ode_solvers) and copies it into plain arrays: positions, velocities and inverse masses as
-//! `Vec<f64>` of 3n, springs as index, rest-length, stiffness and damping arrays. Its
-//! derivative is one loop over the springs and one fused loop over the particles (drag,
-//! penalty, constant forces, gravity and wind, then f/m), with no trait objects, no force-object
-//! dispatch and no nalgebra; on top of it fixed-step RK4 and symplectic Euler, written as
+//! ode_solvers) and copies it into plain arrays: positions and velocities as `Vec<[f64; 3]>`
+//! (3n f64 in a row, which the vector updates run over flattened), masses and inverse
+//! masses as `Vec<f64>`, springs as pair and rest-length arrays per stiffness. Its derivative
+//! is one loop over the springs and one fused loop over the particles (drag, penalty,
+//! constant forces, gravity and wind, then f/m), compiled for the suite's combinations of
+//! forces, with no trait objects, no force-object dispatch and no nalgebra; on top of it fixed-step RK4 and symplectic Euler, written as
 //! particled's (`sim::integrate::explicit`) are, and after each step the plane contacts, as
 //! `Simulation::step` resolves them.
 //!
@@ -24,11 +25,14 @@ use crate::sim::force::{Force, PenaltyShape, Targets};
 use crate::sim::{Mat3, ParticleSystem, Vec3};
 use std::f64::consts::TAU;
 
+/// One particle's three components: the arrays below are `Vec<P>`, flat f64 in memory.
+type P = [f64; 3];
+
 /// Below this length a spring has no direction and exerts no force (as `Springs`).
 const DEGENERATE: f64 = 1e-12;
 
 /// The penalty law: f = -Q (k (x - p) + kd v), Q row-major.
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 struct PenaltyLaw {
     k: f64,
     kd: f64,
@@ -37,7 +41,7 @@ struct PenaltyLaw {
 }
 
 /// The wind law: w(t) = velocity + gust sin(2 pi frequency t), f = k (w(t) - v).
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 struct WindLaw {
     k: f64,
     velocity: [f64; 3],
@@ -55,90 +59,171 @@ struct PlaneLaw {
     rest_speed: f64,
 }
 
-/// The force laws of a system, flattened.
+/// The springs of one springs object: a stiffness and damping, pairs and rest lengths.
+#[derive(Clone, Debug)]
+struct SpringGroup {
+    ks: f64,
+    kd: f64,
+    pairs: Vec<[u32; 2]>,
+    rest: Vec<f64>,
+}
+
+/// The force laws of a system, flattened. A per-particle law that is absent is `None`
+/// (and zero in the fields the general loop reads).
 #[derive(Clone, Debug)]
 struct Laws {
     mass: Vec<f64>,
     inv_mass: Vec<f64>,
-    spring_a: Vec<u32>,
-    spring_b: Vec<u32>,
-    rest: Vec<f64>,
-    ks: Vec<f64>,
-    kd: Vec<f64>,
-    penalty: Option<PenaltyLaw>,
-    /// The constant forces, 3 per particle (zero where none acts).
-    constant: Option<Vec<f64>>,
+    springs: Vec<SpringGroup>,
     drag: Option<f64>,
+    penalty: Option<PenaltyLaw>,
+    /// The constant forces' sum on each particle (zero where none acts; empty without any).
+    constant: Vec<[f64; 3]>,
     gravity: Option<[f64; 3]>,
     wind: Option<WindLaw>,
 }
 
+/// Zero laws for the absent ones, so that the general fused loop adds exact zeros.
+const NO_PENALTY: PenaltyLaw = PenaltyLaw {
+    k: 0.0,
+    kd: 0.0,
+    q: [[0.0; 3]; 3],
+    point: [0.0; 3],
+};
+
 impl Laws {
     /// The accelerations at (t, x, v) into `a`, with `f` as the force accumulator.
     #[inline]
-    fn derive(&self, t: f64, x: &[f64], v: &[f64], f: &mut [f64], a: &mut [f64]) {
-        f.fill(0.0);
-        for k in 0..self.rest.len() {
-            let ia = 3 * self.spring_a[k] as usize;
-            let ib = 3 * self.spring_b[k] as usize;
-            let d0 = x[ia] - x[ib];
-            let d1 = x[ia + 1] - x[ib + 1];
-            let d2 = x[ia + 2] - x[ib + 2];
-            let l = (d0 * d0 + d1 * d1 + d2 * d2).sqrt();
-            if l < DEGENERATE {
-                continue;
-            }
-            let (n0, n1, n2) = (d0 / l, d1 / l, d2 / l);
-            let closing =
-                (v[ia] - v[ib]) * n0 + (v[ia + 1] - v[ib + 1]) * n1 + (v[ia + 2] - v[ib + 2]) * n2;
-            let s = -(self.ks[k] * (l - self.rest[k]) + self.kd[k] * closing);
-            let (f0, f1, f2) = (s * n0, s * n1, s * n2);
-            f[ia] += f0;
-            f[ia + 1] += f1;
-            f[ia + 2] += f2;
-            f[ib] -= f0;
-            f[ib + 1] -= f1;
-            f[ib + 2] -= f2;
+    fn derive(&self, t: f64, x: &[P], v: &[P], f: &mut [P], a: &mut [P]) {
+        f.fill([0.0; 3]);
+        for group in &self.springs {
+            group.apply(x, v, f);
         }
-        let wind = self.wind.as_ref().map(|w| {
-            let s = (TAU * w.frequency * t).sin();
-            (
-                w.k,
-                [
-                    w.velocity[0] + w.gust[0] * s,
-                    w.velocity[1] + w.gust[1] * s,
-                    w.velocity[2] + w.gust[2] * s,
-                ],
-            )
-        });
-        for i in 0..self.mass.len() {
-            let (m, w) = (self.mass[i], self.inv_mass[i]);
-            let j = 3 * i;
-            let mut fi = [f[j], f[j + 1], f[j + 2]];
-            if let Some(kd) = self.drag {
-                for (c, fc) in fi.iter_mut().enumerate() {
-                    *fc -= kd * v[j + c];
+        // The per-particle loop, compiled for the suite's combinations of forces (and a
+        // general one that adds exact zeros for the absent ones).
+        let key = (
+            self.drag.is_some(),
+            self.penalty.is_some(),
+            !self.constant.is_empty(),
+            self.gravity.is_some(),
+            self.wind.is_some(),
+        );
+        match key {
+            (false, false, false, false, false) => {
+                self.fused::<false, false, false, false, false>(t, x, v, f, a)
+            }
+            (false, false, false, true, false) => {
+                self.fused::<false, false, false, true, false>(t, x, v, f, a)
+            }
+            (false, false, false, true, true) => {
+                self.fused::<false, false, false, true, true>(t, x, v, f, a)
+            }
+            (true, true, true, false, false) => {
+                self.fused::<true, true, true, false, false>(t, x, v, f, a)
+            }
+            _ => self.fused::<true, true, true, true, true>(t, x, v, f, a),
+        }
+    }
+
+    /// One pass over the particles: drag, penalty, constant, gravity and wind added to the
+    /// springs' sums in that order, then a = f / m. The flags say which laws are present;
+    /// with a flag set and its law absent the law is zero.
+    #[inline(always)]
+    fn fused<
+        const DRAG: bool,
+        const PENALTY: bool,
+        const CONSTANT: bool,
+        const GRAVITY: bool,
+        const WIND: bool,
+    >(
+        &self,
+        t: f64,
+        x: &[P],
+        v: &[P],
+        f: &[P],
+        a: &mut [P],
+    ) {
+        let n = self.mass.len();
+        let (x, v, f, a) = (&x[..n], &v[..n], &f[..n], &mut a[..n]);
+        let (mass, inv_mass) = (&self.mass[..n], &self.inv_mass[..n]);
+        let kd = self.drag.unwrap_or(0.0);
+        let pen = self.penalty.unwrap_or(NO_PENALTY);
+        let zeros = [[0.0; 3]];
+        let constant = if self.constant.is_empty() {
+            &zeros[..]
+        } else {
+            &self.constant[..n]
+        };
+        let g = self.gravity.unwrap_or([0.0; 3]);
+        let (wk, air) = match self.wind {
+            Some(w) => {
+                let s = (TAU * w.frequency * t).sin();
+                (w.k, std::array::from_fn(|c| w.velocity[c] + w.gust[c] * s))
+            }
+            None => (0.0, [0.0; 3]),
+        };
+        for i in 0..n {
+            let (vi, m) = (&v[i], mass[i]);
+            let mut fi = f[i];
+            if DRAG {
+                for c in 0..3 {
+                    fi[c] -= kd * vi[c];
                 }
             }
-            if let Some(p) = &self.penalty {
+            if PENALTY {
+                let xi = &x[i];
                 let e: [f64; 3] =
-                    std::array::from_fn(|c| p.k * (x[j + c] - p.point[c]) + p.kd * v[j + c]);
-                for (fc, q) in fi.iter_mut().zip(&p.q) {
+                    std::array::from_fn(|c| pen.k * (xi[c] - pen.point[c]) + pen.kd * vi[c]);
+                for (fc, q) in fi.iter_mut().zip(&pen.q) {
                     *fc -= q[0] * e[0] + q[1] * e[1] + q[2] * e[2];
                 }
             }
-            for (c, fc) in fi.iter_mut().enumerate() {
-                if let Some(constant) = &self.constant {
-                    *fc += constant[j + c];
+            if CONSTANT {
+                let ci = &constant[i.min(constant.len() - 1)];
+                for c in 0..3 {
+                    fi[c] += ci[c];
                 }
-                if let Some(g) = self.gravity {
-                    *fc += m * g[c];
+            }
+            if GRAVITY {
+                for c in 0..3 {
+                    fi[c] += m * g[c];
                 }
-                if let Some((k, air)) = wind {
-                    *fc += k * (air[c] - v[j + c]);
+            }
+            if WIND {
+                for c in 0..3 {
+                    fi[c] += wk * (air[c] - vi[c]);
                 }
-                f[j + c] = *fc;
-                a[j + c] = *fc * w;
+            }
+            let w = inv_mass[i];
+            a[i] = [fi[0] * w, fi[1] * w, fi[2] * w];
+        }
+    }
+}
+
+impl SpringGroup {
+    /// Adds the springs' forces into `f`, as `Springs::apply`.
+    #[inline]
+    fn apply(&self, x: &[P], v: &[P], f: &mut [P]) {
+        let (ks, kd) = (self.ks, self.kd);
+        for (&[a, b], &r) in self.pairs.iter().zip(&self.rest) {
+            let (a, b) = (a as usize, b as usize);
+            let (xa, xb, va, vb) = (x[a], x[b], v[a], v[b]);
+            let d = [xa[0] - xb[0], xa[1] - xb[1], xa[2] - xb[2]];
+            let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            if l < DEGENERATE {
+                continue;
+            }
+            let n = [d[0] / l, d[1] / l, d[2] / l];
+            let closing = (va[0] - vb[0]) * n[0] + (va[1] - vb[1]) * n[1] + (va[2] - vb[2]) * n[2];
+            let s = -(ks * (l - r) + kd * closing);
+            let fa = [s * n[0], s * n[1], s * n[2]];
+            let f_a = &mut f[a];
+            for c in 0..3 {
+                f_a[c] += fa[c];
+            }
+            let f_b = &mut f[b];
+            for c in 0..3 {
+                f_b[c] -= fa[c];
             }
         }
     }
@@ -170,14 +255,10 @@ fn laws(system: &ParticleSystem) -> Result<(Laws, bool), String> {
     let mut laws = Laws {
         mass: p.mass.clone(),
         inv_mass: p.inv_mass.clone(),
-        spring_a: Vec::new(),
-        spring_b: Vec::new(),
-        rest: Vec::new(),
-        ks: Vec::new(),
-        kd: Vec::new(),
-        penalty: None,
-        constant: None,
+        springs: Vec::new(),
         drag: None,
+        penalty: None,
+        constant: Vec::new(),
         gravity: None,
         wind: None,
     };
@@ -193,13 +274,12 @@ fn laws(system: &ParticleSystem) -> Result<(Laws, bool), String> {
         match &named.force {
             Force::Springs(s) => {
                 bitwise &= last_rank.is_none();
-                for (&[a, b], &r) in s.pairs.iter().zip(&s.rest) {
-                    laws.spring_a.push(a);
-                    laws.spring_b.push(b);
-                    laws.rest.push(r);
-                    laws.ks.push(s.ks);
-                    laws.kd.push(s.kd);
-                }
+                laws.springs.push(SpringGroup {
+                    ks: s.ks,
+                    kd: s.kd,
+                    pairs: s.pairs.clone(),
+                    rest: s.rest.clone(),
+                });
             }
             Force::Penalty(pen) => {
                 all(&pen.targets)?;
@@ -221,12 +301,14 @@ fn laws(system: &ParticleSystem) -> Result<(Laws, bool), String> {
                 }
             }
             Force::Constant(c) => {
-                let sums = laws.constant.get_or_insert_with(|| vec![0.0; 3 * n]);
+                if laws.constant.is_empty() {
+                    laws.constant = vec![[0.0; 3]; n];
+                }
                 for &i in &c.particles {
-                    let j = 3 * i as usize;
+                    let sum = &mut laws.constant[i as usize];
                     // A second constant force on one particle: the floor adds their sum.
-                    bitwise &= sums[j..j + 3] == [0.0; 3];
-                    for (s, f) in sums[j..j + 3].iter_mut().zip(arr(&c.force)) {
+                    bitwise &= *sum == [0.0; 3];
+                    for (s, f) in sum.iter_mut().zip(arr(&c.force)) {
                         *s += f;
                     }
                 }
@@ -277,21 +359,21 @@ pub struct Floor {
     laws: Laws,
     planes: Vec<PlaneLaw>,
     pub t: f64,
-    /// Positions, 3 per particle.
-    pub x: Vec<f64>,
-    /// Velocities, 3 per particle.
-    pub v: Vec<f64>,
+    /// Positions, one `[x, y, z]` per particle (`as_flattened` for one flat array).
+    pub x: Vec<P>,
+    /// Velocities, as `x`.
+    pub v: Vec<P>,
     pinned: Vec<bool>,
     bitwise: bool,
-    initial: (f64, Vec<f64>, Vec<f64>),
-    f: Vec<f64>,
-    a: Vec<f64>,
-    xs: Vec<f64>,
-    vs: Vec<f64>,
-    sum_x: Vec<f64>,
-    sum_v: Vec<f64>,
+    initial: (f64, Vec<P>, Vec<P>),
+    f: Vec<P>,
+    a: Vec<P>,
+    xs: Vec<P>,
+    vs: Vec<P>,
+    sum_x: Vec<P>,
+    sum_v: Vec<P>,
     /// Velocities at the step's start, for the contacts (empty without planes).
-    v_before: Vec<f64>,
+    v_before: Vec<P>,
 }
 
 impl Floor {
@@ -317,10 +399,10 @@ impl Floor {
                 }
             })
             .collect();
-        let flat = |s: &[Vec3]| s.iter().flat_map(|q| [q.x, q.y, q.z]).collect();
-        let x: Vec<f64> = flat(&p.x);
-        let v: Vec<f64> = flat(&p.v);
-        let z = vec![0.0; 3 * n];
+        let flat = |s: &[Vec3]| s.iter().map(arr).collect();
+        let x: Vec<P> = flat(&p.x);
+        let v: Vec<P> = flat(&p.v);
+        let z = vec![[0.0; 3]; n];
         Ok(Floor {
             laws,
             v_before: if planes.is_empty() {
@@ -372,7 +454,7 @@ impl Floor {
     }
 
     /// The accelerations at the current state into `a` (3 per particle).
-    pub fn derive_current(&mut self, a: &mut [f64]) {
+    pub fn derive_current(&mut self, a: &mut [P]) {
         self.laws.derive(self.t, &self.x, &self.v, &mut self.f, a);
     }
 
@@ -431,11 +513,7 @@ impl Floor {
     fn collide(&mut self) {
         for plane in &self.planes {
             for (i, _) in self.pinned.iter().enumerate().filter(|(_, &p)| !p) {
-                let j = 3 * i;
-                let x: &mut [f64; 3] = (&mut self.x[j..j + 3]).try_into().expect("3");
-                let v: &mut [f64; 3] = (&mut self.v[j..j + 3]).try_into().expect("3");
-                let v0: &[f64; 3] = self.v_before[j..j + 3].try_into().expect("3");
-                plane.resolve(x, v, v0);
+                plane.resolve(&mut self.x[i], &mut self.v[i], &self.v_before[i]);
             }
         }
     }
@@ -504,17 +582,19 @@ impl PlaneLaw {
     }
 }
 
-/// out = x + h d.
+/// out = x + h d, over the flattened arrays.
 #[inline]
-fn offset(out: &mut [f64], x: &[f64], h: f64, d: &[f64]) {
+fn offset(out: &mut [P], x: &[P], h: f64, d: &[P]) {
+    let (out, x, d) = (out.as_flattened_mut(), x.as_flattened(), d.as_flattened());
     for ((o, xi), di) in out.iter_mut().zip(x).zip(d) {
         *o = xi + h * di;
     }
 }
 
-/// y += h d.
+/// y += h d, over the flattened arrays.
 #[inline]
-fn add_scaled(y: &mut [f64], h: f64, d: &[f64]) {
+fn add_scaled(y: &mut [P], h: f64, d: &[P]) {
+    let (y, d) = (y.as_flattened_mut(), d.as_flattened());
     for (yi, di) in y.iter_mut().zip(d) {
         *yi += h * di;
     }

@@ -7,6 +7,7 @@
 //! - [`run`]: one measured point, and the references.
 //! - [`peer`]: ode_solvers on the same problems (feature `peer`).
 //! - [`floor`]: a hand-written flat-array step, the floor particled's step cost is held to.
+//! - [`tax`]: the floor's work-precision points, and particled's step cost against it.
 //! - [`metrics`]: errors, quantiles, the cost of reaching an error level, ratios.
 //! - [`plot`]: SVG plots.
 //! - [`report`]: the CSV, the tables and index.md.
@@ -23,6 +24,7 @@ pub mod report;
 pub mod run;
 pub mod stability;
 pub mod suite;
+pub mod tax;
 
 use crate::sim::Method;
 use anyhow::{bail, Context, Result};
@@ -51,6 +53,20 @@ pub struct Options {
     pub scenes: Option<Vec<String>>,
     /// The command line, for index.md.
     pub command_line: String,
+    /// Only the per-step cost against the floor (step_cost.csv and index.md's table).
+    pub step_cost_only: bool,
+}
+
+/// The ratio particled's step may be of the floor's (issue 11: no per-step tax).
+pub const TAX_LIMIT: f64 = 1.2;
+
+/// Seconds each timed run of the step-cost comparison aims at.
+fn step_cost_target(quick: bool) -> f64 {
+    if quick {
+        0.005
+    } else {
+        0.02
+    }
 }
 
 /// Seconds a point's warm-up may be predicted to take before the sweep stops refining.
@@ -88,8 +104,18 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
     let scenes = chosen_scenes(opts)?;
     let stab_opts = stability::Options { quick: opts.quick };
     let pen_opts = penalty::Options { quick: opts.quick };
-    let own: u64 = scenes.iter().map(|s| s.points() as u64 + 1).sum();
-    let total = own + stability::runs(&stab_opts) + penalty::runs(&pen_opts);
+    let costs_per_scene = tax::METHODS.len() as u64;
+    let own: u64 = if opts.step_cost_only {
+        scenes.len() as u64 * costs_per_scene
+    } else {
+        scenes
+            .iter()
+            .map(|s| s.points() as u64 + 1 + costs_per_scene)
+            .sum::<u64>()
+            + stability::runs(&stab_opts)
+            + penalty::runs(&pen_opts)
+    };
+    let total = own;
     let progress = ProgressBar::new(total);
     progress.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} {msg}")
@@ -98,7 +124,17 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
     );
     let mut files = Vec::new();
     let mut reports = Vec::new();
+    let mut costs = Vec::new();
     for bs in scenes {
+        for method in tax::METHODS {
+            progress.set_message(format!("{}: {method} against the floor", bs.name));
+            let target = step_cost_target(opts.quick);
+            costs.push(tax::step_cost(&bs, method, opts.repeats.max(5), target));
+            progress.inc(1);
+        }
+        if opts.step_cost_only {
+            continue;
+        }
         let scene_started = Instant::now();
         progress.set_message(format!("{}: reference", bs.name));
         let reference = run::reference(&bs)?;
@@ -113,6 +149,27 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
             points,
             seconds: scene_started.elapsed().as_secs_f64(),
         });
+    }
+    let cost_csv = opts.out.join("step_cost.csv");
+    std::fs::write(&cost_csv, tax::csv_text(&costs))
+        .with_context(|| format!("cannot write {}", cost_csv.display()))?;
+    files.push(cost_csv);
+    let cost_text = tax::markdown(&costs, TAX_LIMIT);
+    if opts.step_cost_only {
+        progress.finish_and_clear();
+        let index = opts.out.join("index.md");
+        let text = report::index_text(
+            &opts.command_line,
+            opts.repeats,
+            &[],
+            &[&cost_text],
+            started.elapsed().as_secs_f64(),
+            started.elapsed().as_secs_f64(),
+        );
+        std::fs::write(&index, text)
+            .with_context(|| format!("cannot write {}", index.display()))?;
+        files.push(index);
+        return Ok(files);
     }
     let csv = opts.out.join("work_precision.csv");
     std::fs::write(&csv, report::csv_text(&reports))
@@ -129,7 +186,7 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
         &opts.command_line,
         opts.repeats,
         &reports,
-        &[&stab.markdown, &pen.markdown],
+        &[&cost_text, &stab.markdown, &pen.markdown],
         own_seconds,
         started.elapsed().as_secs_f64(),
     );
@@ -202,6 +259,27 @@ fn sweep_scene(
                 points.push(point);
                 progress.inc(1);
             }
+        }
+    }
+    for method in tax::METHODS {
+        progress.set_message(format!("{}: {}", bs.name, tax::solver_name(method)));
+        let mut stop: Option<&str> = None;
+        for value in bs.sweep(method) {
+            let point = match stop {
+                Some(why) => Point::skipped(
+                    bs,
+                    tax::solver_name(method),
+                    tax::LIBRARY,
+                    false,
+                    "dt",
+                    value,
+                    why,
+                ),
+                None => tax::floor_point(bs, reference, method, value, opts.repeats),
+            };
+            stop = stop.or_else(|| next_stop(&point, floor, budget(opts.quick)));
+            points.push(point);
+            progress.inc(1);
         }
     }
     points

@@ -1,10 +1,9 @@
 //! The peer: ode_solvers' Dopri5, Dop853 and Rk4 on the same scenes, through the same
 //! `ParticleSystem::derive`, measured the same way as particled's integrators.
 
-use super::measure::{Point, Reference, Samples, GUARD_FACTOR};
+use super::measure::{Point, Reference, Samples};
 use super::metrics;
 use super::suite::BenchScene;
-use crate::sim::guard::Guard;
 use crate::sim::{ParticleSystem, Vec3};
 use ode_solvers::{DVector, Dop853, Dopri5, OutputType, Rk4, System};
 use std::cell::{Cell, RefCell};
@@ -231,7 +230,7 @@ pub fn point(
     point.warmup = warm;
     point.deriv_evals = evals.get();
     // The same blow-up check as particled's runs, at the sample times.
-    if let Some(b) = blowup(bs, &samples, &velocities) {
+    if let Some(b) = super::run::blowup(bs, &samples, &velocities) {
         point.blew_up = true;
         point.status = format!("blowup: {b}");
         return point;
@@ -253,21 +252,6 @@ pub fn point(
     point.repeats = repeats;
     point.status = "ok".into();
     point
-}
-
-/// Runs particled's guard over the sampled states.
-fn blowup(bs: &BenchScene, x: &Samples, v: &Samples) -> Option<String> {
-    let mut sim = bs.scene.build();
-    let mut guard = Guard::new(&sim, GUARD_FACTOR);
-    let dx = bs.duration / bs.samples as f64;
-    let arrays = |s: &[Vec3]| s.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>();
-    for k in 1..x.count() {
-        sim.restore(k as u64, k as f64 * dx, &arrays(x.at(k)), &arrays(v.at(k)));
-        if let Err(b) = guard.check(&sim, dx) {
-            return Some(b.to_string());
-        }
-    }
-    None
 }
 
 #[cfg(test)]

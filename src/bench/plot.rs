@@ -1,5 +1,5 @@
 //! Work-precision plots: log-log error against wall time and against derivative
-//! evaluations, one curve per integrator, as SVG.
+//! evaluations, one curve per integrator (particled's, ode_solvers' and the floor's), as SVG.
 
 use super::measure::Point;
 use anyhow::{anyhow, Result};
@@ -83,6 +83,8 @@ pub fn work_precision(path: &Path, scene: &str, points: &[Point]) -> Result<()> 
         for (i, c) in curves.iter().enumerate() {
             let color = Palette99::pick(i).to_rgba();
             let data: Vec<(f64, f64)> = c.points.iter().map(|p| (p.0, cost(p))).collect();
+            // particled's curves thick with circles; ode_solvers' thin with triangles; the
+            // floor's thin with crosses.
             let dashed = c.library != "particled";
             let style = color.stroke_width(if dashed { 1 } else { 2 });
             chart
@@ -90,7 +92,14 @@ pub fn work_precision(path: &Path, scene: &str, points: &[Point]) -> Result<()> 
                 .map_err(|e| anyhow!("{e}"))?
                 .label(c.solver)
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], style));
-            if dashed {
+            if c.library == super::tax::LIBRARY {
+                chart
+                    .draw_series(
+                        data.iter()
+                            .map(|&p| Cross::new(p, 4, color.stroke_width(2))),
+                    )
+                    .map_err(|e| anyhow!("{e}"))?;
+            } else if dashed {
                 chart
                     .draw_series(
                         data.iter()

@@ -98,6 +98,13 @@ fn solvers(points: &[Point], keep: impl Fn(&Point) -> bool) -> Vec<&str> {
     out
 }
 
+/// Whether a point is an integrator's, particled's or a library's: the floor
+/// (`bench::floor`) is a yardstick for the cost of a step, not a contender, and stays out of
+/// the "fastest" and crossover tables (it is in the CSV and the plots).
+pub fn is_integrator(p: &Point) -> bool {
+    p.library != super::tax::LIBRARY
+}
+
 /// The fastest of the solvers `keep` selects at `level`: (solver, reach).
 pub fn fastest(
     points: &[Point],
@@ -139,8 +146,8 @@ pub fn crossover(points: &[Point]) -> (String, String) {
     // Going from loose to tight: the levels at which each family is faster.
     let mut winners: Vec<(f64, &str)> = Vec::new();
     for level in crossover_levels() {
-        let imp = fastest(points, level, |p| p.implicit);
-        let exp = fastest(points, level, |p| !p.implicit);
+        let imp = fastest(points, level, |p| p.implicit && is_integrator(p));
+        let exp = fastest(points, level, |p| !p.implicit && is_integrator(p));
         let cell = |x: Option<(&str, Reach)>| match x {
             Some((n, r)) => format!("{n} {}", time_text(r)),
             None => "not reached".into(),
@@ -270,7 +277,7 @@ pub fn summary_text(reports: &[SceneReport]) -> String {
     for r in reports {
         let cells: Vec<String> = FASTEST_LEVELS
             .iter()
-            .map(|&l| match fastest(&r.points, l, |_| true) {
+            .map(|&l| match fastest(&r.points, l, is_integrator) {
                 Some((n, reach)) => format!("{n} {}", time_text(reach)),
                 None => "not reached".into(),
             })
@@ -400,7 +407,7 @@ pub fn index_text(
         let _ = writeln!(s, "| final error | fastest | time |");
         let _ = writeln!(s, "|---|---|---|");
         for level in FASTEST_LEVELS {
-            match fastest(&r.points, level, |_| true) {
+            match fastest(&r.points, level, is_integrator) {
                 Some((n, reach)) => {
                     let _ = writeln!(s, "| {level:.0e} | {n} | {} |", time_text(reach));
                 }

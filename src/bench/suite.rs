@@ -77,8 +77,14 @@ impl BenchScene {
         }
     }
 
+    /// Configured points for the floor (`bench::floor`): its RK4 and symplectic Euler over
+    /// the same steps as particled's.
+    pub fn floor_points(&self) -> usize {
+        2 * self.steps.len()
+    }
+
     pub fn points(&self) -> usize {
-        self.particled_points() + self.peer_points()
+        self.particled_points() + self.peer_points() + self.floor_points()
     }
 }
 

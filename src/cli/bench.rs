@@ -18,6 +18,10 @@ pub struct BenchArgs {
     /// chain_1e6, cloth, bouncing).
     #[arg(long, value_delimiter = ',')]
     scenes: Option<Vec<String>>,
+    /// Only the per-step cost of rk4 and symplectic Euler against the floor (a hand-written
+    /// flat-array step): step_cost.csv and index.md, in seconds.
+    #[arg(long)]
+    step_cost_only: bool,
 }
 
 /// Runs the report and prints the files it wrote.
@@ -33,6 +37,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         repeats: args.repeats as usize,
         scenes: args.scenes,
         command_line,
+        step_cost_only: args.step_cost_only,
     };
     let files = particled::bench::run(&opts)?;
     for f in files {

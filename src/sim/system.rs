@@ -54,13 +54,18 @@ pub struct ParticleSystem {
 }
 
 /// Step 2 of derivEval: clear the accumulators and let every force object add into them.
-#[inline]
+/// Each object's `apply` is inlined here (one match per object, then its monomorphic loop),
+/// and the client forces are visited only when there are any: on small systems the calls
+/// and empty loops cost as much as the forces themselves.
+#[inline(always)]
 fn accumulate(forces: &[NamedForce], user: &UserForces, s: &Eval, f: &mut [Vec3]) {
     f.fill(Vec3::zeros());
     for named in forces {
-        named.force.apply(s, f);
+        named.force.apply_inline(s, f);
     }
-    user.apply(s, f);
+    if !user.is_empty() {
+        user.apply(s, f);
+    }
 }
 
 impl ParticleSystem {
@@ -118,6 +123,7 @@ impl ParticleSystem {
     /// derivEval at an arbitrary state: clears and accumulates the forces into
     /// `particles.f`, then gathers the accelerations f/m into `a` (zero for pinned
     /// particles). The position derivative is `v` itself.
+    #[inline]
     pub fn derive(&mut self, t: f64, x: &[Vec3], v: &[Vec3], a: &mut [Vec3]) {
         self.counters.derive += 1;
         let p = &mut self.particles;
@@ -132,6 +138,7 @@ impl ParticleSystem {
     }
 
     /// derivEval at the system's own state.
+    #[inline]
     pub fn derive_current(&mut self, a: &mut [Vec3]) {
         self.counters.derive += 1;
         let p = &mut self.particles;

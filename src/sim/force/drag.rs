@@ -14,7 +14,15 @@ pub struct Drag {
 impl Drag {
     #[inline]
     pub fn apply(&self, s: &Eval, f: &mut [Vec3]) {
-        self.targets.for_each(f.len(), |i| f[i] -= self.kd * s.v[i]);
+        match &self.targets {
+            // Every particle: one zipped pass, no indexing (the same sums).
+            Targets::All => {
+                for (fi, vi) in f.iter_mut().zip(s.v) {
+                    *fi -= self.kd * vi;
+                }
+            }
+            targets => targets.for_each(f.len(), |i| f[i] -= self.kd * s.v[i]),
+        }
     }
 
     pub fn potential(&self, _: &Eval) -> f64 {

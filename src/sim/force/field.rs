@@ -26,8 +26,15 @@ impl Wind {
     #[inline]
     pub fn apply(&self, s: &Eval, f: &mut [Vec3]) {
         let w = self.air_velocity(s.t);
-        self.targets
-            .for_each(f.len(), |i| f[i] += self.k * (w - s.v[i]));
+        match &self.targets {
+            // Every particle: one zipped pass, no indexing (the same sums).
+            Targets::All => {
+                for (fi, vi) in f.iter_mut().zip(s.v) {
+                    *fi += self.k * (w - vi);
+                }
+            }
+            targets => targets.for_each(f.len(), |i| f[i] += self.k * (w - s.v[i])),
+        }
     }
 
     pub fn potential(&self, _: &Eval) -> f64 {

@@ -125,6 +125,14 @@ impl Force {
     /// Adds this force's contribution into the accumulators `f`.
     #[inline]
     pub fn apply(&self, s: &Eval, f: &mut [Vec3]) {
+        self.apply_inline(s, f)
+    }
+
+    /// [`Force::apply`], always inlined: derivEval's loop over the force objects
+    /// (`ParticleSystem::derive`), where a call per object is a large part of a small
+    /// system's step.
+    #[inline(always)]
+    pub(crate) fn apply_inline(&self, s: &Eval, f: &mut [Vec3]) {
         each_force!(self, k => k.apply(s, f))
     }
 

@@ -40,9 +40,17 @@ impl Penalty {
     #[inline]
     pub fn apply(&self, s: &Eval, f: &mut [Vec3]) {
         let (q, p) = self.projector();
-        self.targets.for_each(f.len(), |i| {
-            f[i] -= q * (self.k * (s.x[i] - p) + self.kd * s.v[i]);
-        });
+        match &self.targets {
+            // Every particle: one zipped pass, no indexing (the same sums).
+            Targets::All => {
+                for ((fi, xi), vi) in f.iter_mut().zip(s.x).zip(s.v) {
+                    *fi -= q * (self.k * (xi - p) + self.kd * vi);
+                }
+            }
+            targets => targets.for_each(f.len(), |i| {
+                f[i] -= q * (self.k * (s.x[i] - p) + self.kd * s.v[i]);
+            }),
+        }
     }
 
     /// The stiffness part alone, -k Q e, added into `f`; returns the potential.

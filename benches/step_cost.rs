@@ -1,5 +1,8 @@
 //! Cost of one step per integrator on square cloths from 10 x 10 to 100 x 100 particles, and
-//! of derivEval alone, as ns per particle-step.
+//! of derivEval alone, as ns per particle-step; and the floor (`bench::floor`: the same forces
+//! as one flat loop over f64 arrays) beside particled's rk4 and symplectic Euler, on those
+//! cloths (`step/floor_rk4`, `step/floor_symplectic_euler`) and on every scene of the bench
+//! suite at its `cost_dt` (`floor/<scene>`: `particled_<method>` against `floor_<method>`).
 //!
 //! The cloth is config/scenes/cloth.toml (structural and shear springs, gravity, wind, two
 //! corners pinned) with its grid resized. Criterion reports each benchmark's throughput in
@@ -19,6 +22,8 @@
 //! the timed region.
 
 use criterion::{BenchmarkId, Criterion, Throughput};
+use particled::bench::floor::Floor;
+use particled::bench::suite::suite;
 use particled::sim::{Method, Scene, Simulation, Vec3};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -97,6 +102,59 @@ fn time_steps(sim: &mut Simulation, steps: u64) -> Duration {
     total
 }
 
+/// The floor's methods, as particled's.
+const FLOOR_METHODS: [Method; 2] = [Method::Rk4, Method::SymplecticEuler];
+
+/// Times `steps` floor steps of `method`, back to the start every [`RESET`] steps outside the
+/// timed region (as [`time_steps`]).
+fn time_floor(floor: &mut Floor, method: Method, h: f64, steps: u64) -> Duration {
+    let mut total = Duration::ZERO;
+    let mut left = steps;
+    let mut since_reset = 0;
+    while left > 0 {
+        if since_reset >= RESET {
+            floor.reset();
+            since_reset = 0;
+        }
+        let chunk = left.min(RESET - since_reset);
+        let start = Instant::now();
+        for _ in 0..chunk {
+            match method {
+                Method::Rk4 => floor.rk4(h),
+                _ => floor.symplectic_euler(h),
+            }
+            black_box(&floor.x);
+        }
+        total += start.elapsed();
+        left -= chunk;
+        since_reset += chunk;
+    }
+    total
+}
+
+/// particled's rk4 and symplectic Euler against the floor on every bench-suite scene.
+fn floor_cost(c: &mut Criterion) {
+    for bs in suite(true) {
+        let mut group = c.benchmark_group(format!("floor/{}", bs.name));
+        group
+            .sample_size(10)
+            .warm_up_time(Duration::from_millis(300))
+            .measurement_time(Duration::from_secs(1));
+        let h = bs.cost_dt;
+        for method in FLOOR_METHODS {
+            let mut sim = bs.scene.build_with(Some(method), Some(h));
+            group.bench_function(format!("particled_{method}"), |b| {
+                b.iter_custom(|iters| time_steps(&mut sim, iters))
+            });
+            let mut floor = Floor::new(bs.scene.system()).expect("every suite scene has a floor");
+            group.bench_function(format!("floor_{method}"), |b| {
+                b.iter_custom(|iters| time_floor(&mut floor, method, h, iters))
+            });
+        }
+        group.finish();
+    }
+}
+
 fn step_cost(c: &mut Criterion) {
     for method in Method::ALL {
         let mut group = c.benchmark_group(format!("step/{method}"));
@@ -111,6 +169,23 @@ fn step_cost(c: &mut Criterion) {
             let mut sim = simulation(&scene, method);
             group.bench_function(BenchmarkId::from_parameter(format!("{n}x{n}")), |b| {
                 b.iter_custom(|iters| time_steps(&mut sim, iters))
+            });
+        }
+        group.finish();
+    }
+    for method in FLOOR_METHODS {
+        let mut group = c.benchmark_group(format!("step/floor_{method}"));
+        group
+            .sample_size(10)
+            .warm_up_time(Duration::from_millis(500))
+            .measurement_time(Duration::from_secs(2));
+        for n in SIDES {
+            let scene = cloth(n);
+            group.throughput(Throughput::Elements(scene.system().len() as u64));
+            let h = step_for(method, &scene);
+            let mut floor = Floor::new(scene.system()).expect("the cloth has a floor");
+            group.bench_function(BenchmarkId::from_parameter(format!("{n}x{n}")), |b| {
+                b.iter_custom(|iters| time_floor(&mut floor, method, h, iters))
             });
         }
         group.finish();
@@ -194,6 +269,7 @@ fn summary(budget: Duration) {
 fn main() {
     let mut c = Criterion::default().configure_from_args();
     step_cost(&mut c);
+    floor_cost(&mut c);
     c.final_summary();
     // Only under `cargo bench` (criterion's test mode runs each case once and stops).
     if std::env::args().any(|a| a == "--bench") {

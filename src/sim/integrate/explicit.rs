@@ -4,6 +4,28 @@ use super::{add_scaled, offset, StepReport};
 use crate::sim::system::ParticleSystem;
 use crate::sim::Vec3;
 
+/// `offset` (out = x + h d) over the arrays as 3n f64 in a row: the same sums as per Vec3,
+/// in fewer instructions (the compiler pairs components across particles). RK4 and
+/// symplectic Euler, the methods `bench::floor` holds to a hand-written step, use these.
+#[inline]
+fn offset_flat(out: &mut [Vec3], x: &[Vec3], h: f64, d: &[Vec3]) {
+    let out: &mut [f64] = bytemuck::cast_slice_mut(out);
+    let (x, d): (&[f64], &[f64]) = (bytemuck::cast_slice(x), bytemuck::cast_slice(d));
+    for ((o, xi), di) in out.iter_mut().zip(x).zip(d) {
+        *o = xi + h * di;
+    }
+}
+
+/// `add_scaled` (y += h d) over the arrays as 3n f64 in a row (as [`offset_flat`]).
+#[inline]
+fn add_scaled_flat(y: &mut [Vec3], h: f64, d: &[Vec3]) {
+    let y: &mut [f64] = bytemuck::cast_slice_mut(y);
+    let d: &[f64] = bytemuck::cast_slice(d);
+    for (yi, di) in y.iter_mut().zip(d) {
+        *yi += h * di;
+    }
+}
+
 fn report(evals: u32) -> StepReport {
     StepReport {
         deriv_evals: evals,
@@ -51,8 +73,8 @@ impl SymplecticEuler {
     pub fn step(&mut self, sys: &mut ParticleSystem, h: f64) -> StepReport {
         sys.derive_current(&mut self.a);
         let p = &mut sys.particles;
-        add_scaled(&mut p.v, h, &self.a);
-        add_scaled(&mut p.x, h, &p.v);
+        add_scaled_flat(&mut p.v, h, &self.a);
+        add_scaled_flat(&mut p.x, h, &p.v);
         report(1)
     }
 }
@@ -118,8 +140,8 @@ impl Rk4 {
         let p = &sys.particles;
         self.sum_x.copy_from_slice(&p.v);
         self.sum_v.copy_from_slice(&self.a);
-        offset(&mut self.xs, &p.x, 0.5 * h, &p.v);
-        offset(&mut self.vs, &p.v, 0.5 * h, &self.a);
+        offset_flat(&mut self.xs, &p.x, 0.5 * h, &p.v);
+        offset_flat(&mut self.vs, &p.v, 0.5 * h, &self.a);
         // k2 and k3 at the midpoint, k4 at the end; each stage's derivative sets the next
         // stage's state at offset `next` h from the start.
         for (stage_t, weight, next) in [
@@ -128,17 +150,17 @@ impl Rk4 {
             (t + h, 1.0, None),
         ] {
             sys.derive(stage_t, &self.xs, &self.vs, &mut self.a);
-            add_scaled(&mut self.sum_x, weight, &self.vs);
-            add_scaled(&mut self.sum_v, weight, &self.a);
+            add_scaled_flat(&mut self.sum_x, weight, &self.vs);
+            add_scaled_flat(&mut self.sum_v, weight, &self.a);
             if let Some(c) = next {
                 let p = &sys.particles;
-                offset(&mut self.xs, &p.x, c * h, &self.vs);
-                offset(&mut self.vs, &p.v, c * h, &self.a);
+                offset_flat(&mut self.xs, &p.x, c * h, &self.vs);
+                offset_flat(&mut self.vs, &p.v, c * h, &self.a);
             }
         }
         let p = &mut sys.particles;
-        add_scaled(&mut p.x, h / 6.0, &self.sum_x);
-        add_scaled(&mut p.v, h / 6.0, &self.sum_v);
+        add_scaled_flat(&mut p.x, h / 6.0, &self.sum_x);
+        add_scaled_flat(&mut p.v, h / 6.0, &self.sum_v);
         report(4)
     }
 }

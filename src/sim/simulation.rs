@@ -50,7 +50,9 @@ impl Simulation {
     }
 
     /// Advances one tick of `dt`: integrate, then resolve plane contacts. On error the state
-    /// is what it was before the call.
+    /// is what it was before the call. Inlined into callers' loops: on small systems the
+    /// call and the moves of its report are a visible part of the step.
+    #[inline]
     pub fn step(&mut self) -> Result<StepReport, StepError> {
         let has_planes = !self.system.planes.is_empty();
         if has_planes {

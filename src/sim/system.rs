@@ -138,7 +138,7 @@ impl ParticleSystem {
     }
 
     /// derivEval at the system's own state.
-    #[inline]
+    #[inline(always)]
     pub fn derive_current(&mut self, a: &mut [Vec3]) {
         self.counters.derive += 1;
         let p = &mut self.particles;

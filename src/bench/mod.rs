@@ -104,18 +104,18 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
     let scenes = chosen_scenes(opts)?;
     let stab_opts = stability::Options { quick: opts.quick };
     let pen_opts = penalty::Options { quick: opts.quick };
+    // Per scene: the step costs against the floor, the reference and the points.
     let costs_per_scene = tax::METHODS.len() as u64;
-    let own: u64 = if opts.step_cost_only {
+    let total: u64 = if opts.step_cost_only {
         scenes.len() as u64 * costs_per_scene
     } else {
         scenes
             .iter()
-            .map(|s| s.points() as u64 + 1 + costs_per_scene)
+            .map(|s| costs_per_scene + 1 + s.points() as u64)
             .sum::<u64>()
             + stability::runs(&stab_opts)
             + penalty::runs(&pen_opts)
     };
-    let total = own;
     let progress = ProgressBar::new(total);
     progress.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} {msg}")

@@ -16,7 +16,10 @@
 //! so the floor reproduces particled's `rk4` and `symplectic_euler` bit for bit whenever the
 //! system's spring objects come before its per-particle forces, those are in the fused
 //! loop's order, and no particle has two constant forces: [`Floor::bitwise`] says whether
-//! that holds. Otherwise the sums are the same up to rounding. Scenes with radial or
+//! that holds (for a combination of per-particle forces no suite scene has, the general
+//! loop adds exact zeros for the absent ones: the same numbers, up to the sign of a zero
+//! and, once a state is non-finite, which non-finite value). Otherwise the sums are the
+//! same up to rounding. Scenes with radial or
 //! mouse-spring forces, a second per-particle force of one kind, penalty, drag or wind on a
 //! subset of the particles, or user forces are refused ([`Floor::new`] says which).
 

@@ -2,7 +2,7 @@
 //! of derivEval alone, as ns per particle-step.
 //!
 //! The cloth is config/scenes/cloth.toml (structural and shear springs, gravity, wind, two
-//! corners pinned) with its grid resized. Criterion reports each benchmark's throughput in
+//! corners pinned) with its grid resized, 0.01 apart (`particled::bench::scale::cloth`). Criterion reports each benchmark's throughput in
 //! particles per second (`Throughput::Elements`): ns per particle-step = 1e9 / that figure.
 //! After criterion, a plain timing pass prints the same figure directly, with derivative
 //! evaluations and CG iterations per step.
@@ -23,29 +23,14 @@ use particled::sim::{Method, Scene, Simulation, Vec3};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-const CLOTH: &str = include_str!("../config/scenes/cloth.toml");
 const SIDES: [usize; 4] = [10, 32, 64, 100];
 /// Steps between resets to the scene's start.
 const RESET: u64 = 200;
 
-/// The shipped cloth with an n x n grid, pinned at its first row's two ends.
+/// The shipped cloth with an n x n grid 0.01 apart, pinned at its first row's two ends: the
+/// scale section's cloth (`particled bench`).
 fn cloth(n: usize) -> Scene {
-    let mut table: toml::Table = toml::from_str(CLOTH).expect("cloth.toml parses");
-    let grid = table["grids"]
-        .as_array_mut()
-        .and_then(|g| g.first_mut())
-        .and_then(|g| g.as_table_mut())
-        .expect("cloth.toml has a grid");
-    let n = n as i64;
-    grid.insert("rows".into(), n.into());
-    grid.insert("cols".into(), n.into());
-    let pinned = toml::Value::Array(vec![
-        toml::Value::Array(vec![0.into(), 0.into()]),
-        toml::Value::Array(vec![0.into(), (n - 1).into()]),
-    ]);
-    grid.insert("pinned".into(), pinned);
-    let text = toml::to_string(&table).expect("the table serializes");
-    Scene::parse(&text, "cloth.toml").expect("the resized cloth is valid")
+    particled::bench::scale::cloth(n)
 }
 
 /// The step each method is timed at (see the module comment).

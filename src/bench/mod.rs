@@ -10,6 +10,7 @@
 //! - [`plot`]: SVG plots.
 //! - [`report`]: the CSV, the tables and index.md.
 //! - [`stability`], [`penalty`]: stability maps and the penalty-stiffness report.
+//! - [`scale`]: step cost against system size, and steps per second of large cloths.
 
 pub mod measure;
 pub mod metrics;
@@ -19,6 +20,7 @@ pub mod penalty;
 pub mod plot;
 pub mod report;
 pub mod run;
+pub mod scale;
 pub mod stability;
 pub mod suite;
 
@@ -49,6 +51,8 @@ pub struct Options {
     pub scenes: Option<Vec<String>>,
     /// The command line, for index.md.
     pub command_line: String,
+    /// Only the scale section (no work-precision sweep, stability maps or penalty report).
+    pub scale_only: bool,
 }
 
 /// Seconds a point's warm-up may be predicted to take before the sweep stops refining.
@@ -83,11 +87,21 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
     let started = Instant::now();
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
-    let scenes = chosen_scenes(opts)?;
+    let scenes = if opts.scale_only {
+        Vec::new()
+    } else {
+        chosen_scenes(opts)?
+    };
     let stab_opts = stability::Options { quick: opts.quick };
     let pen_opts = penalty::Options { quick: opts.quick };
+    let scale_opts = scale::Options::new(opts.quick);
     let own: u64 = scenes.iter().map(|s| s.points() as u64 + 1).sum();
-    let total = own + stability::runs(&stab_opts) + penalty::runs(&pen_opts);
+    let others = if opts.scale_only {
+        0
+    } else {
+        stability::runs(&stab_opts) + penalty::runs(&pen_opts)
+    };
+    let total = own + others + scale::runs(&scale_opts);
     let progress = ProgressBar::new(total);
     progress.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} {msg}")
@@ -112,24 +126,40 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
             seconds: scene_started.elapsed().as_secs_f64(),
         });
     }
-    let csv = opts.out.join("work_precision.csv");
-    std::fs::write(&csv, report::csv_text(&reports))
-        .with_context(|| format!("cannot write {}", csv.display()))?;
-    files.push(csv);
+    if !opts.scale_only {
+        let csv = opts.out.join("work_precision.csv");
+        std::fs::write(&csv, report::csv_text(&reports))
+            .with_context(|| format!("cannot write {}", csv.display()))?;
+        files.push(csv);
+    }
     let own_seconds = started.elapsed().as_secs_f64();
-    let stab = stability::write(&opts.out, &stab_opts, &progress)?;
-    let pen = penalty::write(&opts.out, &pen_opts, &progress)?;
+    let mut sections = Vec::new();
+    if !opts.scale_only {
+        let stab = stability::write(&opts.out, &stab_opts, &progress)?;
+        let pen = penalty::write(&opts.out, &pen_opts, &progress)?;
+        files.extend(stab.files);
+        files.extend(pen.files);
+        sections.push(stab.markdown);
+        sections.push(pen.markdown);
+    }
+    let scale_started = Instant::now();
+    let sc = scale::write(&opts.out, &scale_opts, &progress)?;
+    let scale_seconds = scale_started.elapsed().as_secs_f64();
     progress.finish_and_clear();
-    files.extend(stab.files.iter().cloned());
-    files.extend(pen.files.iter().cloned());
+    files.extend(sc.files);
+    sections.push(sc.markdown);
     let index = opts.out.join("index.md");
+    let section_refs: Vec<&str> = sections.iter().map(String::as_str).collect();
     let text = report::index_text(
         &opts.command_line,
         opts.repeats,
         &reports,
-        &[&stab.markdown, &pen.markdown],
-        own_seconds,
-        started.elapsed().as_secs_f64(),
+        &section_refs,
+        report::Seconds {
+            work_precision: own_seconds,
+            scale: scale_seconds,
+            total: started.elapsed().as_secs_f64(),
+        },
     );
     std::fs::write(&index, text).with_context(|| format!("cannot write {}", index.display()))?;
     files.push(index);

@@ -314,13 +314,19 @@ pub fn summary_text(reports: &[SceneReport]) -> String {
     s
 }
 
+/// Seconds the report's parts took, for index.md.
+pub struct Seconds {
+    pub work_precision: f64,
+    pub scale: f64,
+    pub total: f64,
+}
+
 pub fn index_text(
     command_line: &str,
     repeats: usize,
     reports: &[SceneReport],
     sections: &[&str],
-    own_seconds: f64,
-    total_seconds: f64,
+    seconds: Seconds,
 ) -> String {
     let (cpu, cores, date, commit) = machine();
     let mut s = String::from("# Speed against error\n\n");
@@ -341,8 +347,16 @@ pub fn index_text(
     );
     let _ = writeln!(
         s,
-        "- ran in {own_seconds:.1} s (work-precision), {total_seconds:.1} s in all\n"
+        "- ran in {:.1} s (work-precision), {:.1} s (scale), {:.1} s in all\n",
+        seconds.work_precision, seconds.scale, seconds.total
     );
+    if reports.is_empty() {
+        // `--scale`: the scale section alone.
+        for section in sections.iter().filter(|m| !m.trim().is_empty()) {
+            let _ = writeln!(s, "{section}\n");
+        }
+        return s;
+    }
     let _ = writeln!(s, "## Summary\n\n{}", summary_text(reports));
     let _ = writeln!(s, "## References\n");
     let _ = writeln!(

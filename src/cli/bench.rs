@@ -1,4 +1,4 @@
-//! `particled bench`: the work-precision report, written into a folder.
+//! `particled bench`: the work-precision report and the scale section, written into a folder.
 
 use anyhow::Result;
 use std::path::PathBuf;
@@ -18,6 +18,11 @@ pub struct BenchArgs {
     /// chain_1e6, cloth, bouncing).
     #[arg(long, value_delimiter = ',')]
     scenes: Option<Vec<String>>,
+    /// Only the scale section: ns per particle-step against N (1e2 to 1e5 particles, up to
+    /// 1e4 with --quick) and steps per second of the 100 x 100 and 320 x 320 cloths (a full
+    /// run includes it).
+    #[arg(long, conflicts_with = "scenes")]
+    scale: bool,
 }
 
 /// Runs the report and prints the files it wrote.
@@ -33,6 +38,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         repeats: args.repeats as usize,
         scenes: args.scenes,
         command_line,
+        scale_only: args.scale,
     };
     let files = particled::bench::run(&opts)?;
     for f in files {

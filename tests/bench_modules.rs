@@ -1,9 +1,9 @@
-//! The stability-map and penalty runners in quick mode: they write their files, make exactly
-//! the progress increments they announce, and their index sections name every method that
-//! applies.
+//! The stability-map, penalty and scale runners in quick mode: they write their files, make
+//! exactly the progress increments they announce, and their index sections name every method
+//! that applies.
 
 use indicatif::ProgressBar;
-use particled::bench::{penalty, stability};
+use particled::bench::{penalty, scale, stability};
 use particled::sim::Method;
 use std::path::PathBuf;
 
@@ -83,6 +83,92 @@ fn penalty_report_in_quick_mode() {
         let k = format!("{:.0e}", case.k());
         assert!(report.contains(&k), "k = {k} missing");
     }
+}
+
+#[test]
+fn scale_cloths_have_the_sizes_asked() {
+    for side in [3, 10, 32, 100, 316] {
+        let scene = scale::cloth(side);
+        let system = scene.system();
+        assert_eq!(system.len(), side * side, "side {side}");
+        // Structural: 2 side (side - 1); shear: 2 (side - 1)^2.
+        let springs = 2 * side * (side - 1) + 2 * (side - 1) * (side - 1);
+        assert_eq!(scale::spring_count(side), springs);
+        assert_eq!(system.forces().edges().len(), springs, "side {side}");
+        // 0.01 apart along both grid axes.
+        let x = &system.particles.x;
+        assert!(((x[1] - x[0]).norm() - scale::SPACING).abs() < 1e-12);
+        assert!(((x[side] - x[0]).norm() - scale::SPACING).abs() < 1e-12);
+    }
+    assert_eq!(scale::cloth(100).system().forces().edges().len(), 39_402);
+}
+
+#[test]
+fn scale_section_on_tiny_cloths() {
+    let out = out_dir("scale");
+    let opts = scale::Options {
+        sides: vec![4, 8],
+        realtime_side: 8,
+        large_side: Some(6),
+        repeat_seconds: 1e-3,
+    };
+    let progress = ProgressBar::hidden();
+    let summary = scale::write(&out, &opts, &progress).unwrap();
+    assert_eq!(progress.position(), scale::runs(&opts));
+    check_files(&summary.files, &["scale.csv", "scale.svg"]);
+
+    let csv = std::fs::read_to_string(out.join("scale.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some(scale::CSV_HEADER));
+    let header: Vec<&str> = scale::CSV_HEADER.split(',').collect();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len() as u64, scale::runs(&opts));
+    assert!(rows.iter().all(|r| r.len() == header.len()));
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    // A one-thread row per (integrator, solve, N) of the curve, every one measured.
+    for method in Method::ALL {
+        let solves: &[&str] = if method.is_implicit() {
+            &["newton", "linearized"]
+        } else {
+            &["-"]
+        };
+        for solve in solves {
+            for side in &opts.sides {
+                let n = rows
+                    .iter()
+                    .filter(|r| r[col("integrator")] == method.name())
+                    .filter(|r| r[col("solve")] == *solve && r[col("threads")] == "1")
+                    .filter(|r| r[col("particles")] == (side * side).to_string())
+                    .inspect(|r| assert_eq!(r[col("status")], "ok", "{r:?}"))
+                    .count();
+                assert_eq!(n, 1, "{method} {solve} {side}");
+            }
+        }
+        assert!(
+            summary.markdown.contains(&format!("| {method} |")),
+            "{method} missing from\n{}",
+            summary.markdown
+        );
+    }
+    // The counts per step are the methods' own: one derivEval per Euler step, four per RK4
+    // step, one per linearized implicit step with one Newton iterate.
+    for r in &rows {
+        let evals: f64 = r[col("deriv_evals_per_step")].parse().unwrap();
+        let newton: f64 = r[col("newton_iters_per_step")].parse().unwrap();
+        match (r[col("integrator")], r[col("solve")]) {
+            ("euler" | "symplectic_euler", _) => assert_eq!(evals, 1.0),
+            ("midpoint", _) => assert_eq!(evals, 2.0),
+            ("rk4", _) => assert_eq!(evals, 4.0),
+            (_, "linearized") => assert_eq!((evals, newton), (1.0, 1.0)),
+            (_, "newton") => assert!(newton >= 1.0, "{r:?}"),
+            _ => {}
+        }
+    }
+    // The large side: the implicit methods alone, in both solves on 1 and 2 threads.
+    let large: Vec<&Vec<&str>> = rows.iter().filter(|r| r[col("side")] == "6").collect();
+    assert_eq!(large.len(), 8);
+    assert!(summary.markdown.contains("The 6 x 6 cloth"));
+    assert!(summary.markdown.contains("slope"));
 }
 
 /// Full mode: the driver's default run. Slow (tens of seconds), so only on request:

@@ -47,6 +47,15 @@ fn quick_report_writes_every_file_with_one_row_per_point() {
     let index = std::fs::read_to_string(out.join("index.md")).unwrap();
     assert!(index.contains("particled bench --quick --out"));
     assert!(index.contains("cores"));
+    // The scale section is part of every run.
+    assert!(index.contains("## Scale"));
+    let svg = std::fs::read_to_string(out.join("scale.svg")).unwrap();
+    assert!(svg.trim_start().starts_with("<svg"));
+    let scale_csv = std::fs::read_to_string(out.join("scale.csv")).unwrap();
+    assert_eq!(
+        scale_csv.lines().count() as u64,
+        1 + particled::bench::scale::runs(&particled::bench::scale::Options::new(true))
+    );
 
     let csv = std::fs::read_to_string(out.join("work_precision.csv")).unwrap();
     let mut lines = csv.lines();

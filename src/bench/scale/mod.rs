@@ -50,10 +50,11 @@ pub const REPEATS: usize = 5;
 pub const RESET: u64 = 200;
 
 /// config/scenes/cloth.toml with a `side` x `side` grid [`SPACING`] apart, pinned at its
-/// first row's two ends: side^2 particles and 2 (side - 1)(2 side - 1) springs (structural
-/// and shear).
+/// first row's two ends: side^2 particles and [`spring_count`] springs (structural and
+/// shear). Side 3 at least, so that no spring joins the two pinned corners (the scene drops
+/// such a spring).
 pub fn cloth(side: usize) -> Scene {
-    assert!(side >= 2, "a cloth needs a side of at least 2");
+    assert!(side >= 3, "a scale cloth needs a side of at least 3");
     let mut table: toml::Table = toml::from_str(CLOTH).expect("cloth.toml parses");
     let grid = table["grids"]
         .as_array_mut()
@@ -79,7 +80,8 @@ pub fn cloth(side: usize) -> Scene {
     Scene::parse(&text, "cloth.toml").expect("the resized cloth is valid")
 }
 
-/// Springs of a side x side cloth with structural and shear springs.
+/// Springs of a side x side cloth with structural and shear springs (side >= 3):
+/// 2 side (side - 1) structural and 2 (side - 1)^2 shear, 2 (side - 1)(2 side - 1) in all.
 pub fn spring_count(side: usize) -> usize {
     let s = side.saturating_sub(1);
     2 * side * s + 2 * s * s
@@ -157,26 +159,29 @@ impl Case {
 /// What the driver asks for.
 #[derive(Clone, Debug)]
 pub struct Options {
-    /// Sides up to 100 (1e4 particles), no 320 x 320 cloth, short repeats.
-    pub quick: bool,
+    /// The sides of the cost-against-N curve.
+    pub sides: Vec<usize>,
+    /// The side whose every case (the implicit ones on 1 and 2 threads) gets a table.
+    pub realtime_side: usize,
+    /// A side stepped implicitly only, on 1 and 2 threads, with its own table.
+    pub large_side: Option<usize>,
     /// Seconds a timed repeat should last (it takes at least one step).
     pub repeat_seconds: f64,
 }
 
 impl Options {
+    /// The full section, or (`quick`) sides up to 100 (1e4 particles), no 320 x 320 cloth,
+    /// and short repeats.
     pub fn new(quick: bool) -> Self {
         Options {
-            quick,
+            sides: SIDES
+                .into_iter()
+                .filter(|&s| !quick || s <= REALTIME_SIDE)
+                .collect(),
+            realtime_side: REALTIME_SIDE,
+            large_side: (!quick).then_some(LARGE_SIDE),
             repeat_seconds: if quick { 0.01 } else { 0.2 },
         }
-    }
-
-    /// The sides of the cost-against-N curve.
-    pub fn sides(&self) -> Vec<usize> {
-        SIDES
-            .into_iter()
-            .filter(|&s| !self.quick || s <= REALTIME_SIDE)
-            .collect()
     }
 }
 
@@ -202,15 +207,20 @@ fn implicit_variants(method: Method, side: usize) -> Vec<Case> {
 }
 
 /// Every case timed, each once: the curve (every method at every side, the implicit ones in
-/// both solves on one thread), the 100 x 100 cloth's implicit cases on 2 threads too, and
-/// (full mode) the 320 x 320 cloth's implicit cases.
+/// both solves on one thread), every method on the real-time side with the implicit ones on
+/// 2 threads too, and the large side's implicit cases.
 pub fn cases(opts: &Options) -> Vec<Case> {
     let mut out = Vec::new();
+    let mut push = |case: Case| {
+        if !out.contains(&case) {
+            out.push(case);
+        }
+    };
     for method in Method::ALL {
-        for side in opts.sides() {
+        for &side in opts.sides.iter().chain([&opts.realtime_side]) {
             if method.is_implicit() {
                 for solve in [Solve::Newton, Solve::Linearized] {
-                    out.push(Case {
+                    push(Case {
                         method,
                         side,
                         solve: Some(solve),
@@ -218,7 +228,7 @@ pub fn cases(opts: &Options) -> Vec<Case> {
                     });
                 }
             } else {
-                out.push(Case {
+                push(Case {
                     method,
                     side,
                     solve: None,
@@ -227,17 +237,11 @@ pub fn cases(opts: &Options) -> Vec<Case> {
             }
         }
     }
-    let mut large: Vec<usize> = vec![REALTIME_SIDE];
-    if !opts.quick {
-        large.push(LARGE_SIDE);
-    }
-    for side in large {
+    for side in std::iter::once(opts.realtime_side).chain(opts.large_side) {
         for method in Method::ALL.into_iter().filter(|m| m.is_implicit()) {
-            for case in implicit_variants(method, side) {
-                if !out.contains(&case) {
-                    out.push(case);
-                }
-            }
+            implicit_variants(method, side)
+                .into_iter()
+                .for_each(&mut push);
         }
     }
     out
@@ -288,8 +292,8 @@ mod tests {
 
     #[test]
     fn the_spring_count_of_small_cloths() {
-        // 2 x 2: four structural springs and two shear ones.
-        assert_eq!(spring_count(2), 6);
+        // 3 x 3: twelve structural springs and eight shear ones.
+        assert_eq!(spring_count(3), 20);
         // The 100 x 100 cloth.
         assert_eq!(spring_count(100), 39_402);
     }
@@ -298,6 +302,8 @@ mod tests {
     fn quick_cases_stop_at_1e4_particles() {
         let quick = cases(&Options::new(true));
         assert!(quick.iter().all(|c| c.particles() <= 10_000));
+        // 7 methods at 3 sides, the implicit ones in 2 solves, and 4 cases on 2 threads.
+        assert_eq!(quick.len(), 5 * 3 + 2 * 2 * 3 + 4);
         let full = cases(&Options::new(false));
         assert!(full.iter().any(|c| c.side == LARGE_SIDE));
         // No case twice.

@@ -1,7 +1,7 @@
 //! The scale section's text: scale.csv, the fitted log-log slopes of step cost against N, and
 //! the index section's tables.
 
-use super::{Case, Options, Solve, Timing, LARGE_SIDE, REALTIME_SIDE};
+use super::{Case, Options, Solve, Timing};
 use crate::sim::Method;
 use std::fmt::Write as _;
 
@@ -84,7 +84,7 @@ pub fn slope(points: &[(f64, f64)]) -> Option<f64> {
 
 /// Whether a timing is on the cost-against-N curve: one thread, and the sides of the curve.
 fn on_curve(t: &Timing, opts: &Options) -> bool {
-    t.case.threads == 1 && opts.sides().contains(&t.case.side)
+    t.case.threads == 1 && opts.sides.contains(&t.case.side)
 }
 
 /// The curves: (name, [(particles, ns per step)]) in `Method::ALL` order, the linearized
@@ -177,7 +177,7 @@ fn steps_table(s: &mut String, timings: &[Timing], side: usize, rk4: Option<f64>
 /// steps per second of the 100 x 100 (and, full mode, the 320 x 320) cloth.
 pub fn markdown(timings: &[Timing], opts: &Options) -> String {
     let mut s = String::from("## Scale\n\n");
-    let sides = opts.sides();
+    let sides = &opts.sides;
     let _ = writeln!(
         s,
         "config/scenes/cloth.toml resized to side x side particles 0.01 apart (structural and \
@@ -245,17 +245,17 @@ pub fn markdown(timings: &[Timing], opts: &Options) -> String {
         "\nThe {0} x {0} cloth: steps per second of every integrator at its step (explicit \
          ones at their small h, so their steps per second are not real-time figures), and \
          each step's cost in particled RK4 steps of the same cloth:\n",
-        REALTIME_SIDE
+        opts.realtime_side
     );
-    steps_table(&mut s, timings, REALTIME_SIDE, rk4(REALTIME_SIDE));
-    if !opts.quick {
+    steps_table(&mut s, timings, opts.realtime_side, rk4(opts.realtime_side));
+    if let Some(large) = opts.large_side {
         let _ = writeln!(
             s,
             "\nThe {0} x {0} cloth ({1} particles) stepped implicitly at h = 1/60:\n",
-            LARGE_SIDE,
-            LARGE_SIDE * LARGE_SIDE
+            large,
+            large * large
         );
-        steps_table(&mut s, timings, LARGE_SIDE, None);
+        steps_table(&mut s, timings, large, None);
     }
     s
 }

@@ -164,6 +164,34 @@ fn scale_section_on_tiny_cloths() {
             _ => {}
         }
     }
+    // On 2 threads a case steps through the ticks of its 1-thread case, to the same bits:
+    // the same counts.
+    let counts = |r: &Vec<&str>| {
+        [
+            "warmup_steps",
+            "steps_per_repeat",
+            "deriv_evals_per_step",
+            "cg_iters_per_step",
+            "newton_iters_per_step",
+            "unconverged_steps",
+        ]
+        .map(|c| r[col(c)].to_string())
+    };
+    let mut pairs = 0;
+    for r in rows.iter().filter(|r| r[col("threads")] == "2") {
+        let serial = rows
+            .iter()
+            .find(|s| {
+                ["integrator", "solve", "side"]
+                    .iter()
+                    .all(|c| s[col(c)] == r[col(c)])
+                    && s[col("threads")] == "1"
+            })
+            .unwrap();
+        assert_eq!(counts(r), counts(serial), "{r:?}");
+        pairs += 1;
+    }
+    assert_eq!(pairs, 8);
     // The large side: the implicit methods alone, in both solves on 1 and 2 threads.
     let large: Vec<&Vec<&str>> = rows.iter().filter(|r| r[col("side")] == "6").collect();
     assert_eq!(large.len(), 8);

@@ -333,6 +333,14 @@ pub fn index_text(
     let _ = writeln!(s, "- command: `{}`", command_line);
     let _ = writeln!(s, "- machine: {cpu}, {cores} cores available");
     let _ = writeln!(s, "- date: {date}; commit: {commit}");
+    if reports.is_empty() {
+        // `--scale`: the scale section alone, which says how it times.
+        let _ = writeln!(s, "- ran in {:.1} s\n", seconds.total);
+        for section in sections.iter().filter(|m| !m.trim().is_empty()) {
+            let _ = writeln!(s, "{section}\n");
+        }
+        return s;
+    }
     let _ = writeln!(
         s,
         "- timing: one warm-up run (which also checks for blow-up and measures the error), \
@@ -350,13 +358,6 @@ pub fn index_text(
         "- ran in {:.1} s (work-precision), {:.1} s (scale), {:.1} s in all\n",
         seconds.work_precision, seconds.scale, seconds.total
     );
-    if reports.is_empty() {
-        // `--scale`: the scale section alone.
-        for section in sections.iter().filter(|m| !m.trim().is_empty()) {
-            let _ = writeln!(s, "{section}\n");
-        }
-        return s;
-    }
     let _ = writeln!(s, "## Summary\n\n{}", summary_text(reports));
     let _ = writeln!(s, "## References\n");
     let _ = writeln!(

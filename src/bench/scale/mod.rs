@@ -15,12 +15,13 @@
 //! steps, chosen from the warm-up so that a repeat lasts about [`Options::repeat_seconds`]
 //! (at least one step): a large cloth takes fewer steps per repeat, which bounds the run.
 //! The run goes back to the scene's start every [`RESET`] ticks, outside the timed region.
+//! A case on 2 threads takes the steps of its 1-thread case, so both time the same ticks.
 //! Beside the wall times it records the machine-independent counts per step: derivative
 //! evaluations, CG iterations, Newton iterates.
 //!
 //! - [`timing`]: one case timed.
 //! - [`report`]: scale.csv, the slopes and the index section.
-//! - [`plot`]: scale.svg.
+//! - [`plot`]: the plot, scale.svg.
 
 mod plot;
 mod report;
@@ -32,7 +33,7 @@ use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 
 pub use report::{csv_text, markdown, slope, slopes, CSV_HEADER};
-pub use timing::{time_case, Timing};
+pub use timing::{time_case, Plan, Timing};
 
 const CLOTH: &str = include_str!("../../../config/scenes/cloth.toml");
 
@@ -272,7 +273,17 @@ pub fn write(out: &Path, opts: &Options, progress: &ProgressBar) -> anyhow::Resu
             scene = Some((case.side, cloth(case.side)));
         }
         let (_, sc) = scene.as_ref().expect("built above");
-        timings.push(time_case(sc, case, opts.repeat_seconds));
+        // More threads step through the same ticks as one thread: the same counts.
+        let plan = (case.threads > 1)
+            .then(|| {
+                let serial = Case { threads: 1, ..case };
+                timings
+                    .iter()
+                    .find(|t: &&Timing| t.case == serial && t.is_ok())
+            })
+            .flatten()
+            .map(Timing::plan);
+        timings.push(time_case(sc, case, opts.repeat_seconds, plan));
         progress.inc(1);
     }
     let csv = out.join("scale.csv");

@@ -31,6 +31,14 @@ pub struct Timing {
 }
 
 impl Timing {
+    /// The steps this case took, for another to take the same.
+    pub fn plan(&self) -> Plan {
+        Plan {
+            warmup_steps: self.warmup_steps,
+            steps_per_repeat: self.steps_per_repeat,
+        }
+    }
+
     pub fn is_ok(&self) -> bool {
         self.status == "ok"
     }
@@ -103,10 +111,18 @@ fn check_finite(sim: &Simulation) -> Result<(), String> {
     }
 }
 
-/// Times `case` on `scene` (the cloth of its side): a warm-up of steps until about
-/// `repeat_seconds` have passed (at least one step), then [`REPEATS`] repeats of the number
-/// of steps the warm-up predicts to last `repeat_seconds` (at least one).
-pub fn time_case(scene: &Scene, case: Case, repeat_seconds: f64) -> Timing {
+/// How many steps a case warms up with and takes per repeat.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Plan {
+    pub warmup_steps: u64,
+    pub steps_per_repeat: u64,
+}
+
+/// Times `case` on `scene` (the cloth of its side). With a `plan`, its steps; without, a
+/// warm-up of steps until about `repeat_seconds` have passed (at least one step), then
+/// [`REPEATS`] repeats of the number of steps the warm-up predicts to last `repeat_seconds`
+/// (at least one). A case run on the plan of another steps through the same ticks.
+pub fn time_case(scene: &Scene, case: Case, repeat_seconds: f64, plan: Option<Plan>) -> Timing {
     let mut sim = Simulation::new(
         scene.system().clone(),
         case.method,
@@ -128,11 +144,16 @@ pub fn time_case(scene: &Scene, case: Case, repeat_seconds: f64) -> Timing {
     };
     let mut warm = Counts::default();
     let mut warm_wall = 0.0;
-    while timing.warmup_steps == 0
-        || (warm_wall < repeat_seconds && timing.warmup_steps < MAX_STEPS)
-    {
+    let warm_enough = |steps: u64, wall: f64| match plan {
+        Some(p) => steps >= p.warmup_steps,
+        None => steps > 0 && (wall >= repeat_seconds || steps >= MAX_STEPS),
+    };
+    while !warm_enough(timing.warmup_steps, warm_wall) {
         // Doubling chunks: few clock reads on a small cloth, one step on a large one.
-        let chunk = timing.warmup_steps.clamp(1, RESET);
+        let mut chunk = timing.warmup_steps.clamp(1, RESET);
+        if let Some(p) = plan {
+            chunk = chunk.min(p.warmup_steps - timing.warmup_steps);
+        }
         match run(&mut sim, chunk, &mut warm) {
             Ok(w) => warm_wall += w,
             Err(e) => {
@@ -143,7 +164,10 @@ pub fn time_case(scene: &Scene, case: Case, repeat_seconds: f64) -> Timing {
         timing.warmup_steps += chunk;
     }
     let per = warm_wall / timing.warmup_steps as f64;
-    let steps = ((repeat_seconds / per.max(1e-12)).round() as u64).clamp(1, MAX_STEPS);
+    let steps = match plan {
+        Some(p) => p.steps_per_repeat,
+        None => ((repeat_seconds / per.max(1e-12)).round() as u64).clamp(1, MAX_STEPS),
+    };
     timing.steps_per_repeat = steps;
     let mut counts = Counts::default();
     let mut walls = Vec::with_capacity(REPEATS);

@@ -35,6 +35,8 @@ pub fn draw(path: &Path, timings: &[Timing], opts: &Options) -> Result<()> {
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
     let x_range = log_range(curves.iter().flat_map(|c| c.1.iter().map(|p| p.0)));
     let y_range = log_range(curves.iter().flat_map(|c| c.1.iter().map(|p| p.1)));
+    // A decade of headroom for the legend, above the costliest curve.
+    let y_range = y_range.start..y_range.end * 10.0;
     let mut chart = ChartBuilder::on(&root)
         .caption(
             "cloth: cost of a step against size (one thread)",

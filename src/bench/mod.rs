@@ -12,6 +12,7 @@
 //! - [`plot`]: SVG plots.
 //! - [`report`]: the CSV, the tables and index.md.
 //! - [`stability`], [`penalty`]: stability maps and the penalty-stiffness report.
+//! - [`scale`]: step cost against system size, and steps per second of large cloths.
 
 pub mod floor;
 pub mod measure;
@@ -22,6 +23,7 @@ pub mod penalty;
 pub mod plot;
 pub mod report;
 pub mod run;
+pub mod scale;
 pub mod stability;
 pub mod suite;
 pub mod tax;
@@ -55,9 +57,11 @@ pub struct Options {
     pub command_line: String,
     /// Only the per-step cost against the floor (step_cost.csv and index.md's table).
     pub step_cost_only: bool,
+    /// Only the scale section (no work-precision sweep, stability maps or penalty report).
+    pub scale_only: bool,
 }
 
-/// The ratio particled's step may be of the floor's (issue 11: no per-step tax).
+/// The ratio particled's step may be of the floor's: the step's own tax over the arithmetic.
 pub const TAX_LIMIT: f64 = 1.2;
 
 /// Seconds each timed run of the step-cost comparison aims at.
@@ -101,20 +105,29 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
     let started = Instant::now();
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
-    let scenes = chosen_scenes(opts)?;
+    let scenes = if opts.scale_only {
+        Vec::new()
+    } else {
+        chosen_scenes(opts)?
+    };
     let stab_opts = stability::Options { quick: opts.quick };
     let pen_opts = penalty::Options { quick: opts.quick };
+    let scale_opts = scale::Options::new(opts.quick);
     // Per scene: the step costs against the floor, the reference and the points.
     let costs_per_scene = tax::METHODS.len() as u64;
     let total: u64 = if opts.step_cost_only {
         scenes.len() as u64 * costs_per_scene
     } else {
-        scenes
+        let own: u64 = scenes
             .iter()
             .map(|s| costs_per_scene + 1 + s.points() as u64)
-            .sum::<u64>()
-            + stability::runs(&stab_opts)
-            + penalty::runs(&pen_opts)
+            .sum();
+        let others = if opts.scale_only {
+            0
+        } else {
+            stability::runs(&stab_opts) + penalty::runs(&pen_opts)
+        };
+        own + others + scale::runs(&scale_opts)
     };
     let progress = ProgressBar::new(total);
     progress.set_style(
@@ -150,45 +163,72 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
             seconds: scene_started.elapsed().as_secs_f64(),
         });
     }
-    let cost_csv = opts.out.join("step_cost.csv");
-    std::fs::write(&cost_csv, tax::csv_text(&costs))
-        .with_context(|| format!("cannot write {}", cost_csv.display()))?;
-    files.push(cost_csv);
-    let cost_text = tax::markdown(&costs, TAX_LIMIT);
+    let cost_text = if opts.scale_only {
+        None
+    } else {
+        let cost_csv = opts.out.join("step_cost.csv");
+        std::fs::write(&cost_csv, tax::csv_text(&costs))
+            .with_context(|| format!("cannot write {}", cost_csv.display()))?;
+        files.push(cost_csv);
+        Some(tax::markdown(&costs, TAX_LIMIT))
+    };
     if opts.step_cost_only {
         progress.finish_and_clear();
         let index = opts.out.join("index.md");
+        let elapsed = started.elapsed().as_secs_f64();
         let text = report::index_text(
             &opts.command_line,
             opts.repeats,
             &[],
-            &[&cost_text],
-            started.elapsed().as_secs_f64(),
-            started.elapsed().as_secs_f64(),
+            &[cost_text.as_deref().unwrap_or("")],
+            report::Seconds {
+                work_precision: elapsed,
+                scale: 0.0,
+                total: elapsed,
+            },
         );
         std::fs::write(&index, text)
             .with_context(|| format!("cannot write {}", index.display()))?;
         files.push(index);
         return Ok(files);
     }
-    let csv = opts.out.join("work_precision.csv");
-    std::fs::write(&csv, report::csv_text(&reports))
-        .with_context(|| format!("cannot write {}", csv.display()))?;
-    files.push(csv);
+    if !opts.scale_only {
+        let csv = opts.out.join("work_precision.csv");
+        std::fs::write(&csv, report::csv_text(&reports))
+            .with_context(|| format!("cannot write {}", csv.display()))?;
+        files.push(csv);
+    }
     let own_seconds = started.elapsed().as_secs_f64();
-    let stab = stability::write(&opts.out, &stab_opts, &progress)?;
-    let pen = penalty::write(&opts.out, &pen_opts, &progress)?;
+    let mut sections = Vec::new();
+    if let Some(text) = cost_text {
+        sections.push(text);
+    }
+    if !opts.scale_only {
+        let stab = stability::write(&opts.out, &stab_opts, &progress)?;
+        let pen = penalty::write(&opts.out, &pen_opts, &progress)?;
+        files.extend(stab.files);
+        files.extend(pen.files);
+        sections.push(stab.markdown);
+        sections.push(pen.markdown);
+    }
+    let scale_started = Instant::now();
+    let sc = scale::write(&opts.out, &scale_opts, &progress)?;
+    let scale_seconds = scale_started.elapsed().as_secs_f64();
     progress.finish_and_clear();
-    files.extend(stab.files.iter().cloned());
-    files.extend(pen.files.iter().cloned());
+    files.extend(sc.files);
+    sections.push(sc.markdown);
     let index = opts.out.join("index.md");
+    let section_refs: Vec<&str> = sections.iter().map(String::as_str).collect();
     let text = report::index_text(
         &opts.command_line,
         opts.repeats,
         &reports,
-        &[&cost_text, &stab.markdown, &pen.markdown],
-        own_seconds,
-        started.elapsed().as_secs_f64(),
+        &section_refs,
+        report::Seconds {
+            work_precision: own_seconds,
+            scale: scale_seconds,
+            total: started.elapsed().as_secs_f64(),
+        },
     );
     std::fs::write(&index, text).with_context(|| format!("cannot write {}", index.display()))?;
     files.push(index);

@@ -321,19 +321,33 @@ pub fn summary_text(reports: &[SceneReport]) -> String {
     s
 }
 
+/// Seconds the report's parts took, for index.md.
+pub struct Seconds {
+    pub work_precision: f64,
+    pub scale: f64,
+    pub total: f64,
+}
+
 pub fn index_text(
     command_line: &str,
     repeats: usize,
     reports: &[SceneReport],
     sections: &[&str],
-    own_seconds: f64,
-    total_seconds: f64,
+    seconds: Seconds,
 ) -> String {
     let (cpu, cores, date, commit) = machine();
     let mut s = String::from("# Speed against error\n\n");
     let _ = writeln!(s, "- command: `{}`", command_line);
     let _ = writeln!(s, "- machine: {cpu}, {cores} cores available");
     let _ = writeln!(s, "- date: {date}; commit: {commit}");
+    if reports.is_empty() {
+        // `--scale`: the scale section alone, which says how it times.
+        let _ = writeln!(s, "- ran in {:.1} s\n", seconds.total);
+        for section in sections.iter().filter(|m| !m.trim().is_empty()) {
+            let _ = writeln!(s, "{section}\n");
+        }
+        return s;
+    }
     let _ = writeln!(
         s,
         "- timing: one warm-up run (which also checks for blow-up and measures the error), \
@@ -348,7 +362,8 @@ pub fn index_text(
     );
     let _ = writeln!(
         s,
-        "- ran in {own_seconds:.1} s (work-precision), {total_seconds:.1} s in all\n"
+        "- ran in {:.1} s (work-precision), {:.1} s (scale), {:.1} s in all\n",
+        seconds.work_precision, seconds.scale, seconds.total
     );
     let _ = writeln!(s, "## Summary\n\n{}", summary_text(reports));
     let _ = writeln!(s, "## References\n");

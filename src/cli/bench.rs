@@ -1,4 +1,4 @@
-//! `particled bench`: the work-precision report, written into a folder.
+//! `particled bench`: the work-precision report and the scale section, written into a folder.
 
 use anyhow::Result;
 use std::path::PathBuf;
@@ -20,8 +20,13 @@ pub struct BenchArgs {
     scenes: Option<Vec<String>>,
     /// Only the per-step cost of rk4 and symplectic Euler against the floor (a hand-written
     /// flat-array step): step_cost.csv and index.md, in seconds.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "scale")]
     step_cost_only: bool,
+    /// Only the scale section: ns per particle-step against N (1e2 to 1e5 particles, up to
+    /// 1e4 with --quick) and steps per second of the 100 x 100 and 320 x 320 cloths (a full
+    /// run includes it).
+    #[arg(long, conflicts_with = "scenes")]
+    scale: bool,
 }
 
 /// Runs the report and prints the files it wrote.
@@ -38,6 +43,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         scenes: args.scenes,
         command_line,
         step_cost_only: args.step_cost_only,
+        scale_only: args.scale,
     };
     let files = particled::bench::run(&opts)?;
     for f in files {

@@ -160,7 +160,7 @@ fn scale_section_on_tiny_cloths() {
             ("midpoint", _) => assert_eq!(evals, 2.0),
             ("rk4", _) => assert_eq!(evals, 4.0),
             (_, "linearized") => assert_eq!((evals, newton), (1.0, 1.0)),
-            (_, "newton") => assert!(newton >= 1.0, "{r:?}"),
+            (_, "newton" | "exact") => assert!(newton >= 1.0, "{r:?}"),
             _ => {}
         }
     }
@@ -191,10 +191,12 @@ fn scale_section_on_tiny_cloths() {
         assert_eq!(counts(r), counts(serial), "{r:?}");
         pairs += 1;
     }
-    assert_eq!(pairs, 8);
-    // The large side: the implicit methods alone, in both solves on 1 and 2 threads.
+    // Two implicit methods, three solves (newton, exact, linearized), on the real-time and
+    // the large side.
+    assert_eq!(pairs, 12);
+    // The large side: the implicit methods alone, in the three solves on 1 and 2 threads.
     let large: Vec<&Vec<&str>> = rows.iter().filter(|r| r[col("side")] == "6").collect();
-    assert_eq!(large.len(), 8);
+    assert_eq!(large.len(), 12);
     assert!(summary.markdown.contains("The 6 x 6 cloth"));
     assert!(summary.markdown.contains("slope"));
 }

@@ -27,6 +27,7 @@ mod plot;
 mod report;
 mod timing;
 
+use crate::sim::integrate::Curvature;
 use crate::sim::{Method, Scene, Settings};
 use anyhow::Context;
 use indicatif::ProgressBar;
@@ -104,14 +105,20 @@ pub fn step_for(method: Method) -> f64 {
 pub enum Solve {
     /// The default settings (Newton to `newton_tol`, at most `newton_max_iter` iterates).
     Newton,
+    /// Newton with the exact curvature (`integrator.newton_curvature = "exact"`).
+    Exact,
     /// `newton_max_iter = 1`: the linearized (Baraff-Witkin) step.
     Linearized,
 }
+
+/// Every solve, in table order.
+pub const SOLVES: [Solve; 3] = [Solve::Newton, Solve::Exact, Solve::Linearized];
 
 impl Solve {
     pub fn name(self) -> &'static str {
         match self {
             Solve::Newton => "newton",
+            Solve::Exact => "exact",
             Solve::Linearized => "linearized",
         }
     }
@@ -142,8 +149,10 @@ impl Case {
             threads: self.threads,
             ..Settings::default()
         };
-        if self.solve == Some(Solve::Linearized) {
-            s.newton_max_iter = 1;
+        match self.solve {
+            Some(Solve::Linearized) => s.newton_max_iter = 1,
+            Some(Solve::Exact) => s.curvature = Curvature::Exact,
+            _ => {}
         }
         s
     }
@@ -152,6 +161,7 @@ impl Case {
     pub fn curve(&self) -> String {
         match self.solve {
             Some(Solve::Linearized) => format!("{} (linearized)", self.method),
+            Some(Solve::Exact) => format!("{} (exact curvature)", self.method),
             _ => self.method.to_string(),
         }
     }
@@ -192,9 +202,9 @@ pub struct Summary {
     pub markdown: String,
 }
 
-/// The implicit variants: both solves on 1 and 2 threads.
+/// The implicit variants: every solve on 1 and 2 threads.
 fn implicit_variants(method: Method, side: usize) -> Vec<Case> {
-    [Solve::Newton, Solve::Linearized]
+    SOLVES
         .into_iter()
         .flat_map(|solve| {
             [1, 2].into_iter().map(move |threads| Case {
@@ -208,7 +218,7 @@ fn implicit_variants(method: Method, side: usize) -> Vec<Case> {
 }
 
 /// Every case timed, each once: the curve (every method at every side, the implicit ones in
-/// both solves on one thread), every method on the real-time side with the implicit ones on
+/// every solve on one thread), every method on the real-time side with the implicit ones on
 /// 2 threads too, and the large side's implicit cases.
 pub fn cases(opts: &Options) -> Vec<Case> {
     let mut out = Vec::new();
@@ -220,7 +230,7 @@ pub fn cases(opts: &Options) -> Vec<Case> {
     for method in Method::ALL {
         for &side in opts.sides.iter().chain([&opts.realtime_side]) {
             if method.is_implicit() {
-                for solve in [Solve::Newton, Solve::Linearized] {
+                for solve in SOLVES {
                     push(Case {
                         method,
                         side,

@@ -182,7 +182,8 @@ pub fn markdown(timings: &[Timing], opts: &Options) -> String {
         s,
         "config/scenes/cloth.toml resized to side x side particles 0.01 apart (structural and \
          shear springs, two corners pinned). Explicit methods at h = 1e-4, dopri5 at h = 1e-3 \
-         (rtol 1e-6), implicit ones at h = 1/60, Newton to the default tolerance (`newton`) \
+         (rtol 1e-6), implicit ones at h = 1/60, Newton to the default tolerance (`newton`), \
+         Newton with the exact curvature (`exact`, `integrator.newton_curvature = \"exact\"`) \
          and one linear solve (`linearized`, `newton_max_iter = 1`). Each case: a warm-up, \
          then the median of {} repeats of consecutive steps, each repeat lasting about {} s \
          (at least one step); min and max, and every count, in scale.csv.\n",

@@ -315,7 +315,7 @@ mod tests {
     fn the_spring_count_of_small_cloths() {
         // 3 x 3: twelve structural springs and eight shear ones.
         assert_eq!(spring_count(3), 20);
-        // The 100 x 100 cloth.
+        // The 100 x 100 cloth.
         assert_eq!(spring_count(100), 39_402);
     }
 
@@ -323,8 +323,11 @@ mod tests {
     fn quick_cases_stop_at_1e4_particles() {
         let quick = cases(&Options::new(true));
         assert!(quick.iter().all(|c| c.particles() <= 10_000));
-        // 7 methods at 3 sides, the implicit ones in 2 solves, and 4 cases on 2 threads.
-        assert_eq!(quick.len(), 5 * 3 + 2 * 2 * 3 + 4);
+        // 6 explicit methods at 3 sides, the 2 implicit ones in 3 solves, and those 6
+        // implicit cases on 2 threads.
+        let explicit = Method::ALL.iter().filter(|m| !m.is_implicit()).count();
+        assert_eq!(explicit, 6);
+        assert_eq!(quick.len(), explicit * 3 + 2 * 3 * 3 + 2 * 3);
         let full = cases(&Options::new(false));
         assert!(full.iter().any(|c| c.side == LARGE_SIDE));
         // No case twice.

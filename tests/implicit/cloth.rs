@@ -1,37 +1,12 @@
 //! The implicit step on a folding cloth: its solves give the same bits on any number of
 //! threads, and with the exact curvature Newton converges where the clamped one crawls.
 
+use particled::bench::scale::cloth;
 use particled::sim::integrate::Curvature;
 use particled::sim::params::Value;
 use particled::sim::{Method, Scene, Settings, Simulation, StepReport};
 
 const CLOTH: &str = include_str!("../../config/scenes/cloth.toml");
-
-/// config/scenes/cloth.toml with an n x n grid 0.01 apart, pinned at its first row's ends.
-fn cloth(n: usize) -> Scene {
-    let mut table: toml::Table = toml::from_str(CLOTH).expect("cloth.toml parses");
-    let grid = table["grids"]
-        .as_array_mut()
-        .and_then(|g| g.first_mut())
-        .and_then(|g| g.as_table_mut())
-        .expect("cloth.toml has a grid");
-    let side = n as i64;
-    let step = |axis: usize| {
-        let mut v = vec![toml::Value::from(0.0); 3];
-        v[axis] = 0.01.into();
-        toml::Value::Array(v)
-    };
-    grid.insert("rows".into(), side.into());
-    grid.insert("cols".into(), side.into());
-    grid.insert("row_step".into(), step(2));
-    grid.insert("col_step".into(), step(0));
-    let corner = |c: i64| toml::Value::Array(vec![0.into(), c.into()]);
-    grid.insert(
-        "pinned".into(),
-        toml::Value::Array(vec![corner(0), corner(side - 1)]),
-    );
-    Scene::parse(&toml::to_string(&table).unwrap(), "cloth.toml").expect("the cloth is valid")
-}
 
 fn run(
     scene: &Scene,
@@ -146,6 +121,7 @@ fn exact_curvature_converges_on_the_folding_cloth_where_clamped_crawls() {
 #[test]
 fn the_curvature_is_a_parameter_and_a_scene_setting() {
     let scene = cloth(4);
+    assert_eq!(scene.system().len(), 16);
     let mut sim = scene.build();
     assert_eq!(
         sim.get_param("integrator.newton_curvature").unwrap(),

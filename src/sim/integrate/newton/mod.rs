@@ -375,7 +375,7 @@ impl Newton {
         // is the progress so far |R_k| / |R_0|, at most 0.1. (A floor at what acceptance
         // still asks, newton_tol s / |R_k| / 2, saved a fifth of the CG iterations on a
         // folding cloth but doubled the marked steps of a dragged cloth on a floor.)
-        let forcing = |r: f64, _scale: f64| (r / start).min(0.1);
+        let forcing = |r: f64| (r / start).min(0.1);
         // The first direction was solved with the Jacobian at the step's start, not at the
         // start iterate: where it is no descent direction, one solved there replaces it.
         let mut stale = true;
@@ -395,28 +395,12 @@ impl Newton {
                 None if stale && report.newton_iters < settings.newton_max_iter => {
                     stale = false;
                     exact = curvature_exact;
-                    self.direction(
-                        sys,
-                        t1,
-                        g,
-                        forcing(current.r, scale),
-                        exact,
-                        settings,
-                        report,
-                    )?;
+                    self.direction(sys, t1, g, forcing(current.r), exact, settings, report)?;
                     continue;
                 }
                 None if exact && report.newton_iters < settings.newton_max_iter => {
                     exact = false;
-                    self.direction(
-                        sys,
-                        t1,
-                        g,
-                        forcing(current.r, scale),
-                        false,
-                        settings,
-                        report,
-                    )?;
+                    self.direction(sys, t1, g, forcing(current.r), false, settings, report)?;
                     continue;
                 }
                 None => {
@@ -440,15 +424,7 @@ impl Newton {
                 return Ok(());
             }
             exact = curvature_exact;
-            self.direction(
-                sys,
-                t1,
-                g,
-                forcing(current.r, scale),
-                exact,
-                settings,
-                report,
-            )?;
+            self.direction(sys, t1, g, forcing(current.r), exact, settings, report)?;
         }
     }
 

@@ -8,7 +8,7 @@
 //! trajectory if the system is exactly where the last one left it (same time, same bits);
 //! anything else (a command, a contact, a reset, a restore) restarts it from the system.
 
-use super::{Settings, StepError};
+use super::{Settings, StepError, StepReport};
 use crate::sim::system::ParticleSystem;
 use crate::sim::Vec3;
 
@@ -16,6 +16,44 @@ use crate::sim::Vec3;
 /// a rounding cost that grows with its length; the cap also bounds how far the integrator
 /// runs ahead of the system (work a command or a contact throws away).
 pub(super) const MAX_SUBSTEP_TICKS: f64 = 100.0;
+
+/// The substep a step starts with: the controller's carried one, or `estimate()` when there
+/// is none; no longer than the step itself after a restart (so that steps restarted every
+/// tick, a dragged particle, land on their ticks) and never past [`MAX_SUBSTEP_TICKS`].
+pub(super) fn first_substep(
+    carried: Option<f64>,
+    resumed: bool,
+    h_outer: f64,
+    estimate: impl FnOnce() -> f64,
+) -> f64 {
+    let mut h = carried.unwrap_or_else(estimate);
+    if !resumed {
+        h = h.min(h_outer);
+    }
+    h.min(MAX_SUBSTEP_TICKS * h_outer)
+}
+
+/// Fails the step (dropping the trajectory) when it has taken `max_substeps` substeps or
+/// the next one, `h` from `t`, is too short to advance time.
+pub(super) fn check_substep(
+    report: &StepReport,
+    settings: &Settings,
+    t: f64,
+    h: f64,
+    track: &mut Track,
+) -> Result<(), StepError> {
+    if report.substeps + report.rejected >= settings.max_substeps {
+        track.drop_state();
+        return Err(StepError::TooManySubsteps {
+            limit: settings.max_substeps,
+        });
+    }
+    if h <= 1e-14 * t.abs().max(1.0) {
+        track.drop_state();
+        return Err(StepError::StepSizeUnderflow { t, h });
+    }
+    Ok(())
+}
 
 /// Hairer's step-size controller: h_new = h / fac, fac = err^alpha / err_old^beta / safety
 /// clamped to [1 / fac_max, 1 / fac_min]; after a rejection the step may not grow.

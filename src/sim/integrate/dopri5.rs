@@ -255,41 +255,24 @@ impl Dopri5 {
             sys.derive(sys.t, &self.track.x, &self.track.v, &mut self.kv[0]);
             report.deriv_evals += 1;
         }
-        let mut h = match self.h {
-            Some(h) => h,
-            None => {
-                report.deriv_evals += 1;
-                let (first, rest) = self.kv.split_at_mut(1);
-                let (x0, v0, a0) = (&self.track.x, &self.track.v, &first[0]);
-                let scratch = Scratch {
-                    x: &mut self.xs,
-                    v: &mut self.vs,
-                    a: &mut rest[0],
-                };
-                let t = self.track.t;
-                adaptive::initial_step(sys, t, (x0, v0, a0), scratch, h_outer, 5.0, settings)
-            }
-        };
-        // A restarted trajectory's first substep is no longer than the step, so that steps
-        // restarted every tick (a dragged particle) land on their ticks.
-        if !resumed {
-            h = h.min(h_outer);
-        }
+        let carried = self.h;
+        let mut h = adaptive::first_substep(carried, resumed, h_outer, || {
+            report.deriv_evals += 1;
+            let (first, rest) = self.kv.split_at_mut(1);
+            let (x0, v0, a0) = (&self.track.x, &self.track.v, &first[0]);
+            let scratch = Scratch {
+                x: &mut self.xs,
+                v: &mut self.vs,
+                a: &mut rest[0],
+            };
+            let t = self.track.t;
+            adaptive::initial_step(sys, t, (x0, v0, a0), scratch, h_outer, 5.0, settings)
+        });
         let h_max = MAX_SUBSTEP_TICKS * h_outer;
-        h = h.min(h_max);
         let mut last_rejected = false;
         while self.track.t < t_end {
             let t = self.track.t;
-            if report.substeps + report.rejected >= settings.max_substeps {
-                self.track.drop_state();
-                return Err(StepError::TooManySubsteps {
-                    limit: settings.max_substeps,
-                });
-            }
-            if h <= 1e-14 * t.abs().max(1.0) {
-                self.track.drop_state();
-                return Err(StepError::StepSizeUnderflow { t, h });
-            }
+            adaptive::check_substep(&report, settings, t, h, &mut self.track)?;
             self.stages(sys, t, h);
             report.deriv_evals += 6;
             let err = self.error_norm(h, settings);

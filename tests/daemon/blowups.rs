@@ -3,10 +3,10 @@
 
 use std::sync::{Arc, Mutex};
 
-use crate::common_daemon::{within, Rig, TIMEOUT};
+use crate::common_daemon::{ask_raw, within, Rig, TIMEOUT};
 use crate::{constant, eventually, set_params};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, Code, ControlCmd, Event, EventKind, WireValue};
+use particled::daemon::protocol::{self, Code, ControlCmd, Event, EventKind, ParamCmd, WireValue};
 use serde_json::json;
 
 /// A step that blows up leaves the simulation at its last good state, paused, with a
@@ -74,6 +74,64 @@ async fn regression_a_blow_up_rolls_back_to_the_last_good_state() {
         .expect("steps run");
     assert_eq!(done.tick, snap.tick + 5);
     rig.shutdown().await;
+}
+
+/// Steps explicit Euler at h = 0.03 on the pulled penalty particle (the damped mode of
+/// w = 31.6, zeta = 0.33 is stable below h = 0.021; here its energy grows about 27 % a step),
+/// one `step` at a time when `poll`, with a `param get` and a `pause` after each, until the
+/// guard catches the growth: the tick it rolled back to.
+async fn blowup_tick(poll: bool) -> u64 {
+    let rig = Rig::start(true).await;
+    let events = rig.events().await;
+    rig.force(&constant("pull", vec![0], [0.0, 10.0, 0.0], None))
+        .await
+        .expect("force set");
+    rig.param(&set_params(&[
+        ("integrator", WireValue::Str("euler".into())),
+        ("dt", WireValue::Float(0.03)),
+    ]))
+    .await
+    .expect("params set");
+    let steps = if poll { 1 } else { 1000 };
+    let mut caught = false;
+    for _ in 0..1000 {
+        if rig.control(ControlCmd::Step { n: steps }).await.is_err() {
+            caught = true;
+            break;
+        }
+        let get = ParamCmd::Get {
+            names: Some(vec!["dt".into(), "integrator".into()]),
+        };
+        let (_, values) =
+            ask_raw(&rig.client, rig.keys.param(), Some(protocol::encode(&get))).await;
+        assert!(values.is_ok(), "{values:?}");
+        rig.control(ControlCmd::Pause {}).await.expect("pause");
+    }
+    assert!(
+        caught,
+        "the energy grew 1000 steps and the guard never saw it (poll: {poll})"
+    );
+    let blowup = events.next_of(EventKind::Blowup).await;
+    assert!(
+        blowup.reason.as_deref().unwrap_or("").contains("energy"),
+        "{blowup:?}"
+    );
+    let tick = rig.snapshot().await.tick;
+    assert_eq!(blowup.tick, tick);
+    rig.shutdown().await;
+    tick
+}
+
+/// The guard's energy reference moves only with an applied `param set`, a reset or a roll
+/// back: a client that polls a parameter, pauses and steps one tick at a time while the
+/// energy grows is caught at the very tick a single long `step` is. (Every `param get`,
+/// `pause` and `step` used to take a new reference, so polling switched the check off.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn regression_polling_a_parameter_does_not_blind_the_guard() {
+    let straight = blowup_tick(false).await;
+    assert!(straight > 5 && straight < 200, "caught at tick {straight}");
+    let polled = blowup_tick(true).await;
+    assert_eq!(polled, straight);
 }
 
 /// With `guard.policy = "halve_dt"` a blow-up halves dt and the run goes on from the last

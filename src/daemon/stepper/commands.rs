@@ -22,12 +22,6 @@ impl Stepper {
             key,
             reply: to,
         } = request;
-        // Parameter changes and resets move the energy at once: the guard takes a new
-        // reference. (Forces need none: their work is counted as they do it.)
-        if matches!(command, Command::Param(_) | Command::Control(_)) {
-            self.rebase = true;
-            self.halvings = 0;
-        }
         match command {
             Command::Force(cmd) => {
                 let outcome = self.apply_force(&cmd);
@@ -64,6 +58,7 @@ impl Stepper {
                 match outcome {
                     Ok(Some(values)) => reply(to, Ok(protocol::encode(&values))),
                     Ok(None) => {
+                        self.energy_moved();
                         self.record(RecordedCommand::Param(cmd.clone()));
                         self.answer(Ok(()), &key, &cmd, to)
                     }
@@ -115,6 +110,16 @@ impl Stepper {
             .with_detail("code", e.code.as_str());
         self.emit(event);
         reply(to, Err(e));
+    }
+
+    /// An applied `param set` or a reset moved the energy at once: the guard takes a new
+    /// reference before the next step, and the `halve_dt` policy its full budget again.
+    /// Nothing else does: a `param get`, `pause`, `resume` or `step` leaves the energy where
+    /// it was, so a client polling the daemon cannot switch the energy check off. (Forces
+    /// need no new reference either: the guard counts their work as they do it.)
+    fn energy_moved(&mut self) {
+        self.rebase = true;
+        self.halvings = 0;
     }
 
     fn apply_force(&mut self, cmd: &ForceCmd) -> Result<(), Error> {
@@ -226,6 +231,7 @@ impl Stepper {
                 }
                 self.record(RecordedCommand::Control(cmd.clone()));
                 self.sim.reset();
+                self.energy_moved();
                 self.publish_frame();
                 lock(&self.shared.board).rtf.clear();
                 self.refresh_board();

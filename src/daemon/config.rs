@@ -82,8 +82,11 @@ pub struct Commands {
     /// Commands waiting for the next step boundary; beyond it a command is rejected, not
     /// queued.
     pub queue_capacity: usize,
+    /// Run-control commands (pause, resume, reset, step, run_until) waiting: a lane of its
+    /// own, which a flood of force and parameter commands cannot fill.
+    pub control_capacity: usize,
     /// Commands applied at one step boundary; the rest wait for the next one, so a flood of
-    /// commands cannot stall stepping.
+    /// commands cannot stall stepping (a waiting control command is reached at once).
     pub max_per_step: usize,
     /// Largest accepted payload; a larger one is rejected before decoding.
     pub max_payload_bytes: usize,
@@ -146,6 +149,7 @@ impl Default for Commands {
     fn default() -> Self {
         Commands {
             queue_capacity: 1024,
+            control_capacity: 64,
             max_per_step: 64,
             max_payload_bytes: 65536,
             rejection_burst: 64,
@@ -225,6 +229,8 @@ impl Settings {
         positive_rate(self.publish.stats_hz).map_err(|r| invalid("publish.stats_hz", r))?;
         at_least_one(self.commands.queue_capacity)
             .map_err(|r| invalid("commands.queue_capacity", r))?;
+        at_least_one(self.commands.control_capacity)
+            .map_err(|r| invalid("commands.control_capacity", r))?;
         at_least_one(self.commands.max_per_step)
             .map_err(|r| invalid("commands.max_per_step", r))?;
         at_least_one(self.commands.max_payload_bytes)

@@ -15,6 +15,7 @@ use tokio::task::JoinHandle;
 use zenoh::bytes::ZBytes;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::{Query, Queryable};
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::Session;
@@ -27,7 +28,7 @@ use super::protocol::{
     self, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace, ParamCmd, ProtocolError,
 };
 use super::rejections::Rejections;
-use super::stepper::{Command, Request, Shared, Stepper, StepperOptions};
+use super::stepper::{Admission, Command, Lane, Request, Shared, Stepper, StepperOptions};
 use super::sync::lock;
 use crate::sim::Scene;
 
@@ -55,6 +56,47 @@ pub enum DaemonError {
     Thread(std::io::Error),
     #[error("the stepping thread panicked")]
     Panicked,
+    #[error(
+        "another daemon already simulates '{name}': {key} is held (session {holder}); \
+         stop it or start this one with another name"
+    )]
+    NameTaken {
+        name: String,
+        key: String,
+        holder: String,
+    },
+}
+
+/// How long a starting daemon asks the network whether its `<sim>/alive` is already held.
+const ALIVE_QUERY: Duration = Duration::from_millis(500);
+
+/// Whether another daemon already holds `<sim>/alive`, and if so who: its `info.session`
+/// when its `info` answers in time, else what it is known by.
+async fn alive_holder(session: &Session, keys: &KeySpace) -> Result<Option<String>, DaemonError> {
+    let replies = session
+        .liveliness()
+        .get(keys.alive())
+        .timeout(ALIVE_QUERY)
+        .await
+        .map_err(zenoh_error)?;
+    let mut held = false;
+    while let Ok(reply) = replies.recv_async().await {
+        held |= reply.result().is_ok();
+    }
+    if !held {
+        return Ok(None);
+    }
+    let unknown = || "(its info did not answer)".to_string();
+    let Ok(replies) = session.get(keys.info()).timeout(ALIVE_QUERY).await else {
+        return Ok(Some(unknown()));
+    };
+    while let Ok(reply) = replies.recv_async().await {
+        let Ok(sample) = reply.result() else { continue };
+        if let Ok(info) = protocol::decode::<protocol::Info>(&sample.payload().to_bytes()) {
+            return Ok(Some(info.session.unwrap_or_else(unknown)));
+        }
+    }
+    Ok(Some(unknown()))
 }
 
 fn zenoh_error(e: impl std::fmt::Display) -> DaemonError {
@@ -107,7 +149,8 @@ fn decode_control(p: &[u8], limit: usize) -> Result<Command, Error> {
 #[derive(Clone)]
 struct Inlet {
     requests: SyncSender<Request>,
-    events: mpsc::Sender<Event>,
+    admission: Arc<Admission>,
+    events: mpsc::UnboundedSender<Event>,
     shared: Arc<Shared>,
     rejections: Arc<Rejections>,
     max_payload: usize,
@@ -115,18 +158,25 @@ struct Inlet {
 }
 
 impl Inlet {
-    /// Queues a request; a full queue is an error for the sender, never a wait.
+    /// Queues a request in its lane; a full lane is an error for the sender, never a wait.
     fn send(&self, request: Request) -> Result<(), (Error, Option<super::stepper::Reply>)> {
-        match self.requests.try_send(request) {
-            Ok(()) => Ok(()),
-            Err(TrySendError::Full(r)) => Err((
+        let lane = Lane::of(&request.command);
+        if !self.admission.admit(lane) {
+            let message = format!("the {} queue is full; try again", lane.name());
+            return Err((Error::incorrect_state(message), request.reply));
+        }
+        let refused = match self.requests.try_send(request) {
+            Ok(()) => return Ok(()),
+            Err(TrySendError::Full(r)) => (
                 Error::incorrect_state("the command queue is full; try again"),
                 r.reply,
-            )),
+            ),
             Err(TrySendError::Disconnected(r)) => {
-                Err((Error::internal("the daemon is shutting down"), r.reply))
+                (Error::internal("the daemon is shutting down"), r.reply)
             }
-        }
+        };
+        self.admission.release(lane);
+        Err(refused)
     }
 
     /// A put that could not be taken: published as a `rejected` event, or counted into the
@@ -146,8 +196,8 @@ impl Inlet {
             .with_key(key)
             .with_reason(e.message.clone())
             .with_detail("code", e.code.as_str());
-        if self.events.try_send(event).is_err() {
-            tracing::warn!("events queue full: a rejection was not published");
+        if self.events.send(event).is_err() {
+            tracing::debug!("a rejection after the events publisher stopped");
         }
     }
 
@@ -203,7 +253,9 @@ impl Inlet {
         }
     }
 
-    /// Answers a query: decode, queue, wait for the stepping thread, reply on `key`.
+    /// Answers a query: decode and queue in the bus's callback, so that queries and puts
+    /// reach the stepping thread in the order they arrived; then wait for the answer off
+    /// the callback and reply on `key`.
     fn on_query(
         &self,
         key: String,
@@ -211,57 +263,67 @@ impl Inlet {
         fixed: Option<MakeCommand>,
         query: Query,
     ) {
-        let inlet = self.clone();
-        self.runtime.spawn(async move {
-            let command = match (decode, fixed) {
-                (Some(decode), _) => {
-                    let payload = query
-                        .payload()
-                        .map(|p| p.to_bytes().into_owned())
-                        .unwrap_or_default();
-                    decode(&payload, inlet.max_payload)
-                }
-                (None, Some(make)) => Ok(make()),
-                (None, None) => Err(Error::internal("no command for this key")),
-            };
-            let result = match command {
-                Err(e) => {
-                    inlet.reject_put(&key, &e);
-                    Err(e)
-                }
-                Ok(command) => {
-                    let (tx, rx) = oneshot::channel();
-                    let request = Request {
-                        command,
-                        key: key.clone(),
-                        reply: Some(tx),
-                    };
-                    match inlet.queue(request) {
-                        Ok(()) => rx.await.unwrap_or_else(|_| {
-                            Err(Error::internal("the daemon stopped before answering"))
-                        }),
-                        Err((e, _)) => Err(e),
-                    }
-                }
-            };
-            let sent = match result {
-                Ok(bytes) => {
-                    query
-                        .reply(key.as_str(), ZBytes::from(bytes))
-                        .encoding(msgpack())
-                        .await
-                }
-                Err(e) => {
-                    query
-                        .reply_err(ZBytes::from(protocol::encode(&e)))
-                        .encoding(msgpack())
-                        .await
-                }
-            };
-            if let Err(e) = sent {
-                tracing::debug!("reply on {key} not sent: {e}");
+        let command = match (decode, fixed) {
+            (Some(decode), _) => {
+                let payload = query
+                    .payload()
+                    .map(|p| p.to_bytes().into_owned())
+                    .unwrap_or_default();
+                decode(&payload, self.max_payload)
             }
+            (None, Some(make)) => Ok(make()),
+            (None, None) => Err(Error::internal("no command for this key")),
+        };
+        let answer = match command {
+            Err(e) => {
+                self.reject_put(&key, &e);
+                Err(e)
+            }
+            Ok(command) => {
+                let (tx, rx) = oneshot::channel();
+                let request = Request {
+                    command,
+                    key: key.clone(),
+                    reply: Some(tx),
+                };
+                match self.queue(request) {
+                    Ok(()) => Ok(rx),
+                    Err((e, _)) => Err(e),
+                }
+            }
+        };
+        self.runtime.spawn(async move {
+            let result = match answer {
+                Ok(rx) => rx.await.unwrap_or_else(|_| {
+                    Err(Error::internal("the daemon stopped before answering"))
+                }),
+                Err(e) => Err(e),
+            };
+            send_reply(&key, query, result).await;
         });
+    }
+}
+
+/// Replies to `query` with the encoded answer or the error, without batching (replies
+/// travel with the query's congestion control, which blocks rather than drops).
+async fn send_reply(key: &str, query: Query, result: Result<Vec<u8>, Error>) {
+    let sent = match result {
+        Ok(bytes) => {
+            query
+                .reply(key, ZBytes::from(bytes))
+                .encoding(msgpack())
+                .express(true)
+                .await
+        }
+        Err(e) => {
+            query
+                .reply_err(ZBytes::from(protocol::encode(&e)))
+                .encoding(msgpack())
+                .await
+        }
+    };
+    if let Err(e) = sent {
+        tracing::debug!("reply on {key} not sent: {e}");
     }
 }
 
@@ -288,8 +350,22 @@ impl Daemon {
         let keys = KeySpace::new(&settings.key_prefix, &name)?;
         let sim = scene.build();
 
-        let (requests, rx) = sync_channel(settings.commands.queue_capacity);
-        let (events_tx, events_rx) = mpsc::channel(settings.commands.queue_capacity.max(64));
+        let session = zenoh::open(zconfig).await.map_err(zenoh_error)?;
+        if let Some(holder) = alive_holder(&session, &keys).await? {
+            return Err(DaemonError::NameTaken {
+                name,
+                key: keys.alive().to_string(),
+                holder,
+            });
+        }
+        let session_id = session.zid().to_string();
+
+        let admission = Arc::new(Admission::new(
+            settings.commands.queue_capacity,
+            settings.commands.control_capacity,
+        ));
+        let (requests, rx) = sync_channel(admission.channel_capacity());
+        let (events_tx, events_rx) = mpsc::unbounded_channel();
         let (stepper, shared) = Stepper::new(
             sim,
             StepperOptions {
@@ -300,6 +376,8 @@ impl Daemon {
                 max_per_step: settings.commands.max_per_step,
                 paused,
                 guard: settings.guard.clone(),
+                admission: admission.clone(),
+                session: Some(session_id),
             },
             rx,
             events_tx.clone(),
@@ -309,13 +387,13 @@ impl Daemon {
             None => stepper,
         };
 
-        let session = zenoh::open(zconfig).await.map_err(zenoh_error)?;
         let rejections = Arc::new(Rejections::new(
             settings.commands.rejection_burst,
             settings.rejection_window(),
         ));
         let inlet = Inlet {
             requests: requests.clone(),
+            admission,
             events: events_tx,
             shared: shared.clone(),
             rejections: rejections.clone(),
@@ -323,9 +401,11 @@ impl Daemon {
             runtime: tokio::runtime::Handle::current(),
         };
 
-        let state = declare_publisher(&session, keys.state()).await?;
-        let stats = declare_publisher(&session, keys.stats()).await?;
-        let events = declare_publisher(&session, keys.events()).await?;
+        // States may be dropped under congestion (a newer one follows); events never are,
+        // and go ahead of states.
+        let state = declare_publisher(&session, keys.state(), Qos::Latest).await?;
+        let stats = declare_publisher(&session, keys.stats(), Qos::Latest).await?;
+        let events = declare_publisher(&session, keys.events(), Qos::Outcome).await?;
 
         let mut subscribers = Vec::new();
         let mut queryables = Vec::new();
@@ -354,10 +434,24 @@ impl Daemon {
                     .map_err(zenoh_error)?,
             );
         }
-        let fixed: [(&str, MakeCommand); 2] = [
-            (keys.info(), || Command::Info),
-            (keys.snapshot(), || Command::Snapshot),
-        ];
+        // `info` is answered from the stepping thread's cache, never through the queue.
+        let (info_shared, info_key, runtime) = (
+            shared.clone(),
+            keys.info().to_string(),
+            tokio::runtime::Handle::current(),
+        );
+        queryables.push(
+            session
+                .declare_queryable(keys.info())
+                .callback(move |query| {
+                    let bytes = lock(&info_shared.info).clone();
+                    let key = info_key.clone();
+                    runtime.spawn(async move { send_reply(&key, query, Ok(bytes)).await });
+                })
+                .await
+                .map_err(zenoh_error)?,
+        );
+        let fixed: [(&str, MakeCommand); 1] = [(keys.snapshot(), || Command::Snapshot)];
         for (key, make) in fixed {
             let (query_inlet, query_key) = (inlet.clone(), key.to_string());
             queryables.push(
@@ -460,15 +554,35 @@ impl Daemon {
     }
 }
 
+/// How a publisher's messages travel.
+#[derive(Clone, Copy)]
+enum Qos {
+    /// A value the next one replaces (state, stats): dropped under congestion, at the
+    /// data priority.
+    Latest,
+    /// An outcome (events): never dropped (blocking congestion control), at a priority
+    /// above the states', unbatched.
+    Outcome,
+}
+
 async fn declare_publisher(
     session: &Session,
     key: &str,
+    qos: Qos,
 ) -> Result<Publisher<'static>, DaemonError> {
-    session
+    let publisher = session
         .declare_publisher(key.to_string())
-        .encoding(msgpack())
-        .await
-        .map_err(zenoh_error)
+        .encoding(msgpack());
+    let publisher = match qos {
+        Qos::Latest => publisher
+            .congestion_control(CongestionControl::Drop)
+            .priority(Priority::Data),
+        Qos::Outcome => publisher
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::InteractiveLow)
+            .express(true),
+    };
+    publisher.await.map_err(zenoh_error)
 }
 
 /// Whether anybody subscribes to `publisher`'s key (if Zenoh cannot say, assume so).
@@ -543,7 +657,7 @@ async fn publish_stats(publisher: Publisher<'static>, shared: Arc<Shared>, perio
 /// Publishes events in order, and the summaries of counted refusals as their windows close.
 async fn publish_events(
     publisher: Publisher<'static>,
-    mut events: mpsc::Receiver<Event>,
+    mut events: mpsc::UnboundedReceiver<Event>,
     rejections: Arc<Rejections>,
     shared: Arc<Shared>,
 ) {

@@ -5,13 +5,14 @@
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, SyncSender};
+use std::sync::Arc;
 use std::time::Duration;
 
 use crate::commands::{payload, Kind, KINDS};
 use crate::count;
 use particled::daemon::config::Settings;
 use particled::daemon::protocol::{self, Code, ControlCmd, Event, EventKind, KeySpace, Snapshot};
-use particled::daemon::stepper::{Command, Request, Stepper, StepperOptions};
+use particled::daemon::stepper::{Admission, Command, Lane, Request, Stepper, StepperOptions};
 use particled::sim::Scene;
 use proptest::prelude::*;
 use proptest::test_runner::{Config as ProptestConfig, TestCaseError, TestRunner};
@@ -32,7 +33,8 @@ fn scene(file: &str) -> Scene {
 /// A stepping thread with nothing but its queue around it, as `Daemon::spawn` makes it.
 struct Loop {
     requests: SyncSender<Request>,
-    events: mpsc::Receiver<Event>,
+    admission: Arc<Admission>,
+    events: mpsc::UnboundedReceiver<Event>,
     thread: Option<std::thread::JoinHandle<()>>,
     rt: tokio::runtime::Runtime,
     keys: KeySpace,
@@ -49,8 +51,12 @@ impl Loop {
     fn start(scene: &Scene) -> Loop {
         let settings = Settings::default();
         let keys = KeySpace::new(&settings.key_prefix, &scene.name).expect("keys");
-        let (requests, rx) = sync_channel(settings.commands.queue_capacity);
-        let (events_tx, events) = mpsc::channel(4096);
+        let admission = Arc::new(Admission::new(
+            settings.commands.queue_capacity,
+            settings.commands.control_capacity,
+        ));
+        let (requests, rx) = sync_channel(admission.channel_capacity());
+        let (events_tx, events) = mpsc::unbounded_channel();
         let (stepper, _shared) = Stepper::new(
             scene.build(),
             StepperOptions {
@@ -61,6 +67,8 @@ impl Loop {
                 max_per_step: settings.commands.max_per_step,
                 paused: true,
                 guard: settings.guard.clone(),
+                admission: admission.clone(),
+                session: None,
             },
             rx,
             events_tx,
@@ -73,6 +81,7 @@ impl Loop {
             .expect("runtime");
         Loop {
             requests,
+            admission,
             events,
             thread: Some(thread),
             rt,
@@ -90,6 +99,10 @@ impl Loop {
 
     fn send(&self, command: Command, key: &str, wait: Duration) -> Result<Outcome, TestCaseError> {
         let (tx, mut rx) = oneshot::channel();
+        // A place in the command's lane first, as the bus side takes one.
+        if !self.admission.admit(Lane::of(&command)) {
+            return Err(TestCaseError::fail("a lane of the queue was full"));
+        }
         self.requests
             .try_send(Request {
                 command,

@@ -97,6 +97,7 @@ mod tests {
             params: vec![],
             keys: keys.keys(),
             additions: vec![],
+            session: None,
         };
         let replier = {
             let info = info.clone();

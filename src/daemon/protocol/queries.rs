@@ -25,6 +25,10 @@ pub struct Info {
     /// Protocol additions this daemon speaks ([`ADDITIONS`](super::ADDITIONS)); old clients ignore it.
     #[serde(default)]
     pub additions: Vec<String>,
+    /// The daemon's Zenoh session id (a protocol addition, `info.session`): two daemons
+    /// that share a name are told apart by it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub session: Option<String>,
 }
 
 /// One entry of `info.params`.

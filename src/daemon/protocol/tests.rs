@@ -151,6 +151,7 @@ fn every_reply_and_publication_round_trips() {
         dt: 0.01,
         rtf_target: 1.0,
         additions: ADDITIONS.iter().map(|a| a.to_string()).collect(),
+        session: Some("8d3c0f2a1b".into()),
         params: vec![
             ParamInfo {
                 name: "penalty.k".into(),

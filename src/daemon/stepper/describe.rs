@@ -29,7 +29,16 @@ impl Stepper {
             params: self.params(),
             keys: self.opts.keys.keys(),
             additions: protocol::ADDITIONS.iter().map(|a| a.to_string()).collect(),
+            session: self.opts.session.clone(),
         }
+    }
+
+    /// Encodes `info` into the cache the `P/info` queryable answers from: after every
+    /// change of what it shows (a parameter set, a reset, a halved dt), so that `info` never
+    /// waits in the command queue.
+    pub(super) fn refresh_info(&self) {
+        let bytes = protocol::encode(&self.info());
+        *crate::daemon::sync::lock(&self.shared.info) = bytes;
     }
 
     pub(super) fn snapshot(&self) -> Snapshot {

@@ -13,6 +13,7 @@
 mod commands;
 mod describe;
 mod failure;
+mod queue;
 mod shared;
 mod state;
 
@@ -34,6 +35,7 @@ use super::record::Recorder;
 use super::sync::lock;
 use crate::sim::guard::{Blowup, Guard};
 use crate::sim::Simulation;
+pub use queue::{Admission, Lane};
 use shared::energy;
 pub use shared::{Board, Frame, Shared, StateView};
 use state::RunState;
@@ -88,6 +90,11 @@ pub struct StepperOptions {
     pub paused: bool,
     /// What to do about blow-ups.
     pub guard: super::config::Guard,
+    /// The queue's lanes: the bus side takes a place before it sends, the loop gives it
+    /// back as it receives.
+    pub admission: Arc<Admission>,
+    /// The Zenoh session id `info` shows, if there is a session.
+    pub session: Option<String>,
 }
 
 /// The stepping loop and everything it owns.
@@ -96,7 +103,7 @@ pub struct Stepper {
     opts: StepperOptions,
     rx: Receiver<Request>,
     shared: Arc<Shared>,
-    events: mpsc::Sender<Event>,
+    events: mpsc::UnboundedSender<Event>,
     pacer: Pacer,
     rtf_target: f64,
     state: RunState,
@@ -122,7 +129,7 @@ impl Stepper {
         sim: Simulation,
         opts: StepperOptions,
         rx: Receiver<Request>,
-        events: mpsc::Sender<Event>,
+        events: mpsc::UnboundedSender<Event>,
     ) -> Result<(Stepper, Arc<Shared>), super::clock::ClockError> {
         let pacer = Pacer::new(sim.dt(), opts.rtf, opts.spin_margin)?;
         let n = sim.system.len();
@@ -157,6 +164,7 @@ impl Stepper {
             energy_wanted: AtomicBool::new(false),
             frame_ready: tokio::sync::Notify::new(),
             drags: Drags::default(),
+            info: Mutex::new(Vec::new()),
         });
         let guard = Guard::new(&sim, opts.guard.energy_factor);
         let mut stepper = Stepper {
@@ -182,6 +190,7 @@ impl Stepper {
             n_dragged: 0,
         };
         stepper.publish_frame();
+        stepper.refresh_info();
         Ok((stepper, shared))
     }
 
@@ -207,6 +216,7 @@ impl Stepper {
                 }
                 match self.rx.recv_timeout(PAUSED_POLL) {
                     Ok(request) => {
+                        self.opts.admission.release(Lane::of(&request.command));
                         self.handle(request);
                         self.drain();
                     }
@@ -250,12 +260,21 @@ impl Stepper {
     /// second drag request for an id already dragged at this boundary waits for the next one
     /// (by then it carries the newest target), so a mouse stream costs one application and one
     /// `applied` event per step however fast it arrives.
+    ///
+    /// While a control command waits in the queue, everything ahead of it is applied at this
+    /// boundary, past `max_per_step` and the one-drag-per-id rule, so that run control takes
+    /// effect at the next boundary and still in arrival order.
     fn drain(&mut self) {
         self.n_dragged = 0;
-        for _ in 0..self.opts.max_per_step {
+        let mut applied = 0;
+        loop {
+            let urgent = self.opts.admission.control_waiting();
+            if applied >= self.opts.max_per_step && !urgent {
+                break;
+            }
             let request = match self.carry.take() {
                 Some(request) => request,
-                None => match self.rx.try_recv() {
+                None => match self.receive() {
                     Ok(request) => request,
                     Err(TryRecvError::Empty) => break,
                     Err(TryRecvError::Disconnected) => {
@@ -264,10 +283,11 @@ impl Stepper {
                     }
                 },
             };
+            applied += 1;
             if let Command::Drag { id, .. } = &request.command {
                 // While paused no step follows to coalesce for: apply it now, in order.
                 let stepping = !matches!(self.state, RunState::Paused);
-                if stepping && self.dragged[..self.n_dragged].iter().any(|d| d == id) {
+                if stepping && !urgent && self.dragged[..self.n_dragged].iter().any(|d| d == id) {
                     self.carry = Some(request);
                     break;
                 }
@@ -283,6 +303,13 @@ impl Stepper {
                 break;
             }
         }
+    }
+
+    /// The next request, its place in its lane given back.
+    fn receive(&mut self) -> Result<Request, TryRecvError> {
+        let request = self.rx.try_recv()?;
+        self.opts.admission.release(Lane::of(&request.command));
+        Ok(request)
     }
 
     fn step_once(&mut self, late: Option<Duration>) {
@@ -347,11 +374,13 @@ impl Stepper {
             .with_cmd(cmd)
     }
 
-    /// Publishes an event; if the events queue is full the event is dropped (the stepping
-    /// thread never waits on the bus) and counted in the log.
+    /// Publishes an event. The events queue has no bound, so the stepping thread neither
+    /// waits on the bus nor drops an outcome: what it holds is bounded by the commands
+    /// applied (at most the queue's capacity at a boundary), and its publisher sends with
+    /// blocking congestion control. It refuses only once the daemon is shutting down.
     fn emit(&self, event: Event) {
-        if self.events.try_send(event).is_err() {
-            tracing::warn!("events queue full: an event was dropped");
+        if self.events.send(event).is_err() {
+            tracing::debug!("an event after the events publisher stopped");
         }
     }
 }

@@ -105,6 +105,8 @@ pub struct Shared {
     pub frame_ready: tokio::sync::Notify,
     /// Drag puts waiting in the queue, newest target per id.
     pub drags: Drags,
+    /// The encoded `Info` of this moment (see `Stepper::refresh_info`).
+    pub info: Mutex<Vec<u8>>,
 }
 
 impl Stepper {
@@ -161,6 +163,8 @@ impl Stepper {
         board.tick = self.sim.tick();
         board.t = self.sim.time();
         board.energy = energy(&self.sim);
+        drop(board);
+        self.refresh_info();
     }
 }
 

@@ -1,0 +1,153 @@
+//! The daemon under load and among others: commands apply in the order they were sent,
+//! every command has exactly one outcome, `info` and run control get through a full command
+//! queue, and a second daemon cannot take a name that is in use.
+
+use std::future::IntoFuture;
+
+use crate::common_daemon::{detail_code, particle_on_line, within, Rig, TIMEOUT};
+use crate::{constant, set_params};
+use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
+use particled::daemon::config::Settings;
+use particled::daemon::protocol::{self, ControlCmd, EventKind, WireValue};
+use particled::daemon::{Daemon, DaemonConfig, DaemonError};
+
+/// Puts and gets sent back to back, without waiting for any answer, apply in the order they
+/// were sent: the `applied` events carry the values in sending order and the last one wins.
+/// (Queries used to be decoded and queued from a task each, so two could swap.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn puts_and_gets_sent_back_to_back_apply_in_the_order_they_were_sent() {
+    let rig = Rig::start(true).await;
+    let events = rig.events().await;
+    const N: usize = 60;
+    let mut pending = Vec::new();
+    for i in 0..N {
+        let cmd = set_params(&[("penalty.k", WireValue::Float(1000.0 + i as f64))]);
+        let payload = protocol::encode(&cmd);
+        if i % 2 == 0 {
+            let get = rig
+                .client
+                .get(rig.keys.param())
+                .payload(payload)
+                .encoding(msgpack())
+                .timeout(TIMEOUT);
+            pending.push(
+                within("a get is sent", get.into_future())
+                    .await
+                    .expect("sent"),
+            );
+        } else {
+            let put = rig
+                .client
+                .put(rig.keys.param(), payload)
+                .encoding(msgpack());
+            within("a put is sent", put.into_future())
+                .await
+                .expect("sent");
+        }
+    }
+    for replies in pending {
+        let reply = within("a reply", replies.recv_async())
+            .await
+            .expect("a reply");
+        assert!(reply.result().is_ok(), "the set was refused");
+    }
+    let mut applied = Vec::new();
+    while applied.len() < N {
+        let event = events.next().await;
+        assert_eq!(event.kind, EventKind::Applied, "{event:?}");
+        let k = event.cmd.as_ref().expect("the command")["values"]["penalty.k"]
+            .as_f64()
+            .expect("k");
+        applied.push(k);
+    }
+    let sent: Vec<f64> = (0..N).map(|i| 1000.0 + i as f64).collect();
+    assert_eq!(applied, sent);
+    let snap = rig.snapshot().await;
+    assert_eq!(snap.params["penalty.k"], WireValue::Float(sent[N - 1]));
+    rig.shutdown().await;
+}
+
+/// With a command lane of 8 places drained one a step, and a step every 0.2 s, a burst of
+/// 100 force puts fills the lane: every put still has exactly one outcome (applied or
+/// rejected with `incorrect_state`), `info` answers at once from its cache, and `pause` gets
+/// through its own lane and is applied at the next boundary, after everything queued
+/// ahead of it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn info_and_pause_get_through_a_full_command_lane_and_no_outcome_is_lost() {
+    let mut settings = Settings::default();
+    settings.commands.queue_capacity = 8;
+    settings.commands.max_per_step = 1;
+    settings.commands.rejection_burst = 1000;
+    let mut scene = particle_on_line();
+    scene.rtf = 0.005; // dt = 1 ms: one step every 0.2 s of wall time
+    let rig = Rig::start_scene(settings, scene, false).await;
+    let events = rig.events().await;
+    const N: usize = 100;
+    for i in 0..N {
+        let cmd = constant(&format!("f{i}"), vec![0], [0.0, 1.0, 0.0], None);
+        rig.put_raw(rig.keys.force(), protocol::encode(&cmd)).await;
+    }
+    let info = rig.info().await;
+    assert_eq!(info.name, "particle_on_line");
+    assert!(info.session.is_some(), "{info:?}");
+    let paused = rig
+        .control(ControlCmd::Pause {})
+        .await
+        .expect("pause is applied");
+    assert_eq!(paused.kind, EventKind::Paused);
+    let (mut applied, mut rejected) = (0, 0);
+    loop {
+        let event = events.next().await;
+        match event.kind {
+            EventKind::Applied => applied += 1,
+            EventKind::Rejected => {
+                assert_eq!(detail_code(&event), Some("incorrect_state"), "{event:?}");
+                assert!(
+                    event
+                        .reason
+                        .as_deref()
+                        .unwrap_or("")
+                        .contains("queue is full"),
+                    "{event:?}"
+                );
+                rejected += 1;
+            }
+            EventKind::Paused => break,
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert!(rejected >= N - 8 - 2, "{rejected} rejected");
+    assert_eq!(applied + rejected, N, "every put has one outcome");
+    // The pause came after every put: all applied ones are in the snapshot.
+    let snap = rig.snapshot().await;
+    assert_eq!(snap.forces.len(), applied);
+    rig.shutdown().await;
+}
+
+/// A daemon refuses to start under a name whose `<sim>/alive` another daemon holds, and its
+/// error names the holder's session.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_daemon_under_a_name_in_use_refuses_to_start() {
+    let rig = Rig::start(true).await;
+    let session = rig.info().await.session.expect("info.session");
+    let port = free_loopback_port().expect("a port");
+    let config = DaemonConfig {
+        settings: Settings::default(),
+        scene: particle_on_line(),
+        name: None,
+        zenoh: loopback_config(port, &[rig.port]).expect("config"),
+        paused: true,
+    };
+    match within("the second daemon", Daemon::spawn(config)).await {
+        Err(e @ DaemonError::NameTaken { .. }) => {
+            let message = e.to_string();
+            assert!(message.contains(&session), "{message}");
+            assert!(message.contains("particle_on_line/alive"), "{message}");
+        }
+        Err(e) => panic!("refused for another reason: {e}"),
+        Ok(_) => panic!("a second daemon started under the same name"),
+    }
+    // The first one is untouched.
+    assert!(rig.control(ControlCmd::Step { n: 1 }).await.is_ok());
+    rig.shutdown().await;
+}

@@ -134,6 +134,7 @@ pub fn force_error(e: UserForceError) -> Error {
     let code = match e {
         UserForceError::NoParticle { .. } | UserForceError::NotFound { .. } => Code::NotFound,
         UserForceError::NonFinite { .. } | UserForceError::OutOfRange { .. } => Code::OutOfRange,
+        UserForceError::TooMany { .. } => Code::IncorrectState,
     };
     Error::new(code, e.to_string())
 }

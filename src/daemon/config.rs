@@ -88,6 +88,9 @@ pub struct Commands {
     /// Commands applied at one step boundary; the rest wait for the next one, so a flood of
     /// commands cannot stall stepping (a waiting control command is reached at once).
     pub max_per_step: usize,
+    /// Client forces (by id) at once, and impulses queued for one step; a new one past it
+    /// is refused with `incorrect_state`.
+    pub max_forces: usize,
     /// Largest accepted payload; a larger one is rejected before decoding.
     pub max_payload_bytes: usize,
     /// Refusals of one key with one code published one by one within a window; the rest of
@@ -151,6 +154,7 @@ impl Default for Commands {
             queue_capacity: 1024,
             control_capacity: 64,
             max_per_step: 64,
+            max_forces: crate::sim::force::DEFAULT_USER_FORCE_LIMIT,
             max_payload_bytes: 65536,
             rejection_burst: 64,
             rejection_window_ms: 100,
@@ -231,6 +235,8 @@ impl Settings {
             .map_err(|r| invalid("commands.queue_capacity", r))?;
         at_least_one(self.commands.control_capacity)
             .map_err(|r| invalid("commands.control_capacity", r))?;
+        at_least_one(self.commands.max_forces)
+            .map_err(|r| invalid("commands.max_forces", r))?;
         at_least_one(self.commands.max_per_step)
             .map_err(|r| invalid("commands.max_per_step", r))?;
         at_least_one(self.commands.max_payload_bytes)

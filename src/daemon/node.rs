@@ -348,7 +348,8 @@ impl Daemon {
         } = config;
         let name = name.unwrap_or_else(|| scene.name.clone());
         let keys = KeySpace::new(&settings.key_prefix, &name)?;
-        let sim = scene.build();
+        let mut sim = scene.build();
+        sim.system.user.set_limit(settings.commands.max_forces);
 
         let session = zenoh::open(zconfig).await.map_err(zenoh_error)?;
         if let Some(holder) = alive_holder(&session, &keys).await? {

@@ -18,7 +18,10 @@ pub use gravity::Gravity;
 pub use list::{ForceMut, Forces, NamedForce};
 pub use penalty::{Penalty, PenaltyShape};
 pub use spring::Springs;
-pub use user::{ConstantForce, MouseSpring, UserForce, UserForceError, UserForceKind, UserForces};
+pub use user::{
+    ConstantForce, MouseSpring, UserForce, UserForceError, UserForceKind, UserForces,
+    DEFAULT_USER_FORCE_LIMIT,
+};
 
 use super::params::{Param, ParamError, Value};
 use super::sparse::BlockSparse;

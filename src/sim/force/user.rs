@@ -1,5 +1,7 @@
 //! User forces: constant dragging forces and mouse springs, declared in a scene or set by clients.
 
+use std::collections::HashMap;
+
 use super::{no_field, vec3, Eval, JacobianMode};
 use crate::sim::params::{Param, ParamError, Value};
 use crate::sim::sparse::BlockSparse;
@@ -126,6 +128,8 @@ pub enum UserForceError {
     OutOfRange { field: &'static str, reason: String },
     #[error("no user force with id '{id}'")]
     NotFound { id: String },
+    #[error("at most {limit} {what} at once; clear one first")]
+    TooMany { what: &'static str, limit: usize },
 }
 
 /// A client force: what it is, who set it.
@@ -142,11 +146,29 @@ pub struct UserForce {
     pub kind: UserForceKind,
 }
 
-/// The forces clients add while a simulation runs, by id, and one-step impulses.
-#[derive(Clone, Debug, Default)]
+/// The forces clients add while a simulation runs, by id, and one-step impulses: found by
+/// id in constant time, and at most [`UserForces::limit`] of each.
+#[derive(Clone, Debug)]
 pub struct UserForces {
     forces: Vec<UserForce>,
+    /// Where each id's force is in `forces`.
+    index: HashMap<String, usize>,
     impulses: Vec<ConstantForce>,
+    limit: usize,
+}
+
+/// The default [`UserForces::limit`].
+pub const DEFAULT_USER_FORCE_LIMIT: usize = 1024;
+
+impl Default for UserForces {
+    fn default() -> Self {
+        UserForces {
+            forces: Vec::new(),
+            index: HashMap::new(),
+            impulses: Vec::new(),
+            limit: DEFAULT_USER_FORCE_LIMIT,
+        }
+    }
 }
 
 fn finite3(v: [f64; 3], field: &'static str) -> Result<Vec3, UserForceError> {
@@ -182,10 +204,55 @@ impl UserForces {
         &self.forces
     }
 
-    fn put(&mut self, force: UserForce) {
-        match self.forces.iter_mut().find(|f| f.id == force.id) {
-            Some(slot) => *slot = force,
-            None => self.forces.push(force),
+    /// Most forces by id, and most impulses queued for one step.
+    pub fn limit(&self) -> usize {
+        self.limit
+    }
+
+    /// Sets the limit; forces already set beyond it stay until cleared.
+    pub fn set_limit(&mut self, limit: usize) {
+        self.limit = limit;
+    }
+
+    /// The force set under `id`, if any.
+    pub fn get(&self, id: &str) -> Option<&UserForce> {
+        self.index.get(id).map(|&i| &self.forces[i])
+    }
+
+    /// Sets or replaces the force of `id`; a new id past the limit is refused.
+    fn put(
+        &mut self,
+        id: &str,
+        client: Option<&str>,
+        kind: UserForceKind,
+    ) -> Result<(), UserForceError> {
+        if let Some(&i) = self.index.get(id) {
+            let slot = &mut self.forces[i];
+            slot.kind = kind;
+            if slot.client.as_deref() != client {
+                slot.client = client.map(str::to_string);
+            }
+            return Ok(());
+        }
+        if self.forces.len() >= self.limit {
+            return Err(UserForceError::TooMany {
+                what: "client forces",
+                limit: self.limit,
+            });
+        }
+        self.index.insert(id.to_string(), self.forces.len());
+        self.forces.push(UserForce {
+            id: id.to_string(),
+            client: client.map(str::to_string),
+            kind,
+        });
+        Ok(())
+    }
+
+    fn reindex(&mut self) {
+        self.index.clear();
+        for (i, f) in self.forces.iter().enumerate() {
+            self.index.insert(f.id.clone(), i);
         }
     }
 
@@ -200,15 +267,11 @@ impl UserForces {
     ) -> Result<(), UserForceError> {
         check_particles(particles, count)?;
         let force = finite3(force, "force")?;
-        self.put(UserForce {
-            id: id.to_string(),
-            client: client.map(str::to_string),
-            kind: UserForceKind::Constant(ConstantForce {
-                particles: particles.to_vec(),
-                force,
-            }),
+        let kind = UserForceKind::Constant(ConstantForce {
+            particles: particles.to_vec(),
+            force,
         });
-        Ok(())
+        self.put(id, client, kind)
     }
 
     /// Sets (or moves, by id) a mouse spring on `particle`.
@@ -245,17 +308,13 @@ impl UserForces {
                 reason: "must be >= 0".into(),
             });
         }
-        self.put(UserForce {
-            id: id.to_string(),
-            client: client.map(str::to_string),
-            kind: UserForceKind::Mouse(MouseSpring {
-                particle,
-                target,
-                stiffness,
-                damping_ratio,
-            }),
+        let kind = UserForceKind::Mouse(MouseSpring {
+            particle,
+            target,
+            stiffness,
+            damping_ratio,
         });
-        Ok(())
+        self.put(id, client, kind)
     }
 
     /// Adds a force applied during the next step only.
@@ -267,6 +326,12 @@ impl UserForces {
     ) -> Result<(), UserForceError> {
         check_particles(particles, count)?;
         let force = finite3(force, "force")?;
+        if self.impulses.len() >= self.limit {
+            return Err(UserForceError::TooMany {
+                what: "impulses in one step",
+                limit: self.limit,
+            });
+        }
         self.impulses.push(ConstantForce {
             particles: particles.to_vec(),
             force,
@@ -276,10 +341,12 @@ impl UserForces {
 
     /// Removes the force with this id.
     pub fn clear(&mut self, id: &str) -> Result<(), UserForceError> {
-        let before = self.forces.len();
-        self.forces.retain(|f| f.id != id);
-        if self.forces.len() == before {
+        let Some(i) = self.index.remove(id) else {
             return Err(UserForceError::NotFound { id: id.to_string() });
+        };
+        self.forces.swap_remove(i);
+        if let Some(moved) = self.forces.get(i) {
+            self.index.insert(moved.id.clone(), i);
         }
         Ok(())
     }
@@ -288,6 +355,7 @@ impl UserForces {
     pub fn clear_all(&mut self) -> usize {
         let n = self.forces.len();
         self.forces.clear();
+        self.index.clear();
         n
     }
 
@@ -299,7 +367,10 @@ impl UserForces {
             .filter(|f| f.client.as_deref() == Some(client))
             .map(|f| f.id.clone())
             .collect();
-        self.forces.retain(|f| f.client.as_deref() != Some(client));
+        if !ids.is_empty() {
+            self.forces.retain(|f| f.client.as_deref() != Some(client));
+            self.reindex();
+        }
         ids
     }
 
@@ -342,5 +413,55 @@ impl UserForces {
                 m.jacobian(s, mode, jx, jv);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ids(u: &UserForces) -> Vec<&str> {
+        let mut ids: Vec<&str> = u.forces().iter().map(|f| f.id.as_str()).collect();
+        ids.sort();
+        ids
+    }
+
+    #[test]
+    fn forces_are_found_by_id_after_any_clear_and_capped_at_the_limit() {
+        let mut u = UserForces::default();
+        u.set_limit(3);
+        for (id, client) in [("a", Some("c1")), ("b", None), ("c", Some("c1"))] {
+            u.set_constant(id, &[0], [1.0, 0.0, 0.0], client, 2).unwrap();
+        }
+        let refused = u.set_constant("d", &[0], [1.0, 0.0, 0.0], None, 2);
+        assert!(matches!(refused, Err(UserForceError::TooMany { limit: 3, .. })));
+        assert_eq!(ids(&u), ["a", "b", "c"]);
+        // Replacing an id takes no new place.
+        u.set_drag("b", 1, [0.0; 3], 10.0, 1.0, None, 2).unwrap();
+        assert!(matches!(u.get("b").unwrap().kind, UserForceKind::Mouse(_)));
+        u.clear("a").unwrap();
+        assert!(u.get("a").is_none());
+        assert_eq!(u.get("c").unwrap().id, "c");
+        assert!(matches!(u.clear("a"), Err(UserForceError::NotFound { .. })));
+        u.set_constant("d", &[0], [1.0, 0.0, 0.0], Some("c1"), 2).unwrap();
+        let mut released = u.release_client("c1");
+        released.sort();
+        assert_eq!(released, ["c", "d"]);
+        assert_eq!(ids(&u), ["b"]);
+        assert_eq!(u.get("b").unwrap().id, "b");
+        for id in ["c", "d", "e"] {
+            assert!(u.get(id).is_none(), "{id}");
+        }
+    }
+
+    #[test]
+    fn impulses_of_one_step_are_capped_too() {
+        let mut u = UserForces::default();
+        u.set_limit(2);
+        u.add_impulse(&[0], [1.0; 3], 1).unwrap();
+        u.add_impulse(&[0], [1.0; 3], 1).unwrap();
+        assert!(u.add_impulse(&[0], [1.0; 3], 1).is_err());
+        u.end_step();
+        assert!(u.add_impulse(&[0], [1.0; 3], 1).is_ok());
     }
 }

@@ -235,8 +235,7 @@ impl Settings {
             .map_err(|r| invalid("commands.queue_capacity", r))?;
         at_least_one(self.commands.control_capacity)
             .map_err(|r| invalid("commands.control_capacity", r))?;
-        at_least_one(self.commands.max_forces)
-            .map_err(|r| invalid("commands.max_forces", r))?;
+        at_least_one(self.commands.max_forces).map_err(|r| invalid("commands.max_forces", r))?;
         at_least_one(self.commands.max_per_step)
             .map_err(|r| invalid("commands.max_per_step", r))?;
         at_least_one(self.commands.max_payload_bytes)

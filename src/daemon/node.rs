@@ -379,6 +379,7 @@ impl Daemon {
                 guard: settings.guard.clone(),
                 admission: admission.clone(),
                 session: Some(session_id),
+                check_clients: true,
             },
             rx,
             events_tx.clone(),
@@ -474,12 +475,16 @@ impl Daemon {
                 .declare_subscriber(keys.clients())
                 .history(true)
                 .callback(move |sample| {
-                    if sample.kind() != SampleKind::Delete {
-                        return;
-                    }
                     let Some(client) = release_keys.client_of(sample.key_expr().as_str()) else {
                         return;
                     };
+                    let mut clients = lock(&release_inlet.shared.clients);
+                    if sample.kind() != SampleKind::Delete {
+                        clients.insert(client.to_string());
+                        return;
+                    }
+                    clients.remove(client);
+                    drop(clients);
                     let request = Request {
                         command: Command::Release {
                             client: client.to_string(),

@@ -3,9 +3,9 @@
 
 use std::time::{Duration, Instant};
 
-use crate::common_daemon::{ask, within, Rig};
+use crate::common_daemon::{ask, within, Rig, TIMEOUT};
 use crate::{constant, set_params, DAMPING, DT, MASS, PENALTY_K};
-use particled::daemon::protocol::{self, ControlCmd, Event, EventKind, ForceCmd, WireValue};
+use particled::daemon::protocol::{self, Code, ControlCmd, Event, EventKind, ForceCmd, WireValue};
 use serde_json::json;
 
 /// Bound on |y - y_eq| after `t` seconds of the damped oscillation across the line, started at
@@ -165,4 +165,60 @@ async fn a_client_s_forces_go_when_its_session_closes() {
     assert!(released.reason.unwrap_or_default().contains(CLIENT));
 
     rig.shutdown().await;
+}
+
+/// A force tagged with a client whose liveliness token is not alive would never be released:
+/// it is refused with `not_found` and changes nothing. Once the token is declared the same
+/// command applies, and once it goes a new one is refused again.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_force_of_a_client_that_is_not_alive_is_refused() {
+    let rig = Rig::start(true).await;
+    const CLIENT: &str = "ghost";
+    let pull = constant("pull", vec![0], [0.0, 1.0, 0.0], Some(CLIENT));
+    let refused = rig.force(&pull).await.expect_err("no token: refused");
+    assert_eq!(refused.code, Code::NotFound, "{refused}");
+    assert!(refused.message.contains("not alive"), "{refused}");
+    assert!(rig.snapshot().await.forces.is_empty());
+
+    let other = rig.connect().await;
+    let token_key = rig.keys.client(CLIENT).expect("a valid client name");
+    let token = within("declare", other.liveliness().declare_token(&token_key))
+        .await
+        .expect("token");
+    // The daemon sees the token a moment after it is declared.
+    let applied = eventually_ok(|| rig.force(&pull)).await;
+    assert_eq!(applied.kind, EventKind::Applied);
+    assert_eq!(rig.snapshot().await.forces, vec![pull.clone()]);
+
+    drop(token);
+    within("close", other.close()).await.expect("closes");
+    let again = constant("again", vec![0], [0.0, 1.0, 0.0], Some(CLIENT));
+    let start = Instant::now();
+    loop {
+        let snap = rig.snapshot().await;
+        if snap.forces.is_empty() {
+            break;
+        }
+        assert!(start.elapsed() < TIMEOUT, "not released: {:?}", snap.forces);
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let refused = rig.force(&again).await.expect_err("token gone: refused");
+    assert_eq!(refused.code, Code::NotFound, "{refused}");
+    rig.shutdown().await;
+}
+
+/// Retries `f` until it succeeds, for at most [`TIMEOUT`].
+async fn eventually_ok<T, F, Fut>(mut f: F) -> T
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Result<T, particled::daemon::protocol::Error>>,
+{
+    let start = Instant::now();
+    loop {
+        match f().await {
+            Ok(out) => return out,
+            Err(e) => assert!(start.elapsed() < TIMEOUT, "still refused: {e}"),
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
 }

@@ -69,6 +69,7 @@ impl Loop {
                 guard: settings.guard.clone(),
                 admission: admission.clone(),
                 session: None,
+                check_clients: false,
             },
             rx,
             events_tx,

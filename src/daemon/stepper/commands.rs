@@ -123,6 +123,15 @@ impl Stepper {
     }
 
     fn apply_force(&mut self, cmd: &ForceCmd) -> Result<(), Error> {
+        if let Some(client) = cmd.client().filter(|_| self.opts.check_clients) {
+            if !lock(&self.shared.clients).contains(client) {
+                let token = self.opts.keys.client(client).unwrap_or_default();
+                return Err(Error::not_found(format!(
+                    "client '{client}' is not alive: declare the liveliness token {token} \
+                     before tagging forces with it"
+                )));
+            }
+        }
         apply::apply_force(&mut self.sim, cmd)
     }
 

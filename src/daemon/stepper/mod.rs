@@ -95,6 +95,9 @@ pub struct StepperOptions {
     pub admission: Arc<Admission>,
     /// The Zenoh session id `info` shows, if there is a session.
     pub session: Option<String>,
+    /// Refuse a force tagged with a client whose token is not alive ([`Shared::clients`]);
+    /// off where there is no bus to see tokens on.
+    pub check_clients: bool,
 }
 
 /// The stepping loop and everything it owns.
@@ -165,6 +168,7 @@ impl Stepper {
             frame_ready: tokio::sync::Notify::new(),
             drags: Drags::default(),
             info: Mutex::new(Vec::new()),
+            clients: Mutex::new(Default::default()),
         });
         let guard = Guard::new(&sim, opts.guard.energy_factor);
         let mut stepper = Stepper {

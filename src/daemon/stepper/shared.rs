@@ -1,6 +1,7 @@
 //! The hand-off to the publishers: the latest-value slot the stepping thread fills after every
 //! step, and the board of figures the stats publisher reads.
 
+use std::collections::HashSet;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 
@@ -107,6 +108,9 @@ pub struct Shared {
     pub drags: Drags,
     /// The encoded `Info` of this moment (see `Stepper::refresh_info`).
     pub info: Mutex<Vec<u8>>,
+    /// The clients whose liveliness token (`P/clients/<client>`) is alive, as the bus's
+    /// liveliness subscriber sees them.
+    pub clients: Mutex<HashSet<String>>,
 }
 
 impl Stepper {

@@ -431,10 +431,14 @@ mod tests {
         let mut u = UserForces::default();
         u.set_limit(3);
         for (id, client) in [("a", Some("c1")), ("b", None), ("c", Some("c1"))] {
-            u.set_constant(id, &[0], [1.0, 0.0, 0.0], client, 2).unwrap();
+            u.set_constant(id, &[0], [1.0, 0.0, 0.0], client, 2)
+                .unwrap();
         }
         let refused = u.set_constant("d", &[0], [1.0, 0.0, 0.0], None, 2);
-        assert!(matches!(refused, Err(UserForceError::TooMany { limit: 3, .. })));
+        assert!(matches!(
+            refused,
+            Err(UserForceError::TooMany { limit: 3, .. })
+        ));
         assert_eq!(ids(&u), ["a", "b", "c"]);
         // Replacing an id takes no new place.
         u.set_drag("b", 1, [0.0; 3], 10.0, 1.0, None, 2).unwrap();
@@ -443,7 +447,8 @@ mod tests {
         assert!(u.get("a").is_none());
         assert_eq!(u.get("c").unwrap().id, "c");
         assert!(matches!(u.clear("a"), Err(UserForceError::NotFound { .. })));
-        u.set_constant("d", &[0], [1.0, 0.0, 0.0], Some("c1"), 2).unwrap();
+        u.set_constant("d", &[0], [1.0, 0.0, 0.0], Some("c1"), 2)
+            .unwrap();
         let mut released = u.release_client("c1");
         released.sort();
         assert_eq!(released, ["c", "d"]);

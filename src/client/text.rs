@@ -39,6 +39,7 @@ pub fn kind_name(kind: EventKind) -> &'static str {
         EventKind::Reset => "reset",
         EventKind::Blowup => "blowup",
         EventKind::Released => "released",
+        EventKind::Stopped => "stopped",
     }
 }
 

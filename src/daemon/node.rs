@@ -117,7 +117,44 @@ pub struct DaemonHandle {
     tasks: Vec<JoinHandle<()>>,
     subscribers: Vec<Subscriber<()>>,
     queryables: Vec<Queryable<()>>,
-    alive: Option<LivelinessToken>,
+    /// `P/alive`, until shutdown or until the stepping thread dies.
+    alive: Arc<tokio::sync::Mutex<Option<LivelinessToken>>>,
+}
+
+/// What a panic carried, as text.
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".to_string())
+}
+
+/// Watches the stepping thread: if it dies, a `stopped` event says why and `P/alive` is
+/// withdrawn, so that nobody takes the daemon for a running one. (A thread that ends
+/// normally, at shutdown, drops `death` unsent.)
+async fn supervise(
+    death: oneshot::Receiver<String>,
+    alive: Arc<tokio::sync::Mutex<Option<LivelinessToken>>>,
+    events: mpsc::UnboundedSender<Event>,
+    shared: Arc<Shared>,
+) {
+    let Ok(reason) = death.await else {
+        return;
+    };
+    tracing::error!("the stepping thread died: {reason}");
+    let (tick, t) = {
+        let board = lock(&shared.board);
+        (board.tick, board.t)
+    };
+    let event = Event::new(tick, t, EventKind::Stopped)
+        .with_reason(format!("the stepping thread panicked: {reason}"));
+    let _ = events.send(event);
+    if let Some(token) = alive.lock().await.take() {
+        if let Err(e) = token.undeclare().await {
+            tracing::warn!("P/alive not withdrawn: {e}");
+        }
+    }
 }
 
 /// The command of a query that takes no payload.
@@ -504,15 +541,21 @@ impl Daemon {
         );
 
         let priority = settings.pacing.priority;
+        let (died, death) = oneshot::channel();
         let thread = std::thread::Builder::new()
             .name(format!("step-{name}"))
             .spawn(move || {
                 if let Err(e) = priority::apply_to_current_thread(priority) {
                     tracing::warn!("stepping thread at normal priority: {e}");
                 }
-                stepper.run()
+                let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stepper.run()));
+                if let Err(panic) = run {
+                    let _ = died.send(panic_message(panic.as_ref()));
+                    std::panic::resume_unwind(panic);
+                }
             })
             .map_err(DaemonError::Thread)?;
+        let supervisor_events = inlet.events.clone();
 
         let tasks = vec![
             tokio::spawn(publish_state(
@@ -535,11 +578,19 @@ impl Daemon {
         ];
 
         // Declared last, so that whoever sees it can use every other key at once.
-        let alive = session
+        let token = session
             .liveliness()
             .declare_token(keys.alive())
             .await
             .map_err(zenoh_error)?;
+        let alive = Arc::new(tokio::sync::Mutex::new(Some(token)));
+        let mut tasks = tasks;
+        tasks.push(tokio::spawn(supervise(
+            death,
+            alive.clone(),
+            supervisor_events,
+            shared.clone(),
+        )));
         tracing::info!(
             "simulating '{}' on {}/** ({} particles)",
             name,
@@ -555,7 +606,7 @@ impl Daemon {
             tasks,
             subscribers,
             queryables,
-            alive: Some(alive),
+            alive,
         })
     }
 }
@@ -698,6 +749,17 @@ async fn publish_events(
 }
 
 impl DaemonHandle {
+    /// Fault injection, for the supervision test: makes the stepping thread panic with
+    /// `message` at its next boundary. Not reachable from the bus.
+    #[doc(hidden)]
+    pub fn inject_panic(&self, message: &str) {
+        let _ = self.requests.try_send(Request {
+            command: Command::Panic(message.to_string()),
+            key: String::new(),
+            reply: None,
+        });
+    }
+
     /// The `<sim>` key segment.
     pub fn name(&self) -> &str {
         &self.name
@@ -730,7 +792,7 @@ impl DaemonHandle {
         if let Some(Err(_)) = joined {
             return Err(DaemonError::Panicked);
         }
-        if let Some(token) = self.alive.take() {
+        if let Some(token) = self.alive.lock().await.take() {
             token.undeclare().await.map_err(zenoh_error)?;
         }
         for task in self.tasks.drain(..) {

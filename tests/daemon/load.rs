@@ -1,6 +1,7 @@
-//! The daemon under load and among others: commands apply in the order they were sent,
-//! every command has exactly one outcome, `info` and run control get through a full command
-//! queue, and a second daemon cannot take a name that is in use.
+//! The daemon under load, among others, and when it fails: commands apply in the order they
+//! were sent, every command has exactly one outcome, `info` and run control get through a
+//! full command queue, a second daemon cannot take a name that is in use, and a dead
+//! stepping thread is reported.
 
 use std::future::IntoFuture;
 
@@ -8,8 +9,9 @@ use crate::common_daemon::{detail_code, particle_on_line, within, Rig, TIMEOUT};
 use crate::{constant, set_params};
 use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, ControlCmd, EventKind, WireValue};
+use particled::daemon::protocol::{self, Code, ControlCmd, EventKind, WireValue};
 use particled::daemon::{Daemon, DaemonConfig, DaemonError};
+use zenoh::sample::SampleKind;
 
 /// Puts and gets sent back to back, without waiting for any answer, apply in the order they
 /// were sent: the `applied` events carry the values in sending order and the last one wins.
@@ -150,4 +152,45 @@ async fn a_second_daemon_under_a_name_in_use_refuses_to_start() {
     // The first one is untouched.
     assert!(rig.control(ControlCmd::Step { n: 1 }).await.is_ok());
     rig.shutdown().await;
+}
+
+/// The stepping thread is supervised: if it dies, a `stopped` event says why, `P/alive` is
+/// withdrawn, later commands are refused, and shutdown reports the panic.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dead_stepping_thread_withdraws_alive_and_says_why() {
+    let rig = Rig::start(false).await;
+    let events = rig.events().await;
+    let alive = within(
+        "subscribe to alive",
+        rig.client
+            .liveliness()
+            .declare_subscriber(rig.keys.alive())
+            .history(true)
+            .into_future(),
+    )
+    .await
+    .expect("liveliness subscriber");
+    let first = within("alive is there", alive.recv_async())
+        .await
+        .expect("a sample");
+    assert_eq!(first.kind(), SampleKind::Put);
+
+    rig.daemon.inject_panic("an injected fault");
+    let stopped = events.next_of(EventKind::Stopped).await;
+    let reason = stopped.reason.unwrap_or_default();
+    assert!(reason.contains("an injected fault"), "{reason}");
+    let gone = within("alive is withdrawn", alive.recv_async())
+        .await
+        .expect("a sample");
+    assert_eq!(gone.kind(), SampleKind::Delete);
+    let refused = rig
+        .control(ControlCmd::Pause {})
+        .await
+        .expect_err("nobody steps any more");
+    assert_eq!(refused.code, Code::Internal, "{refused}");
+
+    let Rig { daemon, client, .. } = rig;
+    let stopped = within("shutdown", daemon.shutdown()).await;
+    assert!(matches!(stopped, Err(DaemonError::Panicked)), "{stopped:?}");
+    client.close().await.expect("the client closes");
 }

@@ -36,6 +36,9 @@ pub enum EventKind {
     Reset,
     Blowup,
     Released,
+    /// The stepping thread died (a protocol addition, `events.stopped`): `reason` says why;
+    /// the daemon has withdrawn `P/alive` and takes no more commands.
+    Stopped,
 }
 
 impl Event {

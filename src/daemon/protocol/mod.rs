@@ -37,7 +37,7 @@ pub const MSGPACK_ENCODING: &str = "application/msgpack";
 
 /// The protocol additions beyond the core contract that this daemon speaks, as
 /// `info.additions` lists them.
-pub const ADDITIONS: [&str; 2] = ["stats.newton", "info.session"];
+pub const ADDITIONS: [&str; 3] = ["stats.newton", "info.session", "events.stopped"];
 
 /// A vector on the wire: `[x, y, z]`.
 pub type Vec3 = [f64; 3];

@@ -82,6 +82,7 @@ impl Stepper {
             Command::Info => reply(to, Ok(protocol::encode(&self.info()))),
             Command::Snapshot => reply(to, Ok(protocol::encode(&self.snapshot()))),
             Command::Shutdown => self.stop = true,
+            Command::Panic(message) => panic!("{message}"),
         }
     }
 

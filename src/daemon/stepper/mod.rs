@@ -62,6 +62,11 @@ pub enum Command {
     Info,
     Snapshot,
     Shutdown,
+    /// Fault injection, for the supervision test: the stepping thread panics with this
+    /// message. Only [`crate::daemon::DaemonHandle::inject_panic`] sends it; no payload
+    /// from the bus decodes to it.
+    #[doc(hidden)]
+    Panic(String),
 }
 
 /// A command, the key it came on, and (for a query) where the reply goes.

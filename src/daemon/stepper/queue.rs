@@ -34,9 +34,11 @@ impl Lane {
         match command {
             Command::Force(_) | Command::Param(_) | Command::Drag { .. } => Lane::Commands,
             Command::Control(_) => Lane::Control,
-            Command::Release { .. } | Command::Info | Command::Snapshot | Command::Shutdown => {
-                Lane::Internal
-            }
+            Command::Release { .. }
+            | Command::Info
+            | Command::Snapshot
+            | Command::Shutdown
+            | Command::Panic(_) => Lane::Internal,
         }
     }
 

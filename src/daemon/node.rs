@@ -27,7 +27,7 @@ use super::protocol::{
     self, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace, ParamCmd, ProtocolError,
 };
 use super::rejections::Rejections;
-use super::stepper::{Command, Request, Shared, Stepper, StepperOptions};
+use super::stepper::{Command, Inbox, Request, Shared, Stepper, StepperOptions};
 use super::sync::lock;
 use crate::sim::Scene;
 
@@ -324,6 +324,7 @@ impl Daemon {
         };
 
         let state = declare_publisher(&session, keys.state()).await?;
+        let state_packed = declare_publisher(&session, keys.state_packed()).await?;
         let stats = declare_publisher(&session, keys.stats()).await?;
         let events = declare_publisher(&session, keys.events()).await?;
 
@@ -416,7 +417,10 @@ impl Daemon {
 
         let tasks = vec![
             tokio::spawn(publish_state(
-                state,
+                StatePublishers {
+                    plain: state,
+                    packed: state_packed,
+                },
                 shared.clone(),
                 settings.state_period(),
                 settings.publish.velocities,
@@ -480,44 +484,74 @@ async fn matching(publisher: &Publisher<'_>) -> bool {
         .unwrap_or(true)
 }
 
-/// Publishes each new state as soon as the stepping thread offers it, at most once per
-/// `period`, and only when somebody listens: a state is never older than one period when
-/// it goes out, and a burst of steps in between is skipped, not queued.
+/// The two encodings of the states: `P/state` (arrays of `[x, y, z]`) and `P/state/packed`
+/// (little-endian binaries, the addition `state.packed`).
+struct StatePublishers {
+    plain: Publisher<'static>,
+    packed: Publisher<'static>,
+}
+
+/// Publishes the newest state at most once per `period`, in each encoding somebody listens
+/// to, and asks the stepping thread for nothing while nobody does. When a state is due it
+/// asks for the next good one and encodes it from its own slot of the hand-over, which the
+/// stepping thread never waits for: a state is at most one step old when it goes out, and
+/// the steps in between are skipped, not queued.
 async fn publish_state(
-    publisher: Publisher<'static>,
+    publishers: StatePublishers,
     shared: Arc<Shared>,
     period: Duration,
     velocities: bool,
 ) {
+    let mut inbox = Inbox::default();
     let mut sent = u64::MAX;
     let mut last = tokio::time::Instant::now() - period;
-    let mut buf = Vec::new();
+    let (mut plain, mut packer) = (Vec::new(), protocol::Packer::default());
     loop {
-        shared.frame_ready.notified().await;
         // Within a quarter period of due counts as due: the timer's millisecond granularity
         // would otherwise add a whole millisecond to half the states at high rates.
         let due = last + period - period / 4;
         if tokio::time::Instant::now() < due {
             tokio::time::sleep_until(due).await;
         }
-        if !matching(&publisher).await {
+        let to_plain = matching(&publishers.plain).await;
+        let to_packed = matching(&publishers.packed).await;
+        if !to_plain && !to_packed {
+            tokio::time::sleep(period).await;
             continue;
         }
-        buf.clear();
-        {
-            let frame = lock(&shared.frame);
+        plain.clear();
+        let packed = {
+            let frame = inbox.next(&shared.states).await;
             if frame.version == sent {
                 continue;
             }
             sent = frame.version;
-            if let Err(e) = protocol::encode_into(&frame.view(velocities), &mut buf) {
-                tracing::error!("state not encoded: {e}");
-                continue;
+            if to_plain {
+                if let Err(e) = protocol::encode_into(&frame.view(velocities), &mut plain) {
+                    tracing::error!("state not encoded: {e}");
+                    plain.clear();
+                }
+            }
+            let v = velocities.then_some(&frame.v[..]);
+            match to_packed.then(|| packer.encode(frame.tick, frame.t, &frame.x, v)) {
+                Some(Ok(bytes)) => Some(bytes.to_vec()),
+                Some(Err(e)) => {
+                    tracing::error!("packed state not encoded: {e}");
+                    None
+                }
+                None => None,
+            }
+        };
+        last = tokio::time::Instant::now();
+        if !plain.is_empty() {
+            if let Err(e) = publishers.plain.put(plain.clone()).await {
+                tracing::warn!("state not published: {e}");
             }
         }
-        last = tokio::time::Instant::now();
-        if let Err(e) = publisher.put(buf.clone()).await {
-            tracing::warn!("state not published: {e}");
+        if let Some(packed) = packed {
+            if let Err(e) = publishers.packed.put(packed).await {
+                tracing::warn!("packed state not published: {e}");
+            }
         }
     }
 }

@@ -142,6 +142,7 @@ mod tests {
                 param: "particled/bus_test/cmd/param".into(),
                 control: "particled/bus_test/cmd/control".into(),
                 snapshot: "particled/bus_test/snapshot".into(),
+                state_packed: Some("particled/bus_test/state/packed".into()),
             }
         );
         assert!(

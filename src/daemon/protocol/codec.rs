@@ -6,7 +6,9 @@ use std::fmt;
 use serde::de::{self, DeserializeOwned, IgnoredAny, Visitor};
 use serde::{Deserialize, Deserializer, Serialize};
 
-use super::{Code, ControlCmd, Error, Event, ForceCmd, Info, ParamCmd, Snapshot, State, Stats};
+use super::{
+    Code, ControlCmd, Error, Event, ForceCmd, Info, PackedState, ParamCmd, Snapshot, State, Stats,
+};
 
 /// How deeply nested a decoded payload may be; commands are at most three levels deep.
 const MAX_DEPTH: usize = 32;
@@ -35,7 +37,7 @@ macro_rules! messages {
 }
 
 messages! {
-    State, Stats, Event, Error, Info, Snapshot,
+    State, PackedState, Stats, Event, Error, Info, Snapshot,
     ForceCmd tagged true, ParamCmd tagged true, ControlCmd tagged true,
 }
 

@@ -9,6 +9,7 @@ use super::{Keys, ProtocolError};
 pub struct KeySpace {
     root: String,
     state: String,
+    state_packed: String,
     stats: String,
     events: String,
     force: String,
@@ -30,6 +31,7 @@ impl KeySpace {
         let key = |suffix: &str| format!("{root}/{suffix}");
         Ok(KeySpace {
             state: key("state"),
+            state_packed: key("state/packed"),
             stats: key("stats"),
             events: key("events"),
             force: key("cmd/force"),
@@ -50,6 +52,11 @@ impl KeySpace {
 
     pub fn state(&self) -> &str {
         &self.state
+    }
+
+    /// `P/state/packed`: the states with binary arrays (the addition `state.packed`).
+    pub fn state_packed(&self) -> &str {
+        &self.state_packed
     }
 
     pub fn stats(&self) -> &str {
@@ -113,6 +120,7 @@ impl KeySpace {
             param: self.param.clone(),
             control: self.control.clone(),
             snapshot: self.snapshot.clone(),
+            state_packed: Some(self.state_packed.clone()),
         }
     }
 }
@@ -152,6 +160,11 @@ mod tests {
         let keys = KeySpace::new("particled", "line").expect("valid");
         assert_eq!(keys.root(), "particled/line");
         assert_eq!(keys.state(), "particled/line/state");
+        assert_eq!(keys.state_packed(), "particled/line/state/packed");
+        assert_eq!(
+            keys.keys().state_packed.as_deref(),
+            Some("particled/line/state/packed")
+        );
         assert_eq!(keys.stats(), "particled/line/stats");
         assert_eq!(keys.events(), "particled/line/events");
         assert_eq!(keys.force(), "particled/line/cmd/force");

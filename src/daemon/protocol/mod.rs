@@ -1,6 +1,7 @@
 //! The wire messages of protocol version 1 (PROTOCOL.md) and their MessagePack encoding.
 //!
-//! One file per message family: `state` (what `P/state` and `P/stats` publish), `event`
+//! One file per message family: `state` (what `P/state` and `P/stats` publish), `packed`
+//! (`P/state/packed`, the same states with binary arrays), `event`
 //! (`P/events`), the three commands `force`, `param` (with the parameter values) and
 //! `control`, `queries` (the replies to `P/info` and `P/snapshot`), `error` (what a
 //! `reply_err` carries), `keys` (the key space), and `codec` (how any of them becomes bytes
@@ -13,6 +14,7 @@ mod error;
 mod event;
 mod force;
 mod keys;
+mod packed;
 mod param;
 mod queries;
 mod state;
@@ -25,6 +27,7 @@ pub use error::{Code, Error};
 pub use event::{Event, EventKind};
 pub use force::ForceCmd;
 pub use keys::{check_key_prefix, check_key_segment, KeySpace};
+pub use packed::{Bin, PackedState, Packer, DTYPE_F64};
 pub use param::{ParamCmd, WireValue};
 pub use queries::{Info, Keys, ParamInfo, ParamKind, Snapshot};
 pub use state::{Cg, Energy, Newton, Quantiles, State, Stats};
@@ -37,7 +40,7 @@ pub const MSGPACK_ENCODING: &str = "application/msgpack";
 
 /// The protocol additions beyond the core contract that this daemon speaks, as
 /// `info.additions` lists them.
-pub const ADDITIONS: [&str; 1] = ["stats.newton"];
+pub const ADDITIONS: [&str; 2] = ["stats.newton", packed::ADDITION];
 
 /// A vector on the wire: `[x, y, z]`.
 pub type Vec3 = [f64; 3];

@@ -63,6 +63,10 @@ pub struct Keys {
     pub param: String,
     pub control: String,
     pub snapshot: String,
+    /// `P/state/packed`, where the daemon speaks the addition `state.packed`; old clients
+    /// ignore it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state_packed: Option<String>,
 }
 
 /// `P/snapshot`: everything needed to look at (or restore) the run at one tick.

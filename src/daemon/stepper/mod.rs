@@ -3,16 +3,17 @@
 //! Nothing else touches the simulation. Commands arrive on a bounded queue and are applied
 //! only between steps, at most `max_per_step` at a boundary; each outcome goes out as an
 //! [`Event`] and, for a command sent as a query, as the reply. After every step the newest
-//! state is copied into a latest-value slot ([`Shared::frame`]) that the publishers read at
-//! their own rate: the thread never waits on the bus.
+//! finite state is kept, and handed to the state publisher when it has asked for one (a
+//! triple buffer, `handover`): the thread never waits on the bus or on an encoder.
 //!
 //! The loop is here; beside it: the run state (`state`), the application of commands
 //! (`commands`), failed and blown-up steps (`failure`), the hand-off to the publishers
-//! (`shared`) and what the daemon says of itself (`describe`).
+//! (`shared`, `handover`) and what the daemon says of itself (`describe`).
 
 mod commands;
 mod describe;
 mod failure;
+mod handover;
 mod shared;
 mod state;
 
@@ -34,8 +35,10 @@ use super::record::Recorder;
 use super::sync::lock;
 use crate::sim::guard::{Blowup, Guard};
 use crate::sim::Simulation;
+use handover::Outbox;
+pub use handover::{Frame, Handover, Inbox, StateView};
 use shared::energy;
-pub use shared::{Board, Frame, Shared, StateView};
+pub use shared::{Board, Latest, Shared};
 use state::RunState;
 
 /// Where a query's answer goes: the encoded reply, or the error for `reply_err`.
@@ -114,6 +117,8 @@ pub struct Stepper {
     /// The ids dragged at the current boundary: the first `n_dragged` slots.
     dragged: Vec<String>,
     n_dragged: usize,
+    /// The last good state, and the stepping thread's side of the hand-over.
+    outbox: Outbox,
 }
 
 impl Stepper {
@@ -126,12 +131,9 @@ impl Stepper {
     ) -> Result<(Stepper, Arc<Shared>), super::clock::ClockError> {
         let pacer = Pacer::new(sim.dt(), opts.rtf, opts.spin_margin)?;
         let n = sim.system.len();
-        let frame = Frame {
-            version: 0,
+        let frame = Latest {
             tick: sim.tick(),
             t: sim.time(),
-            x: vec![[0.0; 3]; n],
-            v: vec![[0.0; 3]; n],
         };
         let board = Board {
             step_us: QuantileWindow::new(WINDOW),
@@ -153,9 +155,9 @@ impl Stepper {
         };
         let shared = Arc::new(Shared {
             frame: Mutex::new(frame),
+            states: Handover::new(n),
             board: Mutex::new(board),
             energy_wanted: AtomicBool::new(false),
-            frame_ready: tokio::sync::Notify::new(),
             drags: Drags::default(),
         });
         let guard = Guard::new(&sim, opts.guard.energy_factor);
@@ -180,6 +182,7 @@ impl Stepper {
             carry: None,
             dragged: Vec::new(),
             n_dragged: 0,
+            outbox: Outbox::new(n),
         };
         stepper.publish_frame();
         Ok((stepper, shared))
@@ -202,6 +205,7 @@ impl Stepper {
     pub fn run(mut self) {
         while !self.stop {
             if matches!(self.state, RunState::Paused) {
+                self.offer_paused();
                 if self.carry.is_some() {
                     self.drain();
                 }

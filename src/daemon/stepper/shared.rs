@@ -1,48 +1,23 @@
-//! The hand-off to the publishers: the latest-value slot the stepping thread fills after every
-//! step, and the board of figures the stats publisher reads.
+//! The hand-off to the publishers: the newest tick and time, the states on their way to the
+//! state publisher (`handover`), and the board of figures the stats publisher reads.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 
-use serde::Serialize;
-
+use super::handover::Handover;
 use super::Stepper;
 use crate::daemon::clock::{QuantileWindow, RtfMeter};
 use crate::daemon::drags::Drags;
-use crate::daemon::protocol::{Cg, Energy, Newton, Stats, Vec3};
+use crate::daemon::protocol::{Cg, Energy, Newton, Stats};
 use crate::daemon::sync::lock;
 use crate::sim::{Method, Simulation};
 
-/// The newest state, copied in after every step.
-#[derive(Debug, Default)]
-pub struct Frame {
-    /// Bumped on every change, so a publisher can skip a state it already sent.
-    pub version: u64,
+/// The tick and time of the newest good state, for what goes out between states (events).
+/// Updated after every step; its lock is held for two stores or two loads, never longer.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Latest {
     pub tick: u64,
     pub t: f64,
-    pub x: Vec<Vec3>,
-    pub v: Vec<Vec3>,
-}
-
-/// A `State` message borrowed from a [`Frame`], encoded without copying the arrays.
-#[derive(Serialize)]
-pub struct StateView<'a> {
-    pub tick: u64,
-    pub t: f64,
-    pub x: &'a [Vec3],
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub v: Option<&'a [Vec3]>,
-}
-
-impl Frame {
-    pub fn view(&self, velocities: bool) -> StateView<'_> {
-        StateView {
-            tick: self.tick,
-            t: self.t,
-            x: &self.x,
-            v: velocities.then_some(&self.v[..]),
-        }
-    }
 }
 
 /// What the stats publisher reads: timing windows and the latest figures.
@@ -97,51 +72,44 @@ impl Board {
 /// State shared between the stepping thread and the publishers.
 #[derive(Debug)]
 pub struct Shared {
-    pub frame: Mutex<Frame>,
+    /// The tick and time of the newest good state.
+    pub frame: Mutex<Latest>,
+    /// The newest good states, on their way to the state publisher.
+    pub states: Handover,
     pub board: Mutex<Board>,
     /// Set by the stats publisher; the stepping thread then computes the energy once.
     pub energy_wanted: AtomicBool,
-    /// Signalled after every new frame, so the state publisher sends it without polling.
-    pub frame_ready: tokio::sync::Notify,
     /// Drag puts waiting in the queue, newest target per id.
     pub drags: Drags,
 }
 
 impl Stepper {
-    /// Puts the simulation back to the state in the latest-value slot, which only ever
-    /// holds finite states.
+    /// Puts the simulation back to the last good state, which is only ever finite.
     pub(super) fn roll_back(&mut self) {
-        let frame = lock(&self.shared.frame);
-        self.sim.restore(frame.tick, frame.t, &frame.x, &frame.v);
+        let good = self.outbox.good();
+        self.sim.restore(good.tick, good.t, &good.x, &good.v);
     }
 
-    /// Copies the state into the latest-value slot; false (and nothing copied) if it is
-    /// not finite, so no NaN is ever published.
+    /// Keeps the state as the last good one and hands it to the state publisher if that
+    /// asked for one; false (and nothing kept) if it is not finite, so no NaN is ever
+    /// published. No lock is held while anything is encoded, and nothing is allocated.
     pub(super) fn publish_frame(&mut self) -> bool {
-        let (x, v) = (self.sim.x(), self.sim.v());
-        let finite = x
-            .iter()
-            .chain(v)
-            .all(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite());
-        if !finite {
+        let (tick, t) = (self.sim.tick(), self.sim.time());
+        if !self.outbox.keep(tick, t, self.sim.x(), self.sim.v()) {
             return false;
         }
-        let mut frame = lock(&self.shared.frame);
-        for (dst, src) in frame.x.iter_mut().zip(x) {
-            *dst = [src.x, src.y, src.z];
-        }
-        for (dst, src) in frame.v.iter_mut().zip(v) {
-            *dst = [src.x, src.y, src.z];
-        }
-        frame.tick = self.sim.tick();
-        frame.t = self.sim.time();
-        frame.version += 1;
-        drop(frame);
+        *lock(&self.shared.frame) = Latest { tick, t };
         if let Some(r) = &mut self.recorder {
             r.state_of(&self.sim);
         }
-        self.shared.frame_ready.notify_one();
+        self.outbox.offer(&self.shared.states, false);
         true
+    }
+
+    /// While paused: hands over the last good state if the publisher has not had it, asked
+    /// or not, so that the state a `step` ended on goes out without waiting for another step.
+    pub(super) fn offer_paused(&mut self) {
+        self.outbox.offer(&self.shared.states, true);
     }
 
     /// Computes the energy if the stats publisher asked for it.

@@ -1,0 +1,329 @@
+//! `P/state/packed`, the protocol addition `state.packed`: the State of `P/state` with its
+//! arrays as little-endian `f64` bytes in MessagePack binaries instead of arrays of arrays, so
+//! the daemon writes 3n numbers with one copy and a client reads them with one
+//! (`numpy.frombuffer(x, "<f8").reshape(-1, 3)`).
+//!
+//! The daemon writes it from a [`Packer`] (a reused buffer, no per-message allocation once
+//! the buffer has grown); a client decodes [`PackedState`] with [`decode`](super::decode) and
+//! turns it into the plain [`State`] with [`PackedState::unpack`], bit for bit.
+
+use std::fmt;
+
+use serde::de::{self, Visitor};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+use super::{encode_into, Error, ProtocolError, State, Vec3};
+
+/// The name `info.additions` lists when the daemon publishes `P/state/packed`.
+pub const ADDITION: &str = "state.packed";
+
+/// The `dtype` of the arrays: little-endian IEEE 754 binary64.
+pub const DTYPE_F64: &str = "f64";
+
+/// Bytes of one particle's vector in an `f64` array.
+const VEC3_BYTES: usize = 3 * std::mem::size_of::<f64>();
+
+/// `P/state/packed` as a client decodes it.
+///
+/// `x` holds `3 n` little-endian `f64`, particle by particle (x, y, z of particle 0, then
+/// particle 1, ...), `24 n` bytes; `v` the same for velocities, absent when
+/// `publish.velocities = false`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PackedState {
+    pub tick: u64,
+    pub t: f64,
+    /// Particles.
+    pub n: u32,
+    /// The element type of `x` and `v`: always [`DTYPE_F64`] today.
+    pub dtype: String,
+    pub x: Bin,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub v: Option<Bin>,
+}
+
+impl PackedState {
+    /// The plain [`State`] this message packs, bit for bit; `bad_request` if `dtype` is not
+    /// one this code knows or an array's length is not `24 n` bytes.
+    pub fn unpack(&self) -> Result<State, Error> {
+        if self.dtype != DTYPE_F64 {
+            return Err(Error::bad_request(format!(
+                "packed state: unknown dtype {:?} (expected {DTYPE_F64:?})",
+                self.dtype
+            )));
+        }
+        let n = self.n as usize;
+        let x = unpack_array("x", &self.x.0, n)?;
+        let v = match &self.v {
+            Some(v) => Some(unpack_array("v", &v.0, n)?),
+            None => None,
+        };
+        Ok(State {
+            tick: self.tick,
+            t: self.t,
+            x,
+            v,
+        })
+    }
+}
+
+fn unpack_array(name: &str, bytes: &[u8], n: usize) -> Result<Vec<Vec3>, Error> {
+    if n.checked_mul(VEC3_BYTES) != Some(bytes.len()) {
+        return Err(Error::bad_request(format!(
+            "packed state: `{name}` has {} bytes, expected {n} particles x {VEC3_BYTES}",
+            bytes.len()
+        )));
+    }
+    let float = |b: &[u8]| {
+        let mut le = [0u8; 8];
+        le.copy_from_slice(b);
+        f64::from_le_bytes(le)
+    };
+    Ok(bytes
+        .chunks_exact(VEC3_BYTES)
+        .map(|p| [float(&p[0..8]), float(&p[8..16]), float(&p[16..24])])
+        .collect())
+}
+
+/// A MessagePack binary (bin 8, 16 or 32), owned. Only a binary decodes into it, never an
+/// array of integers.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Bin(pub Vec<u8>);
+
+impl Serialize for Bin {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_bytes(&self.0)
+    }
+}
+
+impl<'de> Deserialize<'de> for Bin {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl Visitor<'_> for V {
+            type Value = Bin;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a binary")
+            }
+            fn visit_bytes<E: de::Error>(self, b: &[u8]) -> Result<Bin, E> {
+                Ok(Bin(b.to_vec()))
+            }
+            fn visit_byte_buf<E: de::Error>(self, b: Vec<u8>) -> Result<Bin, E> {
+                Ok(Bin(b))
+            }
+        }
+        d.deserialize_byte_buf(V)
+    }
+}
+
+/// A binary borrowed from the state being encoded.
+struct BinRef<'a>(&'a [u8]);
+
+impl Serialize for BinRef<'_> {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_bytes(self.0)
+    }
+}
+
+/// What [`Packer`] encodes: [`PackedState`]'s fields, borrowed.
+#[derive(Serialize)]
+struct PackedView<'a> {
+    tick: u64,
+    t: f64,
+    n: u32,
+    dtype: &'static str,
+    x: BinRef<'a>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    v: Option<BinRef<'a>>,
+}
+
+/// Encodes packed states into a buffer it keeps from one message to the next.
+///
+/// On a little-endian host the arrays go from the caller's `[[f64; 3]]` to the buffer in one
+/// `memcpy` each (a byte view, `bytemuck::cast_slice`); a big-endian host swaps the bytes
+/// through two scratch buffers the packer also keeps.
+#[derive(Debug, Default)]
+pub struct Packer {
+    buf: Vec<u8>,
+    scratch_x: Vec<u8>,
+    scratch_v: Vec<u8>,
+}
+
+impl Packer {
+    /// The packed state of `x` (and `v`) at `tick`, `t`: valid until the next call.
+    pub fn encode(
+        &mut self,
+        tick: u64,
+        t: f64,
+        x: &[Vec3],
+        v: Option<&[Vec3]>,
+    ) -> Result<&[u8], ProtocolError> {
+        let n = u32::try_from(x.len()).map_err(|_| ProtocolError::Unencodable {
+            what: "PackedState",
+            error: rmp_serde::encode::Error::Syntax(format!(
+                "{} particles do not fit in `n` (u32)",
+                x.len()
+            )),
+        })?;
+        let view = PackedView {
+            tick,
+            t,
+            n,
+            dtype: DTYPE_F64,
+            x: BinRef(le_bytes(x, &mut self.scratch_x)),
+            v: v.map(|v| BinRef(le_bytes(v, &mut self.scratch_v))),
+        };
+        self.buf.clear();
+        encode_into(&view, &mut self.buf)?;
+        Ok(&self.buf)
+    }
+}
+
+/// `values` as little-endian bytes: a view of them where that is the host's order, else
+/// written into `scratch`.
+fn le_bytes<'a>(values: &'a [Vec3], scratch: &'a mut Vec<u8>) -> &'a [u8] {
+    if cfg!(target_endian = "little") {
+        bytemuck::cast_slice(values)
+    } else {
+        scratch.clear();
+        for c in values.iter().flatten() {
+            scratch.extend_from_slice(&c.to_le_bytes());
+        }
+        scratch
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{decode, encode};
+    use super::*;
+
+    /// Values whose bits a careless conversion would change: signed zero, subnormals, the
+    /// extremes, and numbers with no short decimal form.
+    fn awkward(n: usize) -> Vec<Vec3> {
+        let special = [
+            -0.0,
+            f64::MIN_POSITIVE / 3.0,
+            f64::MAX,
+            f64::MIN,
+            f64::EPSILON,
+            1.0 / 3.0,
+            -std::f64::consts::PI * 1e-300,
+        ];
+        (0..n)
+            .map(|i| {
+                let f = |k: usize| {
+                    let j = 3 * i + k;
+                    special
+                        .get(j)
+                        .copied()
+                        .unwrap_or((j as f64).sqrt() * 1e-3 - 7.0)
+                };
+                [f(0), f(1), f(2)]
+            })
+            .collect()
+    }
+
+    fn bits(values: &[Vec3]) -> Vec<u64> {
+        values.iter().flatten().map(|c| c.to_bits()).collect()
+    }
+
+    #[test]
+    fn packed_states_unpack_to_the_plain_state_bit_for_bit() {
+        let mut packer = Packer::default();
+        for (n, velocities) in [(0, true), (1, true), (5, false), (1000, true)] {
+            let x = awkward(n);
+            let v: Vec<Vec3> = awkward(n + 1)[1..].to_vec();
+            let plain = State {
+                tick: 42 + n as u64,
+                t: 0.042 + n as f64,
+                x: x.clone(),
+                v: velocities.then(|| v.clone()),
+            };
+            let packed = packer
+                .encode(plain.tick, plain.t, &x, velocities.then_some(&v[..]))
+                .expect("encodes")
+                .to_vec();
+            let decoded: PackedState = decode(&packed).expect("a PackedState decodes");
+            assert_eq!(decoded.n as usize, n);
+            assert_eq!(decoded.dtype, "f64");
+            assert_eq!(decoded.x.0.len(), 24 * n);
+            let back = decoded.unpack().expect("unpacks");
+            assert_eq!(
+                (back.tick, back.t.to_bits()),
+                (plain.tick, plain.t.to_bits())
+            );
+            assert_eq!(bits(&back.x), bits(&plain.x));
+            assert_eq!(back.v.as_deref().map(bits), plain.v.as_deref().map(bits));
+            // ...and against the plain encoding as a client decodes it.
+            let plain_back: State = decode(&encode(&plain)).expect("a State decodes");
+            assert_eq!(bits(&back.x), bits(&plain_back.x));
+
+            // The arrays are the bytes of the values, little-endian, in order.
+            let le: Vec<u8> = x.iter().flatten().flat_map(|c| c.to_le_bytes()).collect();
+            assert_eq!(decoded.x.0, le);
+            // Encoding the decoded message again gives the same payload.
+            assert_eq!(encode(&decoded), packed);
+        }
+    }
+
+    #[test]
+    fn the_payload_is_a_map_with_binaries() {
+        let mut packer = Packer::default();
+        let payload = packer
+            .encode(7, 0.5, &[[1.0, 2.0, 3.0]], None)
+            .expect("encodes")
+            .to_vec();
+        // fixmap of 5 (tick, t, n, dtype, x; no v), then "tick".
+        assert_eq!(&payload[..6], &[0x85, 0xa4, b't', b'i', b'c', b'k']);
+        // `x`: bin 8 of 24 bytes, then 1.0 as little-endian f64.
+        let at = payload
+            .windows(4)
+            .position(|w| w == [0xa1, b'x', 0xc4, 24])
+            .expect("x is a bin 8 of 24 bytes");
+        assert_eq!(&payload[at + 4..at + 12], &1.0f64.to_le_bytes());
+        assert_eq!(payload.len(), at + 4 + 24);
+    }
+
+    #[test]
+    fn malformed_packed_states_are_refused_not_trusted() {
+        let good = PackedState {
+            tick: 1,
+            t: 0.1,
+            n: 2,
+            dtype: "f64".into(),
+            x: Bin(vec![0; 48]),
+            v: Some(Bin(vec![0; 48])),
+        };
+        assert!(good.unpack().is_ok());
+        let cases = [
+            PackedState {
+                n: 3,
+                ..good.clone()
+            },
+            PackedState {
+                n: u32::MAX,
+                ..good.clone()
+            },
+            PackedState {
+                x: Bin(vec![0; 47]),
+                ..good.clone()
+            },
+            PackedState {
+                v: Some(Bin(vec![])),
+                ..good.clone()
+            },
+            PackedState {
+                dtype: "f32".into(),
+                ..good.clone()
+            },
+        ];
+        for bad in cases {
+            let err = bad.unpack().expect_err("refused");
+            assert_eq!(err.code, super::super::Code::BadRequest, "{err}");
+        }
+        // An array of integers is not a binary.
+        let doc = serde_json::json!({"tick": 1, "t": 0.1, "n": 0, "dtype": "f64", "x": []});
+        let err = decode::<PackedState>(&rmp_serde::to_vec_named(&doc).expect("encodes"))
+            .expect_err("x must be a binary");
+        assert!(err.to_string().contains("a binary"), "{err}");
+    }
+}

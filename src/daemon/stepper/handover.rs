@@ -1,0 +1,326 @@
+//! The hand-over of states from the stepping thread to the state publisher, with no lock the
+//! stepping thread could wait on while a state is encoded: a triple buffer.
+//!
+//! Three preallocated [`Frame`] slots. At any moment the stepping thread owns one (its
+//! [`Outbox`] writes it), the publisher owns one (its [`Inbox`] encodes from it), and the third
+//! is in the middle. Handing over swaps the writer's slot with the middle one in one atomic
+//! exchange; taking swaps the reader's slot with the middle one when the middle holds a frame
+//! the reader has not seen. A slot is only ever locked by the side that owns it, so its mutex
+//! is never contended: it is there to keep the code free of `unsafe`, not to make anyone wait.
+//!
+//! The stepping thread copies a state into a slot only when the publisher has asked for one
+//! ([`Inbox::next`] sets `wanted`; nobody listening means nobody asks) or, once, when the loop
+//! pauses with a state the publisher has not had. Every step it keeps the last finite state
+//! in its own [`Outbox::good`] copy, which is what a roll-back restores and what is handed
+//! over, so no NaN is ever published.
+
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Mutex, MutexGuard};
+
+use serde::Serialize;
+
+use crate::daemon::protocol::Vec3;
+use crate::daemon::sync::lock;
+
+/// One state: what a slot holds and what the stepping thread keeps as its last good state.
+#[derive(Debug, Default, Clone)]
+pub struct Frame {
+    /// Bumped on every new good state, so a state is never sent twice.
+    pub version: u64,
+    pub tick: u64,
+    pub t: f64,
+    pub x: Vec<Vec3>,
+    pub v: Vec<Vec3>,
+}
+
+/// A `State` message borrowed from a [`Frame`], encoded without copying the arrays.
+#[derive(Serialize)]
+pub struct StateView<'a> {
+    pub tick: u64,
+    pub t: f64,
+    pub x: &'a [Vec3],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub v: Option<&'a [Vec3]>,
+}
+
+impl Frame {
+    /// A frame for `n` particles, all at the origin, at rest.
+    pub fn new(n: usize) -> Self {
+        Frame {
+            x: vec![[0.0; 3]; n],
+            v: vec![[0.0; 3]; n],
+            ..Frame::default()
+        }
+    }
+
+    pub fn view(&self, velocities: bool) -> StateView<'_> {
+        StateView {
+            tick: self.tick,
+            t: self.t,
+            x: &self.x,
+            v: velocities.then_some(&self.v[..]),
+        }
+    }
+
+    /// Copies `other` in, without allocating while the particle count stays the same.
+    fn copy_from(&mut self, other: &Frame) {
+        self.version = other.version;
+        self.tick = other.tick;
+        self.t = other.t;
+        copy_into(&mut self.x, &other.x);
+        copy_into(&mut self.v, &other.v);
+    }
+}
+
+fn copy_into(dst: &mut Vec<Vec3>, src: &[Vec3]) {
+    if dst.len() != src.len() {
+        dst.resize(src.len(), [0.0; 3]);
+    }
+    dst.copy_from_slice(src);
+}
+
+/// Set in [`Handover::middle`] while the middle slot holds a frame the reader has not taken.
+const FRESH: usize = 4;
+/// The slot index in [`Handover::middle`].
+const INDEX: usize = 3;
+
+/// The three slots and the exchange between the two sides.
+#[derive(Debug)]
+pub struct Handover {
+    slots: [Mutex<Frame>; 3],
+    /// The index of the middle slot, with [`FRESH`] set when it holds an untaken frame.
+    middle: AtomicUsize,
+    /// Set by the reader when it wants the next state; cleared when one is handed over.
+    wanted: AtomicBool,
+    /// Signalled after every hand-over, so the reader waits without polling.
+    ready: tokio::sync::Notify,
+}
+
+impl Handover {
+    /// Slots for `n` particles. The writer starts with slot 0, the reader with slot 2.
+    pub fn new(n: usize) -> Self {
+        Handover {
+            slots: [Frame::new(n), Frame::new(n), Frame::new(n)].map(Mutex::new),
+            middle: AtomicUsize::new(1),
+            wanted: AtomicBool::new(false),
+            ready: tokio::sync::Notify::new(),
+        }
+    }
+}
+
+/// The stepping thread's side: its last good state and the slot it writes next.
+#[derive(Debug)]
+pub struct Outbox {
+    good: Frame,
+    back: usize,
+    /// The version of the last frame handed over.
+    handed: u64,
+}
+
+impl Outbox {
+    pub fn new(n: usize) -> Self {
+        Outbox {
+            good: Frame::new(n),
+            back: 0,
+            handed: 0,
+        }
+    }
+
+    /// The last finite state kept.
+    pub fn good(&self) -> &Frame {
+        &self.good
+    }
+
+    /// Keeps `x`, `v` at `tick`, `t` as the last good state if every component is finite;
+    /// false (and nothing kept) otherwise. One copy, no lock, no allocation.
+    pub fn keep(
+        &mut self,
+        tick: u64,
+        t: f64,
+        x: &[crate::sim::Vec3],
+        v: &[crate::sim::Vec3],
+    ) -> bool {
+        let (x, v): (&[Vec3], &[Vec3]) = (bytemuck::cast_slice(x), bytemuck::cast_slice(v));
+        let finite = |a: &[Vec3]| {
+            bytemuck::cast_slice::<Vec3, f64>(a)
+                .iter()
+                .all(|c| c.is_finite())
+        };
+        if !(finite(x) && finite(v)) {
+            return false;
+        }
+        copy_into(&mut self.good.x, x);
+        copy_into(&mut self.good.v, v);
+        self.good.tick = tick;
+        self.good.t = t;
+        self.good.version += 1;
+        true
+    }
+
+    /// Hands the last good state over if the reader has not had it and wants one (or
+    /// `unasked`): copies it into the writer's slot and swaps that slot into the middle.
+    /// True if it did.
+    pub fn offer(&mut self, to: &Handover, unasked: bool) -> bool {
+        if self.good.version == self.handed || !(unasked || to.wanted.load(Ordering::Acquire)) {
+            return false;
+        }
+        lock(&to.slots[self.back]).copy_from(&self.good);
+        let previous = to.middle.swap(self.back | FRESH, Ordering::AcqRel);
+        self.back = previous & INDEX;
+        // After the swap: a reader that asks again from here on is asking for the next one.
+        to.wanted.store(false, Ordering::Release);
+        self.handed = self.good.version;
+        to.ready.notify_one();
+        true
+    }
+}
+
+/// The state publisher's side: the slot it reads. There is one reader.
+#[derive(Debug)]
+pub struct Inbox {
+    front: usize,
+}
+
+impl Default for Inbox {
+    fn default() -> Self {
+        Inbox { front: 2 }
+    }
+}
+
+impl Inbox {
+    /// The frame handed over since the last take, if there is one. The guard locks the
+    /// reader's own slot, which the writer never touches.
+    pub fn take<'h>(&mut self, from: &'h Handover) -> Option<MutexGuard<'h, Frame>> {
+        if from.middle.load(Ordering::Acquire) & FRESH == 0 {
+            return None;
+        }
+        // Only the writer changes the middle besides us, and it never clears FRESH.
+        let previous = from.middle.swap(self.front, Ordering::AcqRel);
+        self.front = previous & INDEX;
+        Some(lock(&from.slots[self.front]))
+    }
+
+    /// Asks the stepping thread for its next good state and waits until it is handed over
+    /// (at once if one is waiting in the middle). While the simulation does not move (a
+    /// paused loop), this waits until it does.
+    pub async fn next<'h>(&mut self, from: &'h Handover) -> MutexGuard<'h, Frame> {
+        loop {
+            from.wanted.store(true, Ordering::Release);
+            if let Some(frame) = self.take(from) {
+                from.wanted.store(false, Ordering::Release);
+                return frame;
+            }
+            // A hand-over between the take and here leaves a permit: no wake-up is lost.
+            from.ready.notified().await;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::Vec3 as V;
+
+    fn state(k: f64, n: usize) -> (Vec<V>, Vec<V>) {
+        let x = (0..n).map(|i| V::new(k, i as f64, -k)).collect();
+        let v = (0..n).map(|i| V::new(-k, k * i as f64, 0.5)).collect();
+        (x, v)
+    }
+
+    #[test]
+    fn nothing_is_copied_until_asked_and_the_newest_good_state_goes_over() {
+        let handover = Handover::new(3);
+        let (mut outbox, mut inbox) = (Outbox::new(3), Inbox::default());
+        for k in 1..=3 {
+            let (x, v) = state(k as f64, 3);
+            assert!(outbox.keep(k, k as f64 * 0.1, &x, &v));
+            assert!(!outbox.offer(&handover, false), "nobody asked");
+        }
+        assert!(inbox.take(&handover).is_none());
+
+        handover.wanted.store(true, Ordering::Release);
+        let (x, v) = state(4.0, 3);
+        assert!(outbox.keep(4, 0.4, &x, &v));
+        assert!(outbox.offer(&handover, false));
+        assert!(!handover.wanted.load(Ordering::Acquire));
+        assert!(
+            !outbox.offer(&handover, true),
+            "the same state is not handed twice"
+        );
+        {
+            let frame = inbox.take(&handover).expect("a frame");
+            assert_eq!((frame.tick, frame.version), (4, 4));
+            assert_eq!(frame.x[2], [4.0, 2.0, -4.0]);
+            assert_eq!(frame.v[2], [-4.0, 8.0, 0.5]);
+        }
+        assert!(inbox.take(&handover).is_none(), "taken once");
+
+        // A NaN is never kept: the good state (and what goes over) stays the last finite one.
+        let (mut x, v) = state(5.0, 3);
+        x[1].y = f64::NAN;
+        assert!(!outbox.keep(5, 0.5, &x, &v));
+        assert_eq!(outbox.good().tick, 4);
+        assert!(!outbox.offer(&handover, true));
+    }
+
+    #[test]
+    fn the_three_slots_stay_distinct_through_any_interleaving() {
+        let handover = Handover::new(1);
+        let (mut outbox, mut inbox) = (Outbox::new(1), Inbox::default());
+        let mut last_taken = 0;
+        for k in 1..=50u64 {
+            let (x, v) = state(k as f64, 1);
+            assert!(outbox.keep(k, 0.0, &x, &v));
+            outbox.offer(&handover, k % 3 != 0);
+            let (writer, middle, reader) = (
+                outbox.back,
+                handover.middle.load(Ordering::Acquire) & INDEX,
+                inbox.front,
+            );
+            let mut seen = [writer, middle, reader];
+            seen.sort();
+            assert_eq!(seen, [0, 1, 2], "tick {k}");
+            if k % 2 == 0 {
+                if let Some(frame) = inbox.take(&handover) {
+                    assert!(frame.tick > last_taken);
+                    assert_eq!(frame.x[0][0], frame.tick as f64);
+                    last_taken = frame.tick;
+                }
+            }
+        }
+        assert!(last_taken > 0);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_waiting_reader_gets_every_state_it_asks_for_across_threads() {
+        let handover = std::sync::Arc::new(Handover::new(2));
+        let writer = {
+            let handover = handover.clone();
+            std::thread::spawn(move || {
+                let mut outbox = Outbox::new(2);
+                let mut offered = 0;
+                for k in 1..=20_000u64 {
+                    let (x, v) = state(k as f64, 2);
+                    outbox.keep(k, k as f64, &x, &v);
+                    offered += u64::from(outbox.offer(&handover, false));
+                }
+                // As a pausing loop does: the last state goes over unasked.
+                outbox.offer(&handover, true);
+                offered
+            })
+        };
+        let mut inbox = Inbox::default();
+        let mut last = 0;
+        while last < 20_000 {
+            let frame = inbox.next(&handover).await;
+            assert!(frame.tick > last, "{} after {last}", frame.tick);
+            // The frame is whole: every value is of the same tick.
+            let k = frame.tick as f64;
+            assert_eq!(frame.x, vec![[k, 0.0, -k], [k, 1.0, -k]]);
+            assert_eq!(frame.v[1], [-k, k, 0.5]);
+            last = frame.tick;
+        }
+        let offered = writer.join().expect("the writer finishes");
+        assert!(offered >= 1);
+    }
+}

@@ -1,6 +1,8 @@
 //! The per-step path allocates nothing: every integrator, on scenes with springs, fields,
 //! user forces and planes, steps with zero heap allocations once built; the second-order
-//! implicit integrator on both its starting and its two-step path.
+//! implicit integrator on both its starting and its two-step path; and the stepping thread's
+//! side of the hand-over to the state publisher (keeping the last good state, handing it
+//! over).
 
 use particled::headless::load_scene;
 use particled::sim::params::Value;
@@ -132,4 +134,33 @@ fn bench_drive_allocates_nothing() {
             assert_eq!(during, 0, "{} with {method}: {during} allocations", bs.name);
         }
     }
+}
+
+/// What the stepping thread does with a state after a step: keep it as the last good one,
+/// and hand it over when asked (here every other step; the reader takes it at once).
+#[test]
+fn keeping_and_handing_over_states_allocates_nothing() {
+    use particled::daemon::stepper::{Handover, Inbox, Outbox};
+    let scene = load_scene(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/cloth.toml"))
+        .unwrap();
+    let mut sim = scene.build();
+    let n = sim.system.len();
+    let (handover, mut outbox, mut inbox) = (Handover::new(n), Outbox::new(n), Inbox::default());
+    let before = allocations();
+    let mut handed = 0;
+    for k in 0..50 {
+        sim.step().unwrap();
+        assert!(outbox.keep(sim.tick(), sim.time(), sim.x(), sim.v()));
+        if k % 2 == 0 && outbox.offer(&handover, true) {
+            handed += 1;
+            let frame = inbox.take(&handover).expect("the frame just handed over");
+            assert_eq!(frame.tick, sim.tick());
+        }
+    }
+    let during = allocations() - before;
+    assert_eq!(handed, 25);
+    assert_eq!(
+        during, 0,
+        "{during} allocations in 50 steps of {n} particles"
+    );
 }

@@ -8,6 +8,7 @@ mod common_daemon;
 mod blowups;
 mod control;
 mod forces;
+mod packed;
 mod publishing;
 
 use std::collections::BTreeMap;

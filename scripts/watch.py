@@ -5,6 +5,7 @@ Usage (with a Python that has the particled_client package: .venv/bin/python, ma
 scripts/test, or any environment where `pip install "clients/python[plot]"` ran):
     python scripts/watch.py                          # state lines until Ctrl-C
     python scripts/watch.py --stats                  # stats lines (10 Hz)
+    python scripts/watch.py --packed                 # the same states from P/state/packed
     python scripts/watch.py --particles 0,3 --seconds 5
     python scripts/watch.py --seconds 2 --png y.png  # record 2 s headless, plot y(t)
     python scripts/watch.py --seconds 2 --png x.png --coord x --quiet
@@ -13,6 +14,11 @@ State lines show the tick, the simulated time t, and for each chosen particle it
 (and velocity, when the daemon publishes velocities). Stats lines show the tick, t, paused,
 integrator, dt, real-time factor (measured/target), step time p50/p99/max and lateness p99
 in microseconds, missed steps and the total energy.
+
+With --packed the script subscribes to P/state/packed instead of P/state (the protocol
+addition state.packed: the same states with x and v as little-endian float64 binaries) and
+reads the arrays with numpy, without decoding 3n numbers one by one; it fails (status 1) if
+the daemon does not list state.packed in info.additions.
 
 The daemon publishes a State only when the simulation moved: a paused daemon sends none
 (stats keep coming). With --png the script records for --seconds (or until Ctrl-C) with
@@ -49,6 +55,9 @@ def parse_args():
     pc.add_connection_args(p)
     p.add_argument("--stats", action="store_true",
                    help="print the Stats messages instead of the State messages")
+    p.add_argument("--packed", action="store_true",
+                   help="subscribe to the packed states (P/state/packed) and decode their "
+                   "arrays with numpy")
     p.add_argument("--particles", type=pc.int_list, default=None, metavar="I,J,...",
                    help="particle indices to show and plot (default: all, at most 4 "
                    "printed per line unless listed)")
@@ -64,6 +73,8 @@ def parse_args():
     args = p.parse_args()
     if args.png and args.stats:
         p.error("--png plots State messages; drop --stats")
+    if args.packed and args.stats:
+        p.error("--packed is an encoding of State messages; drop --stats")
     return args
 
 
@@ -85,6 +96,14 @@ def state_line(msg, chosen):
     if chosen is None and len(xs) > len(idx):
         parts.append(f"(+{len(xs) - len(idx)} more; use --particles)")
     return "  ".join(parts)
+
+
+def decode_state(msg):
+    """A State's tick, t, x and v; from a packed State, x and v are numpy views (n, 3)."""
+    if pc.is_packed(msg):
+        x, v = pc.packed_arrays(msg)
+        return {"tick": msg["tick"], "t": msg["t"], "x": x, "v": v}
+    return msg
 
 
 def stats_line(m):
@@ -129,8 +148,15 @@ def main():
 
     def run():
         with pc.connect(args) as c:
-            c.info()  # fail early (and clearly) if the simulation does not answer
-            key = c.keys.stats if args.stats else c.keys.state
+            info = c.info()  # fail early (and clearly) if the simulation does not answer
+            if args.packed and pc.states.ADDITION not in info.get("additions", []):
+                raise pc.ClientError(
+                    "unsupported", f"{c.root} does not publish packed states (its "
+                    f"info.additions: {info.get('additions', [])})")
+            if args.stats:
+                key = c.keys.stats
+            else:
+                key = c.keys.state_packed if args.packed else c.keys.state
             inbox = queue.Queue()
             sub = c.session.declare_subscriber(
                 key, lambda sample: inbox.put(sample.payload.to_bytes()))
@@ -145,6 +171,8 @@ def main():
                         continue
                     try:
                         msg = pc.unpack(raw)
+                        if not args.stats:
+                            msg = decode_state(msg)
                     except Exception:
                         sys.stderr.write("warning: undecodable message skipped\n")
                         continue

@@ -13,7 +13,9 @@
 //! - [`report`]: the CSV, the tables and index.md.
 //! - [`stability`], [`penalty`]: stability maps and the penalty-stiffness report.
 //! - [`scale`]: step cost against system size, and steps per second of large cloths.
+//! - [`encode`]: bytes and encode time per message of the plain and the packed state.
 
+pub mod encode;
 pub mod floor;
 pub mod measure;
 pub mod metrics;

@@ -1,4 +1,5 @@
-//! `particled bench`: the work-precision report and the scale section, written into a folder.
+//! `particled bench`: the work-precision report and the scale section, written into a folder;
+//! or (`--encode`) the state encodings' figures, printed.
 
 use anyhow::Result;
 use std::path::PathBuf;
@@ -27,10 +28,21 @@ pub struct BenchArgs {
     /// run includes it).
     #[arg(long, conflicts_with = "scenes")]
     scale: bool,
+    /// Only the state encodings: bytes and encode time per message of the plain (`P/state`)
+    /// and the packed (`P/state/packed`) state at 1e3, 1e4 and 1e5 particles, printed as a
+    /// markdown table (no files written).
+    #[arg(long, conflicts_with_all = ["scale", "scenes", "step_cost_only"])]
+    encode: bool,
 }
 
 /// Runs the report and prints the files it wrote.
 pub fn bench(args: BenchArgs) -> Result<()> {
+    if args.encode {
+        let repeats = args.repeats as usize;
+        let rows = particled::bench::encode::measure(&particled::bench::encode::SIZES, repeats)?;
+        print!("{}", particled::bench::encode::markdown(&rows, repeats));
+        return Ok(());
+    }
     let command_line = std::env::args()
         .enumerate()
         .map(|(i, a)| if i == 0 { "particled".to_string() } else { a })

@@ -125,6 +125,17 @@ fn run_with_timeout(mut command: Command, limit: Duration, what: &str) -> Output
 fn py(args: &[&str], limit: Duration) -> Output {
     let mut command = Command::new(python());
     command.args(args);
+    // This checkout's particled_client first, whatever the environment has installed (a
+    // .venv shared between checkouts holds another one's).
+    let package = root().join("clients/python");
+    let path = match std::env::var_os("PYTHONPATH").filter(|p| !p.is_empty()) {
+        Some(rest) => std::env::join_paths(
+            std::iter::once(package.clone()).chain(std::env::split_paths(&rest)),
+        )
+        .unwrap_or_else(|_| package.clone().into_os_string()),
+        None => package.into_os_string(),
+    };
+    command.env("PYTHONPATH", path);
     run_with_timeout(command, limit, &format!("python {}", args.join(" ")))
 }
 

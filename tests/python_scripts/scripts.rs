@@ -261,6 +261,25 @@ fn python_scripts_drive_the_daemon() {
         text(&output.stdout)
     );
 
+    // watch.py --packed: the same lines, from P/state/packed through numpy.
+    let output = script(
+        "watch.py",
+        &["--connect", &endpoint, "--seconds", "0.5", "--packed"],
+        Duration::from_secs(30),
+    );
+    expect_success(&output, "watch.py --packed");
+    let shown = text(&output.stdout);
+    let line = shown
+        .lines()
+        .find(|l| l.starts_with("tick "))
+        .unwrap_or_else(|| panic!("watch.py --packed printed no state lines:\n{shown}"));
+    assert!(line.contains(" p0 x=(") && line.contains(") v=("), "{line}");
+    assert!(
+        !text(&output.stderr).contains("undecodable"),
+        "{}",
+        text(&output.stderr)
+    );
+
     assert!(
         daemon.child.try_wait().expect("poll").is_none(),
         "the daemon died:\n{}",

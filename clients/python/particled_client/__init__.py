@@ -16,7 +16,8 @@
     sys.exit(pc.main_guard(run))          # error lines and the particled CLI's exit statuses
 
 Modules: args (command-line options and value types), client (Client, connect, discover),
-keys (the key space from `info`), errors (exceptions and exit statuses). `python -m
+keys (the key space from `info`), states (decoding plain and packed State messages), errors
+(exceptions and exit statuses). `python -m
 particled_client` prints what a daemon reports about itself. docs/python.md is the manual.
 """
 
@@ -45,6 +46,7 @@ from .errors import (
     main_guard,
 )
 from .keys import Keys
+from .states import is_packed, packed_arrays, unpack_state
 
 __version__ = "0.1.0"
 
@@ -70,11 +72,14 @@ __all__ = [
     "discover",
     "float_list",
     "int_list",
+    "is_packed",
     "main_guard",
     "open_session",
     "pack",
+    "packed_arrays",
     "positive_float",
     "unpack",
+    "unpack_state",
     "vec3",
     "zenoh_config",
 ]

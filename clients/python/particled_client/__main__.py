@@ -29,7 +29,7 @@ def main(argv=None):
                   f"{info['particles']} particle(s), integrator {info['integrator']}, "
                   f"dt {info['dt']:g} s, rtf {info['rtf_target']:g}")
             for name, key in c.keys.as_dict().items():
-                print(f"  key {name:<9} {key}")
+                print(f"  key {name:<12} {key}")
             for p in info["params"]:
                 rng = ""
                 if "min" in p or "max" in p:

@@ -4,13 +4,14 @@ A client knows only the prefix (`particled` by default) before it finds a simula
 discovery get `<prefix>/*/info` (or `<prefix>/<sim>/info` with --sim) is the one key built
 from it. Every other key comes from that reply: `info.keys` names the keys of state, stats,
 events, cmd/force, cmd/param, cmd/control and snapshot (and, where the daemon lists them,
-info, alive and clients); a key the reply does not list is taken under the key the reply came
+state_packed, info, alive and clients); a key the reply does not list is taken under the key the reply came
 on (`P/info` gives `P`), as PROTOCOL.md's key space places it.
 """
 
 #: Where PROTOCOL.md's key space puts each key under P = <prefix>/<sim>.
 SUFFIXES = {
     "state": "state",
+    "state_packed": "state/packed",
     "stats": "stats",
     "events": "events",
     "force": "cmd/force",

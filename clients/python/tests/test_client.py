@@ -44,6 +44,7 @@ class KeysFromInfo(unittest.TestCase):
         self.assertEqual(keys.root, "a/b/s")
         self.assertEqual(keys.as_dict(), {
             "state": "a/b/s/state",
+            "state_packed": "a/b/s/state/packed",
             "stats": "a/b/s/stats",
             "events": "a/b/s/events",
             "force": "a/b/s/cmd/force",

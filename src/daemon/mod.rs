@@ -10,6 +10,7 @@ pub mod priority;
 pub mod protocol;
 pub mod record;
 pub mod rejections;
+mod states;
 pub mod stepper;
 pub mod sync;
 

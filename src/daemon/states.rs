@@ -18,11 +18,12 @@ pub(super) struct StatePublishers {
     pub packed: Publisher<'static>,
 }
 
-/// Publishes the newest state at most once per `period`, in each encoding somebody listens
-/// to, and asks the stepping thread for nothing while nobody does. When a state is due it
-/// asks for the next good one and encodes it from its own slot of the hand-over, which the
-/// stepping thread never waits for: a state is at most one step old when it goes out, and
-/// the steps in between are skipped, not queued.
+/// Publishes a state at most once per `period`, in each encoding somebody listens to, and
+/// asks the stepping thread for nothing while nobody does. It tells the hand-over when the
+/// next state is due; the first step to end after that hands its state over, and the state
+/// is encoded from the publisher's own slot, which the stepping thread never waits for. A
+/// state goes out as soon as its step ends, and the steps in between are skipped, not
+/// queued.
 pub(super) async fn publish_state(
     publishers: StatePublishers,
     shared: Arc<Shared>,
@@ -34,21 +35,19 @@ pub(super) async fn publish_state(
     let mut last = tokio::time::Instant::now() - period;
     let (mut plain, mut packer) = (Vec::new(), protocol::Packer::default());
     loop {
-        // Within a quarter period of due counts as due: the timer's millisecond granularity
-        // would otherwise add a whole millisecond to half the states at high rates.
-        let due = last + period - period / 4;
-        if tokio::time::Instant::now() < due {
-            tokio::time::sleep_until(due).await;
-        }
         let to_plain = matching(&publishers.plain).await;
         let to_packed = matching(&publishers.packed).await;
         if !to_plain && !to_packed {
             tokio::time::sleep(period).await;
             continue;
         }
+        // A step that ends within a quarter period of the period counts: steps land where
+        // they land, and waiting for the one after the exact period would halve the rate
+        // when states are published about as often as steps are taken.
+        let due = last + period - period / 4;
         plain.clear();
         let packed = {
-            let frame = inbox.next(&shared.states).await;
+            let frame = inbox.next(&shared.states, due).await;
             if frame.version == sent {
                 continue;
             }

@@ -8,14 +8,21 @@
 //! the reader has not seen. A slot is only ever locked by the side that owns it, so its mutex
 //! is never contended: it is there to keep the code free of `unsafe`, not to make anyone wait.
 //!
-//! The stepping thread copies a state into a slot only when the publisher has asked for one
-//! ([`Inbox::next`] sets `wanted`; nobody listening means nobody asks) or, once, when the loop
-//! pauses with a state the publisher has not had. Every step it keeps the last finite state
-//! in its own [`Outbox::good`] copy, which is what a roll-back restores and what is handed
-//! over, so no NaN is ever published.
+//! The stepping thread copies a state into a slot only when a publish is due: the publisher
+//! says when its next state is due ([`Inbox::next`]; nobody listening means nothing is due)
+//! and the first step to end after that hands its state over, so what goes out is at most
+//! one step old and the publisher's timer plays no part. A pausing loop also hands over,
+//! once, a state the publisher has not had. Every step the stepping thread keeps the last
+//! finite state in its own [`Outbox::good`] copy, which is what a roll-back restores and
+//! what is handed over, so no NaN is ever published.
+//!
+//! Only the reader clears what it asked for (when it takes a state that answers it), so no
+//! request is ever lost to a race; a state handed over for a round the reader has already
+//! served is recognised by its tag and skipped.
 
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Mutex, MutexGuard};
+use std::time::Instant;
 
 use serde::Serialize;
 
@@ -31,6 +38,9 @@ pub struct Frame {
     pub t: f64,
     pub x: Vec<Vec3>,
     pub v: Vec<Vec3>,
+    /// In a slot: the due time (see [`Handover`]) this frame was handed over for, or
+    /// [`UNASKED`].
+    answers: u64,
 }
 
 /// A `State` message borrowed from a [`Frame`], encoded without copying the arrays.
@@ -79,6 +89,11 @@ fn copy_into(dst: &mut Vec<Vec3>, src: &[Vec3]) {
     dst.copy_from_slice(src);
 }
 
+/// [`Handover::due`] when no state is due.
+const NEVER: u64 = u64::MAX;
+/// [`Frame::answers`] of a frame handed over unasked.
+const UNASKED: u64 = u64::MAX - 1;
+
 /// Set in [`Handover::middle`] while the middle slot holds a frame the reader has not taken.
 const FRESH: usize = 4;
 /// The slot index in [`Handover::middle`].
@@ -90,8 +105,10 @@ pub struct Handover {
     slots: [Mutex<Frame>; 3],
     /// The index of the middle slot, with [`FRESH`] set when it holds an untaken frame.
     middle: AtomicUsize,
-    /// Set by the reader when it wants the next state; cleared when one is handed over.
-    wanted: AtomicBool,
+    /// When the reader wants the next good state, in nanoseconds after `epoch` ([`NEVER`]
+    /// while it wants none). Set and cleared by the reader only.
+    due: AtomicU64,
+    epoch: Instant,
     /// Signalled after every hand-over, so the reader waits without polling.
     ready: tokio::sync::Notify,
 }
@@ -102,9 +119,22 @@ impl Handover {
         Handover {
             slots: [Frame::new(n), Frame::new(n), Frame::new(n)].map(Mutex::new),
             middle: AtomicUsize::new(1),
-            wanted: AtomicBool::new(false),
+            due: AtomicU64::new(NEVER),
+            epoch: Instant::now(),
             ready: tokio::sync::Notify::new(),
         }
+    }
+
+    /// `at` in nanoseconds after the epoch (0 before it, never [`NEVER`] or [`UNASKED`]).
+    fn nanos(&self, at: Instant) -> u64 {
+        let nanos = at.saturating_duration_since(self.epoch).as_nanos();
+        nanos.min(u128::from(UNASKED - 1)) as u64
+    }
+
+    /// The due time asked for, if it has come. Reads the clock only when a state is due.
+    fn due_now(&self) -> Option<u64> {
+        let due = self.due.load(Ordering::Acquire);
+        (due != NEVER && self.nanos(Instant::now()) >= due).then_some(due)
     }
 }
 
@@ -157,18 +187,25 @@ impl Outbox {
         true
     }
 
-    /// Hands the last good state over if the reader has not had it and wants one (or
-    /// `unasked`): copies it into the writer's slot and swaps that slot into the middle.
-    /// True if it did.
+    /// Hands the last good state over if the reader has not had it and its due time has
+    /// come (or `unasked`): copies it into the writer's slot and swaps that slot into the
+    /// middle. True if it did.
     pub fn offer(&mut self, to: &Handover, unasked: bool) -> bool {
-        if self.good.version == self.handed || !(unasked || to.wanted.load(Ordering::Acquire)) {
+        if self.good.version == self.handed {
             return false;
         }
-        lock(&to.slots[self.back]).copy_from(&self.good);
+        let answers = match (unasked, to.due_now()) {
+            (true, _) => UNASKED,
+            (false, Some(due)) => due,
+            (false, None) => return false,
+        };
+        {
+            let mut slot = lock(&to.slots[self.back]);
+            slot.copy_from(&self.good);
+            slot.answers = answers;
+        }
         let previous = to.middle.swap(self.back | FRESH, Ordering::AcqRel);
         self.back = previous & INDEX;
-        // After the swap: a reader that asks again from here on is asking for the next one.
-        to.wanted.store(false, Ordering::Release);
         self.handed = self.good.version;
         to.ready.notify_one();
         true
@@ -200,18 +237,42 @@ impl Inbox {
         Some(lock(&from.slots[self.front]))
     }
 
-    /// Asks the stepping thread for its next good state and waits until it is handed over
-    /// (at once if one is waiting in the middle). While the simulation does not move (a
-    /// paused loop), this waits until it does.
-    pub async fn next<'h>(&mut self, from: &'h Handover) -> MutexGuard<'h, Frame> {
+    /// Asks the stepping thread for the first good state of a step that ends at or after
+    /// `due`, and waits until it is handed over (at once if the loop handed one over unasked).
+    /// While the simulation does not move (a paused loop), this waits until it does.
+    ///
+    /// A state handed over for the previous round while that round's was being taken comes
+    /// before `due`: it is kept back, and goes out at `due` only if no step ends after it
+    /// (the loop paused on it).
+    pub async fn next<'h>(
+        &mut self,
+        from: &'h Handover,
+        due: tokio::time::Instant,
+    ) -> MutexGuard<'h, Frame> {
+        let asked = from.nanos(due.into_std());
+        from.due.store(asked, Ordering::Release);
+        let mut early = false;
         loop {
-            from.wanted.store(true, Ordering::Release);
             if let Some(frame) = self.take(from) {
-                from.wanted.store(false, Ordering::Release);
-                return frame;
+                if frame.answers == asked || frame.answers == UNASKED {
+                    from.due.store(NEVER, Ordering::Release);
+                    return frame;
+                }
+                early = true;
+                continue;
             }
             // A hand-over between the take and here leaves a permit: no wake-up is lost.
-            from.ready.notified().await;
+            if !early {
+                from.ready.notified().await;
+                continue;
+            }
+            tokio::select! {
+                _ = from.ready.notified() => {}
+                _ = tokio::time::sleep_until(due) => {
+                    from.due.store(NEVER, Ordering::Release);
+                    return lock(&from.slots[self.front]);
+                }
+            }
         }
     }
 }
@@ -228,32 +289,38 @@ mod tests {
     }
 
     #[test]
-    fn nothing_is_copied_until_asked_and_the_newest_good_state_goes_over() {
+    fn nothing_is_copied_until_a_state_is_due_and_the_newest_good_state_goes_over() {
         let handover = Handover::new(3);
         let (mut outbox, mut inbox) = (Outbox::new(3), Inbox::default());
         for k in 1..=3 {
             let (x, v) = state(k as f64, 3);
             assert!(outbox.keep(k, k as f64 * 0.1, &x, &v));
-            assert!(!outbox.offer(&handover, false), "nobody asked");
+            assert!(!outbox.offer(&handover, false), "nothing is due");
         }
         assert!(inbox.take(&handover).is_none());
+        // Due later: still nothing.
+        let later = handover.nanos(Instant::now() + std::time::Duration::from_secs(3600));
+        handover.due.store(later, Ordering::Release);
+        assert!(!outbox.offer(&handover, false));
 
-        handover.wanted.store(true, Ordering::Release);
+        // Due now: the next step's state goes over, tagged with the due time it answers.
+        handover.due.store(0, Ordering::Release);
         let (x, v) = state(4.0, 3);
         assert!(outbox.keep(4, 0.4, &x, &v));
         assert!(outbox.offer(&handover, false));
-        assert!(!handover.wanted.load(Ordering::Acquire));
         assert!(
             !outbox.offer(&handover, true),
             "the same state is not handed twice"
         );
         {
             let frame = inbox.take(&handover).expect("a frame");
-            assert_eq!((frame.tick, frame.version), (4, 4));
+            assert_eq!((frame.tick, frame.version, frame.answers), (4, 4, 0));
             assert_eq!(frame.x[2], [4.0, 2.0, -4.0]);
             assert_eq!(frame.v[2], [-4.0, 8.0, 0.5]);
         }
         assert!(inbox.take(&handover).is_none(), "taken once");
+        // Only the reader clears the due time: the writer goes on offering until it does.
+        assert_eq!(handover.due.load(Ordering::Acquire), 0);
 
         // A NaN is never kept: the good state (and what goes over) stays the last finite one.
         let (mut x, v) = state(5.0, 3);
@@ -261,6 +328,14 @@ mod tests {
         assert!(!outbox.keep(5, 0.5, &x, &v));
         assert_eq!(outbox.good().tick, 4);
         assert!(!outbox.offer(&handover, true));
+
+        // Unasked (a pausing loop): tagged as such.
+        handover.due.store(NEVER, Ordering::Release);
+        let (x, v) = state(6.0, 3);
+        assert!(outbox.keep(6, 0.6, &x, &v));
+        assert!(outbox.offer(&handover, true));
+        let frame = inbox.take(&handover).expect("a frame");
+        assert_eq!((frame.tick, frame.answers), (6, UNASKED));
     }
 
     #[test]
@@ -271,7 +346,10 @@ mod tests {
         for k in 1..=50u64 {
             let (x, v) = state(k as f64, 1);
             assert!(outbox.keep(k, 0.0, &x, &v));
-            outbox.offer(&handover, k % 3 != 0);
+            handover
+                .due
+                .store(if k % 3 == 0 { NEVER } else { 0 }, Ordering::Release);
+            outbox.offer(&handover, k % 5 == 0);
             let (writer, middle, reader) = (
                 outbox.back,
                 handover.middle.load(Ordering::Acquire) & INDEX,
@@ -291,6 +369,10 @@ mod tests {
         assert!(last_taken > 0);
     }
 
+    /// The writer races through its states while the reader asks for one after another; the
+    /// reader gets newer and newer whole frames and, in the end, the last one (handed over
+    /// unasked, or kept back and sent at its due time), as the daemon's last state before a
+    /// pause must go out.
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_waiting_reader_gets_every_state_it_asks_for_across_threads() {
         let handover = std::sync::Arc::new(Handover::new(2));
@@ -299,6 +381,10 @@ mod tests {
             std::thread::spawn(move || {
                 let mut outbox = Outbox::new(2);
                 let mut offered = 0;
+                // Start once the reader has asked, so that the two meet at least once.
+                while handover.due.load(Ordering::Acquire) == NEVER {
+                    std::thread::yield_now();
+                }
                 for k in 1..=20_000u64 {
                     let (x, v) = state(k as f64, 2);
                     outbox.keep(k, k as f64, &x, &v);
@@ -312,7 +398,7 @@ mod tests {
         let mut inbox = Inbox::default();
         let mut last = 0;
         while last < 20_000 {
-            let frame = inbox.next(&handover).await;
+            let frame = inbox.next(&handover, tokio::time::Instant::now()).await;
             assert!(frame.tick > last, "{} after {last}", frame.tick);
             // The frame is whole: every value is of the same tick.
             let k = frame.tick as f64;

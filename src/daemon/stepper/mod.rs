@@ -3,7 +3,7 @@
 //! Nothing else touches the simulation. Commands arrive on a bounded queue and are applied
 //! only between steps, at most `max_per_step` at a boundary; each outcome goes out as an
 //! [`Event`] and, for a command sent as a query, as the reply. After every step the newest
-//! finite state is kept, and handed to the state publisher when it has asked for one (a
+//! finite state is kept, and handed to the state publisher when a publish is due (a
 //! triple buffer, `handover`): the thread never waits on the bus or on an encoder.
 //!
 //! The loop is here; beside it: the run state (`state`), the application of commands

@@ -90,8 +90,8 @@ impl Stepper {
         self.sim.restore(good.tick, good.t, &good.x, &good.v);
     }
 
-    /// Keeps the state as the last good one and hands it to the state publisher if that
-    /// asked for one; false (and nothing kept) if it is not finite, so no NaN is ever
+    /// Keeps the state as the last good one and hands it to the state publisher if a publish
+    /// is due; false (and nothing kept) if it is not finite, so no NaN is ever
     /// published. No lock is held while anything is encoded, and nothing is allocated.
     pub(super) fn publish_frame(&mut self) -> bool {
         let (tick, t) = (self.sim.tick(), self.sim.time());

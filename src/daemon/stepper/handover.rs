@@ -216,11 +216,16 @@ impl Outbox {
 #[derive(Debug)]
 pub struct Inbox {
     front: usize,
+    /// The slot holds a frame taken but kept back by [`Inbox::next`], not yet returned.
+    held: bool,
 }
 
 impl Default for Inbox {
     fn default() -> Self {
-        Inbox { front: 2 }
+        Inbox {
+            front: 2,
+            held: false,
+        }
     }
 }
 
@@ -238,12 +243,13 @@ impl Inbox {
     }
 
     /// Asks the stepping thread for the first good state of a step that ends at or after
-    /// `due`, and waits until it is handed over (at once if the loop handed one over unasked).
-    /// While the simulation does not move (a paused loop), this waits until it does.
+    /// `due`, and waits until it is handed over. While the simulation does not move (a
+    /// paused loop), this waits until it does.
     ///
-    /// A state handed over for the previous round while that round's was being taken comes
-    /// before `due`: it is kept back, and goes out at `due` only if no step ends after it
-    /// (the loop paused on it).
+    /// A state handed over unasked (the loop paused on it), or for the previous round while
+    /// that round's was being taken, is kept back: it goes out at `due` if no step that
+    /// answers this round ends first, so states never go out faster than asked for, even
+    /// when a client steps a paused daemon one step at a time.
     pub async fn next<'h>(
         &mut self,
         from: &'h Handover,
@@ -251,18 +257,20 @@ impl Inbox {
     ) -> MutexGuard<'h, Frame> {
         let asked = from.nanos(due.into_std());
         from.due.store(asked, Ordering::Release);
-        let mut early = false;
         loop {
             if let Some(frame) = self.take(from) {
-                if frame.answers == asked || frame.answers == UNASKED {
+                if frame.answers == asked {
                     from.due.store(NEVER, Ordering::Release);
+                    self.held = false;
                     return frame;
                 }
-                early = true;
+                // Unasked, or for a round already served: it goes out at `due` unless a
+                // step that answers this round ends first.
+                self.held = true;
                 continue;
             }
             // A hand-over between the take and here leaves a permit: no wake-up is lost.
-            if !early {
+            if !self.held {
                 from.ready.notified().await;
                 continue;
             }
@@ -270,6 +278,7 @@ impl Inbox {
                 _ = from.ready.notified() => {}
                 _ = tokio::time::sleep_until(due) => {
                     from.due.store(NEVER, Ordering::Release);
+                    self.held = false;
                     return lock(&from.slots[self.front]);
                 }
             }
@@ -367,6 +376,30 @@ mod tests {
             }
         }
         assert!(last_taken > 0);
+    }
+
+    /// A state handed over unasked (a pausing loop's) is kept back until its due time, even
+    /// across a call given up on.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_unasked_state_waits_for_its_due_time() {
+        use std::time::Duration;
+        use tokio::time::{timeout, Instant as Tokio};
+
+        let handover = Handover::new(1);
+        let (mut outbox, mut inbox) = (Outbox::new(1), Inbox::default());
+        let (x, v) = state(1.0, 1);
+        outbox.keep(1, 0.1, &x, &v);
+        assert!(outbox.offer(&handover, true));
+        // With an hour to go it is not out 50 ms later (whatever the machine's load)...
+        let hour = Tokio::now() + Duration::from_secs(3600);
+        assert!(
+            timeout(Duration::from_millis(50), inbox.next(&handover, hour))
+                .await
+                .is_err()
+        );
+        // ...and once due, it goes out.
+        let frame = inbox.next(&handover, Tokio::now()).await;
+        assert_eq!((frame.tick, frame.answers), (1, UNASKED));
     }
 
     /// The writer races through its states while the reader asks for one after another; the

@@ -28,6 +28,7 @@ use super::protocol::{
     self, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace, ParamCmd, ProtocolError,
 };
 use super::rejections::Rejections;
+use super::states::{publish_state, StatePublishers};
 use super::stepper::{Admission, Command, Lane, Request, Shared, Stepper, StepperOptions};
 use super::sync::lock;
 use crate::sim::Scene;
@@ -443,6 +444,7 @@ impl Daemon {
         // States may be dropped under congestion (a newer one follows); events never are,
         // and go ahead of states.
         let state = declare_publisher(&session, keys.state(), Qos::Latest).await?;
+        let state_packed = declare_publisher(&session, keys.state_packed(), Qos::Latest).await?;
         let stats = declare_publisher(&session, keys.stats(), Qos::Latest).await?;
         let events = declare_publisher(&session, keys.events(), Qos::Outcome).await?;
 
@@ -559,7 +561,10 @@ impl Daemon {
 
         let tasks = vec![
             tokio::spawn(publish_state(
-                state,
+                StatePublishers {
+                    plain: state,
+                    packed: state_packed,
+                },
                 shared.clone(),
                 settings.state_period(),
                 settings.publish.velocities,
@@ -643,54 +648,12 @@ async fn declare_publisher(
 }
 
 /// Whether anybody subscribes to `publisher`'s key (if Zenoh cannot say, assume so).
-async fn matching(publisher: &Publisher<'_>) -> bool {
+pub(super) async fn matching(publisher: &Publisher<'_>) -> bool {
     publisher
         .matching_status()
         .await
         .map(|s| s.matching())
         .unwrap_or(true)
-}
-
-/// Publishes each new state as soon as the stepping thread offers it, at most once per
-/// `period`, and only when somebody listens: a state is never older than one period when
-/// it goes out, and a burst of steps in between is skipped, not queued.
-async fn publish_state(
-    publisher: Publisher<'static>,
-    shared: Arc<Shared>,
-    period: Duration,
-    velocities: bool,
-) {
-    let mut sent = u64::MAX;
-    let mut last = tokio::time::Instant::now() - period;
-    let mut buf = Vec::new();
-    loop {
-        shared.frame_ready.notified().await;
-        // Within a quarter period of due counts as due: the timer's millisecond granularity
-        // would otherwise add a whole millisecond to half the states at high rates.
-        let due = last + period - period / 4;
-        if tokio::time::Instant::now() < due {
-            tokio::time::sleep_until(due).await;
-        }
-        if !matching(&publisher).await {
-            continue;
-        }
-        buf.clear();
-        {
-            let frame = lock(&shared.frame);
-            if frame.version == sent {
-                continue;
-            }
-            sent = frame.version;
-            if let Err(e) = protocol::encode_into(&frame.view(velocities), &mut buf) {
-                tracing::error!("state not encoded: {e}");
-                continue;
-            }
-        }
-        last = tokio::time::Instant::now();
-        if let Err(e) = publisher.put(buf.clone()).await {
-            tracing::warn!("state not published: {e}");
-        }
-    }
 }
 
 /// Publishes `Stats` at `period` when somebody listens.

@@ -9,6 +9,7 @@ mod blowups;
 mod control;
 mod forces;
 mod load;
+mod packed;
 mod publishing;
 
 use std::collections::BTreeMap;

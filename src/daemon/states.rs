@@ -1,0 +1,83 @@
+//! The state publisher: takes the newest good state from the stepping thread's hand-over
+//! when one is due and somebody listens, and sends it on `P/state` (arrays of `[x, y, z]`)
+//! and `P/state/packed` (little-endian binaries), in whichever encodings have subscribers.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use zenoh::pubsub::Publisher;
+
+use super::node::matching;
+use super::protocol;
+use super::stepper::{Inbox, Shared};
+
+/// The two encodings of the states: `P/state` (arrays of `[x, y, z]`) and `P/state/packed`
+/// (little-endian binaries, the addition `state.packed`).
+pub(super) struct StatePublishers {
+    pub plain: Publisher<'static>,
+    pub packed: Publisher<'static>,
+}
+
+/// Publishes a state at most once per `period`, in each encoding somebody listens to, and
+/// asks the stepping thread for nothing while nobody does. It tells the hand-over when the
+/// next state is due; the first step to end after that hands its state over, and the state
+/// is encoded from the publisher's own slot, which the stepping thread never waits for. A
+/// state goes out as soon as its step ends, and the steps in between are skipped, not
+/// queued.
+pub(super) async fn publish_state(
+    publishers: StatePublishers,
+    shared: Arc<Shared>,
+    period: Duration,
+    velocities: bool,
+) {
+    let mut inbox = Inbox::default();
+    let mut sent = u64::MAX;
+    let mut last = tokio::time::Instant::now() - period;
+    let (mut plain, mut packer) = (Vec::new(), protocol::Packer::default());
+    loop {
+        let to_plain = matching(&publishers.plain).await;
+        let to_packed = matching(&publishers.packed).await;
+        if !to_plain && !to_packed {
+            tokio::time::sleep(period).await;
+            continue;
+        }
+        // A step that ends within a quarter period of the period counts: steps land where
+        // they land, and waiting for the one after the exact period would halve the rate
+        // when states are published about as often as steps are taken.
+        let due = last + period - period / 4;
+        plain.clear();
+        let packed = {
+            let frame = inbox.next(&shared.states, due).await;
+            if frame.version == sent {
+                continue;
+            }
+            sent = frame.version;
+            if to_plain {
+                if let Err(e) = protocol::encode_into(&frame.view(velocities), &mut plain) {
+                    tracing::error!("state not encoded: {e}");
+                    plain.clear();
+                }
+            }
+            let v = velocities.then_some(&frame.v[..]);
+            match to_packed.then(|| packer.encode(frame.tick, frame.t, &frame.x, v)) {
+                Some(Ok(bytes)) => Some(bytes.to_vec()),
+                Some(Err(e)) => {
+                    tracing::error!("packed state not encoded: {e}");
+                    None
+                }
+                None => None,
+            }
+        };
+        last = tokio::time::Instant::now();
+        if !plain.is_empty() {
+            if let Err(e) = publishers.plain.put(plain.clone()).await {
+                tracing::warn!("state not published: {e}");
+            }
+        }
+        if let Some(packed) = packed {
+            if let Err(e) = publishers.packed.put(packed).await {
+                tracing::warn!("packed state not published: {e}");
+            }
+        }
+    }
+}

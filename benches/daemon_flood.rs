@@ -218,6 +218,7 @@ async fn flood(port: u16, sim: &str, mode: Flood, seconds: f64) {
             stiffness: 100.0,
             damping_ratio: 1.0,
             client: None,
+            ttl_ms: None,
         };
         if force.put(protocol::encode(&drag)).await.is_ok() {
             sent += 1;

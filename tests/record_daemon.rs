@@ -66,6 +66,7 @@ async fn an_interactive_session_replays_bit_for_bit() {
         stiffness: 400.0,
         damping_ratio: 1.0,
         client: None,
+        ttl_ms: None,
     })
     .await;
     tokio::time::sleep(Duration::from_millis(150)).await;

@@ -73,6 +73,7 @@ pub fn apply_force(sim: &mut Simulation, cmd: &ForceCmd) -> Result<(), Error> {
             stiffness,
             damping_ratio,
             client,
+            ttl_ms: _,
         } => sim.set_drag(
             id,
             *particle,
@@ -238,6 +239,7 @@ g = [0.0, -9.81, 0.0]
                 stiffness: 100.0,
                 damping_ratio: 0.5,
                 client: Some("c".into()),
+                ttl_ms: None,
             }),
             RecordedCommand::Control(ControlCmd::Pause {}),
             RecordedCommand::Control(ControlCmd::Step { n: 3 }),

@@ -158,6 +158,7 @@ mod tests {
             stiffness: 10.0,
             damping_ratio: 1.0,
             client: client.map(Into::into),
+            ttl_ms: None,
         }
     }
 

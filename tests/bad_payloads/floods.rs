@@ -53,6 +53,7 @@ fn drag_to(x: f64) -> ForceCmd {
         stiffness: 100.0,
         damping_ratio: 1.0,
         client: None,
+        ttl_ms: None,
     }
 }
 

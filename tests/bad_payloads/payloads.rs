@@ -221,6 +221,7 @@ pub fn corpus(force: &str, param: &str, control: &str, limit: usize) -> Vec<Case
                     stiffness: 10.0,
                     damping_ratio: 1.0,
                     client: None,
+                    ttl_ms: None,
                 }),
             );
             add(
@@ -242,6 +243,7 @@ pub fn corpus(force: &str, param: &str, control: &str, limit: usize) -> Vec<Case
                     stiffness,
                     damping_ratio,
                     client: None,
+                    ttl_ms: None,
                 }),
             );
         }
@@ -304,6 +306,7 @@ pub fn corpus(force: &str, param: &str, control: &str, limit: usize) -> Vec<Case
                 stiffness: 10.0,
                 damping_ratio: 1.0,
                 client: None,
+                ttl_ms: None,
             }),
         );
     }

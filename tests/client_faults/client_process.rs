@@ -153,6 +153,7 @@ async fn a_killed_client_s_force_is_released_at_once() {
             stiffness: 50.0,
             damping_ratio: 1.0,
             client: Some("victim".into()),
+            ttl_ms: None,
         }
     );
 

@@ -234,6 +234,7 @@ async fn a_peer_daemon_keeps_stepping_without_its_router_and_reconnects() {
         stiffness: 50.0,
         damping_ratio: 1.0,
         client: Some("remote".into()),
+        ttl_ms: None,
     };
     ask_until_answered(&client, keys.force(), &grab, TIMEOUT).await;
 

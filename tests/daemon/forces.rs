@@ -129,6 +129,7 @@ async fn a_client_s_forces_go_when_its_session_closes() {
         stiffness: 100.0,
         damping_ratio: 1.0,
         client: Some(CLIENT.into()),
+        ttl_ms: None,
     };
     let ack: Event = ask(&other, rig.keys.force(), Some(protocol::encode(&drag)))
         .await
@@ -221,4 +222,42 @@ where
         }
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
+}
+
+/// A drag with `ttl_ms` is a deadman: with no drag of its id after it, the spring is released
+/// (a `released` event naming it, and gone from the snapshot), never before `ttl_ms` has
+/// passed since it was applied; a drag without `ttl_ms` stays.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_drag_with_a_ttl_is_released_unless_renewed() {
+    let rig = Rig::start(true).await;
+    let events = rig.events().await;
+    let drag = |id: &str, ttl_ms| ForceCmd::Drag {
+        id: id.into(),
+        particle: 0,
+        target: [0.0, 0.2, 0.0],
+        stiffness: 100.0,
+        damping_ratio: 1.0,
+        client: None,
+        ttl_ms,
+    };
+    const TTL: u64 = 150;
+    rig.force(&drag("stays", None)).await.expect("applied");
+    let sent = Instant::now();
+    rig.force(&drag("deadman", Some(TTL)))
+        .await
+        .expect("applied");
+    let released = events.next_of(EventKind::Released).await;
+    let waited = sent.elapsed();
+    assert!(
+        waited >= Duration::from_millis(TTL),
+        "released after {waited:?}"
+    );
+    let detail = released.detail.expect("what was released");
+    assert_eq!(detail.get("ids"), Some(&json!(["deadman"])));
+    assert!(released.reason.unwrap_or_default().contains("ttl_ms"));
+    assert_eq!(rig.snapshot().await.forces, vec![drag("stays", None)]);
+    // Out of range: refused, nothing set.
+    let refused = rig.force(&drag("bad", Some(0))).await.expect_err("ttl 0");
+    assert_eq!(refused.code, Code::OutOfRange, "{refused}");
+    rig.shutdown().await;
 }

@@ -205,6 +205,7 @@ async fn info_and_snapshot_describe_the_run() {
         stiffness: 50.0,
         damping_ratio: 1.0,
         client: None,
+        ttl_ms: None,
     };
     rig.force(&push).await.expect("push set");
     rig.force(&mouse).await.expect("mouse set");

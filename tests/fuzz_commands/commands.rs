@@ -219,6 +219,7 @@ fn valid_payloads() -> Vec<(Kind, Vec<u8>)> {
                 stiffness: 50.0,
                 damping_ratio: 0.7,
                 client: None,
+                ttl_ms: None,
             }),
         ),
         (

@@ -118,6 +118,7 @@ pub async fn force(client: &Client, op: ForceOp) -> Result<(), ClientError> {
                 stiffness,
                 damping_ratio,
                 client: tag.client.clone(),
+                ttl_ms: None,
             },
             Some(tag),
         ),

@@ -29,6 +29,10 @@ pub enum ForceCmd {
         damping_ratio: f64,
         #[serde(default, skip_serializing_if = "Option::is_none")]
         client: Option<String>,
+        /// A deadman (a protocol addition, `force.ttl_ms`): the spring is released this many
+        /// milliseconds after the last drag of its id, unless another renews it.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        ttl_ms: Option<u64>,
     },
     /// A force applied for exactly one step.
     Impulse { particles: Vec<u32>, force: Vec3 },
@@ -38,6 +42,9 @@ pub enum ForceCmd {
         id: Option<String>,
     },
 }
+
+/// The longest `ttl_ms` a drag may carry: an hour.
+pub const MAX_TTL_MS: u64 = 3_600_000;
 
 fn critical_damping() -> f64 {
     1.0
@@ -83,10 +90,18 @@ impl ForceCmd {
                 stiffness,
                 damping_ratio,
                 client,
+                ttl_ms,
                 ..
             } => {
                 non_empty_id(id)?;
                 finite_vec3("target", target)?;
+                if let Some(ttl) = ttl_ms {
+                    if !(1..=MAX_TTL_MS).contains(ttl) {
+                        return Err(Error::out_of_range(format!(
+                            "ttl_ms must be 1 to {MAX_TTL_MS}, got {ttl}"
+                        )));
+                    }
+                }
                 if !(stiffness.is_finite() && *stiffness > 0.0) {
                     return Err(Error::out_of_range(format!(
                         "stiffness must be positive and finite, got {stiffness}"

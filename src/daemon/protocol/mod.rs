@@ -40,11 +40,12 @@ pub const MSGPACK_ENCODING: &str = "application/msgpack";
 
 /// The protocol additions beyond the core contract that this daemon speaks, as
 /// `info.additions` lists them.
-pub const ADDITIONS: [&str; 4] = [
+pub const ADDITIONS: [&str; 5] = [
     "stats.newton",
     packed::ADDITION,
     "info.session",
     "events.stopped",
+    "force.ttl_ms",
 ];
 
 /// A vector on the wire: `[x, y, z]`.

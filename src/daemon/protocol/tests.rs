@@ -45,6 +45,7 @@ fn every_command_round_trips() {
             stiffness: 400.0,
             damping_ratio: 0.5,
             client: None,
+            ttl_ms: None,
         },
         ForceCmd::Impulse {
             particles: vec![1],
@@ -187,6 +188,7 @@ fn every_reply_and_publication_round_trips() {
             stiffness: 100.0,
             damping_ratio: 1.0,
             client: Some("bob".into()),
+            ttl_ms: None,
         }],
     });
 }
@@ -207,6 +209,7 @@ fn python_dicts_decode_and_integers_fill_float_fields() {
             stiffness: 100.0,
             damping_ratio: 1.0,
             client: Some("alice".into()),
+            ttl_ms: None,
         }
     );
 
@@ -330,6 +333,7 @@ fn validation_checks_shapes_the_decoder_cannot() {
         stiffness,
         damping_ratio,
         client: None,
+        ttl_ms: None,
     };
     assert_eq!(drag(10.0, 0.0).validate(), Ok(()));
     assert_eq!(

@@ -2,6 +2,7 @@
 //! answered with an event and, for a query, a reply.
 
 use std::collections::BTreeMap;
+use std::time::Instant;
 
 use serde::Serialize;
 
@@ -26,6 +27,7 @@ impl Stepper {
             Command::Force(cmd) => {
                 let outcome = self.apply_force(&cmd);
                 if outcome.is_ok() {
+                    self.deadlines.note(&cmd, Instant::now());
                     self.record(RecordedCommand::Force(cmd.clone()));
                 }
                 self.answer(outcome, &key, &cmd, to);
@@ -34,6 +36,7 @@ impl Stepper {
                 if let Some(cmd) = self.shared.drags.take(&id, ticket) {
                     let outcome = self.apply_force(&cmd);
                     if outcome.is_ok() {
+                        self.deadlines.note(&cmd, Instant::now());
                         self.record(RecordedCommand::Force(cmd.clone()));
                     }
                     self.answer(outcome, &key, &cmd, to);
@@ -71,6 +74,9 @@ impl Stepper {
                     client: client.clone(),
                 });
                 let ids = self.sim.release_client(&client);
+                for id in &ids {
+                    self.deadlines.forget(id);
+                }
                 if !ids.is_empty() {
                     let event = Event::new(self.sim.tick(), self.sim.time(), EventKind::Released)
                         .with_reason(format!("client '{client}' went away"))
@@ -121,6 +127,27 @@ impl Stepper {
     fn energy_moved(&mut self) {
         self.rebase = true;
         self.halvings = 0;
+    }
+
+    /// Releases the drags whose `ttl_ms` ran out without a renewal: each one cleared (and
+    /// recorded as a clear, so a replay does the same), with a `released` event.
+    pub(super) fn expire_drags(&mut self) {
+        if self.deadlines.is_empty() {
+            return;
+        }
+        let now = Instant::now();
+        while let Some(id) = self.deadlines.pop_expired(now) {
+            if self.sim.clear_forces(Some(&id)).is_err() {
+                continue;
+            }
+            self.record(RecordedCommand::Force(ForceCmd::Clear {
+                id: Some(id.clone()),
+            }));
+            let event = Event::new(self.sim.tick(), self.sim.time(), EventKind::Released)
+                .with_reason(format!("drag '{id}' was not renewed within its ttl_ms"))
+                .with_detail("ids", vec![id]);
+            self.emit(event);
+        }
     }
 
     fn apply_force(&mut self, cmd: &ForceCmd) -> Result<(), Error> {

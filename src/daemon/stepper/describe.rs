@@ -73,6 +73,7 @@ impl Stepper {
                         stiffness: m.stiffness,
                         damping_ratio: m.damping_ratio,
                         client: f.client.clone(),
+                        ttl_ms: None,
                     },
                 })
                 .collect(),

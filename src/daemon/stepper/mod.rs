@@ -11,6 +11,7 @@
 //! (`shared`, `handover`) and what the daemon says of itself (`describe`).
 
 mod commands;
+mod deadman;
 mod describe;
 mod failure;
 mod handover;
@@ -133,6 +134,8 @@ pub struct Stepper {
     n_dragged: usize,
     /// The last good state, and the stepping thread's side of the hand-over.
     outbox: Outbox,
+    /// Drags with `ttl_ms`, due for release unless renewed.
+    deadlines: deadman::Deadlines,
 }
 
 impl Stepper {
@@ -199,6 +202,7 @@ impl Stepper {
             dragged: Vec::new(),
             n_dragged: 0,
             outbox: Outbox::new(n),
+            deadlines: deadman::Deadlines::default(),
         };
         stepper.publish_frame();
         stepper.refresh_info();
@@ -235,6 +239,7 @@ impl Stepper {
                     Err(RecvTimeoutError::Timeout) => {}
                     Err(RecvTimeoutError::Disconnected) => break,
                 }
+                self.expire_drags();
                 self.serve_energy();
                 self.pacer.restart();
                 continue;
@@ -246,6 +251,7 @@ impl Stepper {
                 Some(self.pacer.wait(&SystemClock))
             };
             self.drain();
+            self.expire_drags();
             if self.stop || matches!(self.state, RunState::Paused) {
                 continue;
             }

@@ -85,6 +85,10 @@ def parse_args():
                    help="mouse-spring stiffness per unit mass in 1/s^2 (default 100)")
     f.add_argument("--damping-ratio", type=float, default=1.0, metavar="ZETA",
                    help="mouse-spring damping ratio (default 1, critical)")
+    f.add_argument("--ttl-ms", type=int, default=None, metavar="MS",
+                   help="a deadman: the daemon releases the mouse spring MS milliseconds "
+                   "after the last drag of its id unless another renews it (--move renews "
+                   "it at every point; default: none)")
     f.add_argument("--client", metavar="NAME",
                    help="tag the force with NAME, hold the liveliness token "
                    "<prefix>/<sim>/clients/NAME and keep running until Ctrl-C; the force "
@@ -128,6 +132,8 @@ def parse_args():
         p.error("--seconds must be >= 0")
     if not (args.damping_ratio >= 0 and math.isfinite(args.damping_ratio)):
         p.error("--damping-ratio must be >= 0")
+    if args.ttl_ms is not None and not 1 <= args.ttl_ms <= 3_600_000:
+        p.error("--ttl-ms must be 1 to 3600000")
     return args
 
 
@@ -135,6 +141,8 @@ def spring(args, target):
     cmd = {"op": "drag", "id": args.id, "particle": args.particle,
            "target": [float(c) for c in target], "stiffness": args.stiffness,
            "damping_ratio": args.damping_ratio}
+    if args.ttl_ms is not None:
+        cmd["ttl_ms"] = args.ttl_ms
     if args.client:
         cmd["client"] = args.client
     return cmd

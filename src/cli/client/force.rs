@@ -53,6 +53,10 @@ pub enum ForceOp {
         /// Damping ratio zeta (1 is critical).
         #[arg(long, value_name = "Z", default_value_t = 1.0)]
         damping_ratio: f64,
+        /// Release the spring this many milliseconds after this drag unless another drag
+        /// of the id renews it (a deadman). None by default.
+        #[arg(long, value_name = "MS")]
+        ttl_ms: Option<u64>,
         #[command(flatten)]
         tag: ClientTag,
     },
@@ -109,6 +113,7 @@ pub async fn force(client: &Client, op: ForceOp) -> Result<(), ClientError> {
             target,
             stiffness,
             damping_ratio,
+            ttl_ms,
             tag,
         } => (
             ForceCmd::Drag {
@@ -118,7 +123,7 @@ pub async fn force(client: &Client, op: ForceOp) -> Result<(), ClientError> {
                 stiffness,
                 damping_ratio,
                 client: tag.client.clone(),
-                ttl_ms: None,
+                ttl_ms,
             },
             Some(tag),
         ),

@@ -155,6 +155,14 @@ async fn a_mouse_stream_is_applied_at_most_once_per_step() {
     rig.shutdown().await;
 }
 
+/// A summary's count of refusals, if the event is one.
+fn suppressed_of(e: &Event) -> Option<u64> {
+    e.detail
+        .as_ref()
+        .and_then(|d| d.get("suppressed"))
+        .and_then(|n| n.as_u64())
+}
+
 /// Refusals past the burst are not lost, only summarized: every put is accounted for, as an
 /// `applied` event, a `rejected` event of its own, or one of the summaries' counts.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -182,16 +190,28 @@ async fn a_flood_of_refused_puts_is_counted_exactly_in_summaries() {
             .expect("put");
     }
     let sent = started.elapsed();
-    // Wait until the queue has drained and the last window has closed: no event for 300 ms.
+    // Events are never dropped, so every put's outcome comes: read until all are accounted
+    // for (the deadline only turns a lost outcome into a failure instead of a hang).
     let mut seen = Vec::new();
-    loop {
-        tokio::time::sleep(Duration::from_millis(300)).await;
-        let more = events.take();
-        if more.is_empty() {
-            break;
-        }
-        seen.extend(more);
-        assert!(started.elapsed() < sent + 4 * TIMEOUT, "events never stop");
+    let accounted = |seen: &[Event]| -> usize {
+        seen.iter()
+            .filter(|e| e.key.as_deref() == Some(key.as_str()))
+            .map(|e| match (e.kind, suppressed_of(e)) {
+                (EventKind::Applied, _) => 1,
+                (EventKind::Rejected, Some(n)) => n as usize,
+                (EventKind::Rejected, None) => 1,
+                _ => 0,
+            })
+            .sum()
+    };
+    while accounted(&seen) < PUTS {
+        assert!(
+            started.elapsed() < sent + 4 * TIMEOUT,
+            "{} of {PUTS} outcomes came",
+            accounted(&seen)
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        seen.extend(events.take());
     }
     let on_key = |e: &&Event| e.key.as_deref() == Some(key.as_str());
     let applied = seen
@@ -204,12 +224,7 @@ async fn a_flood_of_refused_puts_is_counted_exactly_in_summaries() {
         .filter(on_key)
         .filter(|e| e.kind == EventKind::Rejected)
         .collect();
-    let suppressed = |e: &Event| {
-        e.detail
-            .as_ref()
-            .and_then(|d| d.get("suppressed"))
-            .and_then(|n| n.as_u64())
-    };
+    let suppressed = suppressed_of;
     let single = rejected.iter().filter(|e| suppressed(e).is_none()).count();
     let summaries: Vec<u64> = rejected.iter().filter_map(|e| suppressed(e)).collect();
     let counted: u64 = summaries.iter().sum();

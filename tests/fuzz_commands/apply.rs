@@ -20,8 +20,6 @@ use tokio::sync::{mpsc, oneshot};
 
 /// The longest a reply to anything may take before the test calls the daemon stuck.
 const STUCK: Duration = Duration::from_secs(10);
-/// How long to wait for a reply before assuming the command left the loop running or stepping.
-const RUNNING: Duration = Duration::from_millis(5);
 
 fn scene(file: &str) -> Scene {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -246,14 +244,30 @@ fn apply_one(lp: &mut Loop, kind: Kind, bytes: &[u8]) -> Result<(), TestCaseErro
     let before = lp.snapshot()?;
     lp.events();
     let key = lp.key(kind).to_string();
-    let outcome = lp.send(command, &key, RUNNING)?;
+    // A command that can leave the loop running is followed by a pause at once, without
+    // waiting on the clock; any other must be answered (a refusal included) within STUCK.
+    let runs = matches!(
+        &command,
+        Command::Control(
+            ControlCmd::Resume {} | ControlCmd::RunUntil { .. } | ControlCmd::Step { .. }
+        )
+    );
+    let outcome = lp.send(command, &key, if runs { Duration::ZERO } else { STUCK })?;
     let answer = match outcome {
         Outcome::Answered(result) => Some(result),
-        Outcome::Running(rx) => {
-            // It runs: pause it, and the run's own answer must come.
+        Outcome::Running(rx) if runs => {
+            // Pause it: the pause applies after it, in order, and its own answer must come
+            // (done, interrupted, or refused: a refusal has its `rejected` event).
             lp.pause()?;
-            let _finished_or_interrupted = lp.wait(rx, &shown)?;
-            None
+            match lp.wait(rx, &shown)? {
+                Ok(_) => None,
+                Err(e) => Some(Err(e)),
+            }
+        }
+        Outcome::Running(_) => {
+            return Err(TestCaseError::fail(format!(
+                "no answer to {shown} in {STUCK:?}"
+            )))
         }
     };
     let events = lp.events();

@@ -102,13 +102,13 @@ fn scene() -> Scene {
 
 const CHILD_ENV: &str = "PARTICLED_RECORD_CHILD";
 
-/// Not a test on its own: run by `a_recorder_killed_mid_write_leaves_a_readable_file` in a
-/// child process, which records until it is killed.
+/// Not a test on its own (hence ignored, so that no run counts it as a pass): the child
+/// process of `a_recorder_killed_mid_write_leaves_a_readable_file`, run by its exact name
+/// with `--ignored`, which records until it is killed.
 #[test]
+#[ignore = "the child process of a_recorder_killed_mid_write_leaves_a_readable_file"]
 fn recording_child() {
-    let Some(path) = std::env::var_os(CHILD_ENV) else {
-        return;
-    };
+    let path = std::env::var_os(CHILD_ENV).expect("run by its parent test, which sets the path");
     let mut rec = Recorder::start(&path, SCENE, SCENE_NAME, 1).expect("recorder");
     let mut sim = scene().build();
     rec.state_of(&sim);
@@ -151,7 +151,7 @@ fn a_recorder_killed_mid_write_leaves_a_readable_file() {
     let path = temp("killed.mcap");
     let _ = std::fs::remove_file(&path);
     let child = std::process::Command::new(std::env::current_exe().expect("test binary"))
-        .args(["--exact", "recording_child", "--nocapture"])
+        .args(["--exact", "recording_child", "--ignored", "--nocapture"])
         .env(CHILD_ENV, &path)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())

@@ -572,6 +572,7 @@ impl Daemon {
             tokio::spawn(publish_stats(
                 stats,
                 shared.clone(),
+                inlet.admission.clone(),
                 settings.stats_period(),
             )),
             tokio::spawn(publish_events(
@@ -657,7 +658,12 @@ pub(super) async fn matching(publisher: &Publisher<'_>) -> bool {
 }
 
 /// Publishes `Stats` at `period` when somebody listens.
-async fn publish_stats(publisher: Publisher<'static>, shared: Arc<Shared>, period: Duration) {
+async fn publish_stats(
+    publisher: Publisher<'static>,
+    shared: Arc<Shared>,
+    admission: Arc<Admission>,
+    period: Duration,
+) {
     let mut interval = tokio::time::interval(period);
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     loop {
@@ -667,7 +673,8 @@ async fn publish_stats(publisher: Publisher<'static>, shared: Arc<Shared>, perio
         if !matching(&publisher).await {
             continue;
         }
-        let stats = lock(&shared.board).stats();
+        let mut stats = lock(&shared.board).stats();
+        stats.queue = Some(admission.figures());
         if let Err(e) = publisher.put(protocol::encode(&stats)).await {
             tracing::warn!("stats not published: {e}");
         }

@@ -9,8 +9,9 @@ use crate::common_daemon::{detail_code, particle_on_line, within, Rig, TIMEOUT};
 use crate::{constant, set_params};
 use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, Code, ControlCmd, EventKind, WireValue};
+use particled::daemon::protocol::{self, Code, ControlCmd, EventKind, Stats, WireValue};
 use particled::daemon::{Daemon, DaemonConfig, DaemonError};
+use zenoh::handlers::FifoChannel;
 use zenoh::sample::SampleKind;
 
 /// Puts and gets sent back to back, without waiting for any answer, apply in the order they
@@ -82,8 +83,18 @@ async fn info_and_pause_get_through_a_full_command_lane_and_no_outcome_is_lost()
     settings.commands.rejection_burst = 1000;
     let mut scene = particle_on_line();
     scene.rtf = 0.005; // dt = 1 ms: one step every 0.2 s of wall time
+    settings.publish.stats_hz = 50.0;
     let rig = Rig::start_scene(settings, scene, false).await;
     let events = rig.events().await;
+    let stats = within(
+        "subscribe to stats",
+        rig.client
+            .declare_subscriber(rig.keys.stats())
+            .with(FifoChannel::new(4096))
+            .into_future(),
+    )
+    .await
+    .expect("stats subscriber");
     const N: usize = 100;
     for i in 0..N {
         let cmd = constant(&format!("f{i}"), vec![0], [0.0, 1.0, 0.0], None);
@@ -123,6 +134,29 @@ async fn info_and_pause_get_through_a_full_command_lane_and_no_outcome_is_lost()
     // The pause came after every put: all applied ones are in the snapshot.
     let snap = rig.snapshot().await;
     assert_eq!(snap.forces.len(), applied);
+    // And once nothing waits, stats count every refusal.
+    let queue = within("stats with an empty queue", async {
+        loop {
+            let sample = stats.recv_async().await.expect("stats");
+            let stats: Stats = protocol::decode(&sample.payload().to_bytes()).expect("Stats");
+            let queue = stats.queue.expect("stats.queue");
+            // Earlier stats (from the flood) show the puts still waiting.
+            if queue.commands == 0 && queue.control == 0 {
+                return queue;
+            }
+        }
+    })
+    .await;
+    assert_eq!(
+        (queue.commands, queue.control, queue.refused_control),
+        (0, 0, 0)
+    );
+    assert!(rig
+        .info()
+        .await
+        .additions
+        .iter()
+        .any(|a| a == "stats.queue"));
     rig.shutdown().await;
 }
 

@@ -43,6 +43,23 @@ pub struct Stats {
     pub newton: Option<Newton>,
     pub energy: Energy,
     pub particles: u32,
+    /// The command queue (a protocol addition, `stats.queue`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub queue: Option<QueueStats>,
+}
+
+/// What waits in the command queue's two lanes now, and what each has refused since the
+/// start because it was full: nothing shed goes uncounted.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct QueueStats {
+    /// Force, drag and parameter commands waiting.
+    pub commands: u64,
+    /// Run-control commands waiting.
+    pub control: u64,
+    /// Force, drag and parameter commands refused for a full lane.
+    pub refused_commands: u64,
+    /// Run-control commands refused for a full lane.
+    pub refused_control: u64,
 }
 
 /// Median, 99th percentile and maximum over a recent window.

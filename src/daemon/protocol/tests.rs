@@ -131,6 +131,12 @@ fn every_reply_and_publication_round_trips() {
             total: -1.0,
         },
         particles: 100,
+        queue: Some(QueueStats {
+            commands: 3,
+            control: 0,
+            refused_commands: 17,
+            refused_control: 0,
+        }),
     });
     round_trip(
         &Event::new(5, 0.005, EventKind::Rejected)

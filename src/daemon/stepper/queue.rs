@@ -13,6 +13,7 @@
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 use super::Command;
+use crate::daemon::protocol::QueueStats;
 
 /// Places for the daemon's own requests beyond the two lanes' budgets.
 const INTERNAL: usize = 64;
@@ -109,6 +110,17 @@ impl Admission {
     /// Whether a control command waits in the queue.
     pub fn control_waiting(&self) -> bool {
         self.queued[1].load(Ordering::Acquire) > 0
+    }
+
+    /// What waits and what was refused, as `stats.queue` shows it.
+    pub fn figures(&self) -> QueueStats {
+        let (refused_commands, refused_control) = self.refused();
+        QueueStats {
+            commands: self.queued[0].load(Ordering::Relaxed) as u64,
+            control: self.queued[1].load(Ordering::Relaxed) as u64,
+            refused_commands,
+            refused_control,
+        }
     }
 
     /// Commands refused for a full lane since the start: (commands, control).

@@ -66,6 +66,7 @@ impl Board {
             newton: self.newton,
             energy: self.energy,
             particles: self.particles,
+            queue: None,
         }
     }
 }

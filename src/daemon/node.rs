@@ -624,7 +624,7 @@ enum Qos {
     /// data priority.
     Latest,
     /// An outcome (events): never dropped (blocking congestion control), at a priority
-    /// above the states', unbatched.
+    /// above the states'.
     Outcome,
 }
 
@@ -642,8 +642,7 @@ async fn declare_publisher(
             .priority(Priority::Data),
         Qos::Outcome => publisher
             .congestion_control(CongestionControl::Block)
-            .priority(Priority::InteractiveLow)
-            .express(true),
+            .priority(Priority::InteractiveLow),
     };
     publisher.await.map_err(zenoh_error)
 }

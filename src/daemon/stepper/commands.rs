@@ -62,6 +62,10 @@ impl Stepper {
                     Ok(Some(values)) => reply(to, Ok(protocol::encode(&values))),
                     Ok(None) => {
                         self.energy_moved();
+                        if to.is_some() {
+                            // Whoever waits for this reply may ask `info` next.
+                            self.flush_info();
+                        }
                         self.record(RecordedCommand::Param(cmd.clone()));
                         self.answer(Ok(()), &key, &cmd, to)
                     }

@@ -136,6 +136,10 @@ pub struct Stepper {
     outbox: Outbox,
     /// Drags with `ttl_ms`, due for release unless renewed.
     deadlines: deadman::Deadlines,
+    /// What `info` shows changed since the cache was last encoded: it is encoded again once
+    /// at the end of the boundary (or before the reply to an acknowledged change), so that a
+    /// flood of parameter puts costs one encoding a step, not one a command.
+    info_stale: bool,
 }
 
 impl Stepper {
@@ -203,6 +207,7 @@ impl Stepper {
             n_dragged: 0,
             outbox: Outbox::new(n),
             deadlines: deadman::Deadlines::default(),
+            info_stale: false,
         };
         stepper.publish_frame();
         stepper.refresh_info();
@@ -320,6 +325,14 @@ impl Stepper {
             if self.stop {
                 break;
             }
+        }
+        self.flush_info();
+    }
+
+    /// Encodes `info` again if what it shows changed.
+    pub(super) fn flush_info(&mut self) {
+        if std::mem::take(&mut self.info_stale) {
+            self.refresh_info();
         }
     }
 

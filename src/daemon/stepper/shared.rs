@@ -137,7 +137,7 @@ impl Stepper {
         board.t = self.sim.time();
         board.energy = energy(&self.sim);
         drop(board);
-        self.refresh_info();
+        self.info_stale = true;
     }
 }
 

@@ -5,6 +5,7 @@ pub mod bus;
 pub mod clock;
 pub mod config;
 pub mod drags;
+mod inlet;
 pub mod node;
 pub mod priority;
 pub mod protocol;

@@ -72,9 +72,9 @@ async fn puts_and_gets_sent_back_to_back_apply_in_the_order_they_were_sent() {
 
 /// With a command lane of 8 places drained one a step, and a step every 0.2 s, a burst of
 /// 100 force puts fills the lane: every put still has exactly one outcome (applied or
-/// rejected with `incorrect_state`), `info` answers at once from its cache, and `pause` gets
-/// through its own lane and is applied at the next boundary, after everything queued
-/// ahead of it.
+/// rejected with `incorrect_state`), `info` answers at once from its cache, and a snapshot
+/// and `pause` get through their own lane and are applied at the next boundary, after
+/// everything queued ahead of them.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn info_and_pause_get_through_a_full_command_lane_and_no_outcome_is_lost() {
     let mut settings = Settings::default();
@@ -103,6 +103,10 @@ async fn info_and_pause_get_through_a_full_command_lane_and_no_outcome_is_lost()
     let info = rig.info().await;
     assert_eq!(info.name, "particle_on_line");
     assert!(info.session.is_some(), "{info:?}");
+    // A snapshot waits in the control lane: answered at the next boundary, after what the
+    // flood queued ahead of it.
+    let during = rig.snapshot().await;
+    assert!(!during.forces.is_empty(), "{:?}", during.forces);
     let paused = rig
         .control(ControlCmd::Pause {})
         .await

@@ -4,7 +4,7 @@
 //!
 //! Force, parameter and drag commands share the `commands` lane (`commands.queue_capacity`
 //! places); run control (pause, resume, reset, step, run_until) has a lane of its own
-//! (`commands.control_capacity`). The channel holds both budgets and a little more for what
+//! (`commands.control_capacity`), which snapshots share. The channel holds both budgets and a little more for what
 //! the daemon sends itself (a client's release, shutdown), which waits for room rather than
 //! being refused. While a control command waits, the stepping thread applies everything
 //! ahead of it at the next boundary, past `commands.max_per_step`: a pause is reached at the
@@ -23,10 +23,10 @@ const INTERNAL: usize = 64;
 pub enum Lane {
     /// Forces, drags and parameters.
     Commands,
-    /// Run control.
+    /// Run control, and snapshots.
     Control,
-    /// The daemon's own requests (a client's release, shutdown, info, snapshot): no budget,
-    /// only the channel's room.
+    /// The daemon's own requests (a client's release, shutdown): no budget, only the
+    /// channel's room.
     Internal,
 }
 
@@ -34,12 +34,12 @@ impl Lane {
     pub fn of(command: &Command) -> Lane {
         match command {
             Command::Force(_) | Command::Param(_) | Command::Drag { .. } => Lane::Commands,
-            Command::Control(_) => Lane::Control,
-            Command::Release { .. }
-            | Command::Info
-            | Command::Snapshot
-            | Command::Shutdown
-            | Command::Panic(_) => Lane::Internal,
+            // A snapshot is read at a boundary: it waits in the control lane, so that a
+            // flood neither refuses it nor holds it back past the next boundary.
+            Command::Control(_) | Command::Snapshot => Lane::Control,
+            Command::Release { .. } | Command::Info | Command::Shutdown | Command::Panic(_) => {
+                Lane::Internal
+            }
         }
     }
 

@@ -9,6 +9,8 @@
 //! `events` can be told apart), learns from that echo the tick the daemon applied it at, and
 //! measures from the put to the arrival of the first state of a later tick (the first state
 //! computed with the force). States are published as each step ends (publish.state_hz = 1000).
+//! Beside it, in the same run: Zenoh's own latency from a put to a subscriber in a second
+//! client session of the daemon's port, and the goal (one period plus twice its p99).
 
 use std::path::Path;
 use std::sync::{Arc, Mutex};
@@ -85,7 +87,10 @@ async fn run(seconds: f64) {
     // When each state tick arrived, and the tick each probe force was applied at.
     let arrivals: Arc<Mutex<Vec<(u64, Instant)>>> = Arc::default();
     let applied: Arc<Mutex<Vec<(f64, u64)>>> = Arc::default();
+    // Woken by every state and event, so a probe sees its answer without polling a timer.
+    let wake = Arc::new(tokio::sync::Notify::new());
     let arrivals_in = arrivals.clone();
+    let wake_state = wake.clone();
     let _state_sub = client
         .declare_subscriber(keys.state())
         .callback(move |s| {
@@ -93,10 +98,12 @@ async fn run(seconds: f64) {
             if let Ok(state) = protocol::decode::<State>(&s.payload().to_bytes()) {
                 arrivals_in.lock().unwrap().push((state.tick, at));
             }
+            wake_state.notify_one();
         })
         .await
         .expect("state subscriber");
     let applied_in = applied.clone();
+    let wake_event = wake.clone();
     let _events_sub = client
         .declare_subscriber(keys.events())
         .callback(move |s| {
@@ -112,6 +119,7 @@ async fn run(seconds: f64) {
             if let (protocol::EventKind::Applied, Some(fy)) = (event.kind, fy) {
                 applied_in.lock().unwrap().push((fy, event.tick));
             }
+            wake_event.notify_one();
         })
         .await
         .expect("events subscriber");
@@ -163,15 +171,17 @@ async fn run(seconds: f64) {
                 latencies.push((at - sent).as_secs_f64() * 1e6);
                 break;
             }
-            if Instant::now() > deadline {
+            let now = Instant::now();
+            if now > deadline {
                 timeouts += 1;
                 break;
             }
-            tokio::time::sleep(Duration::from_micros(200)).await;
+            let _ = tokio::time::timeout(deadline - now, wake.notified()).await;
         }
         applied.lock().unwrap().clear();
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
+    let loopback = zenoh_loopback(&client, port, 400).await;
     let stats = stats.lock().unwrap().clone();
     latencies.sort_by(f64::total_cmp);
     let mut rtf: Vec<f64> = stats.iter().filter(|s| !s.paused).map(|s| s.rtf).collect();
@@ -210,6 +220,61 @@ async fn run(seconds: f64) {
         timeouts,
         dt * 1e6
     );
+    println!(
+        "zenoh's own put -> subscriber in another session, through the daemon's peer, same run: {} probes, p50 {:.0} us, p99 {:.0} us, max {:.0} us",
+        loopback.len(),
+        quantile(&loopback, 0.5),
+        quantile(&loopback, 0.99),
+        loopback.last().copied().unwrap_or(f64::NAN)
+    );
+    println!(
+        "goal: put -> state p99 at most one period plus twice zenoh's p99 = {:.0} us",
+        dt * 1e6 + 2.0 * quantile(&loopback, 0.99)
+    );
     drop(client);
     daemon.shutdown().await.expect("shutdown");
+}
+
+/// Zenoh's own latency on the same path shape as a command and its state (client to the
+/// daemon's peer, and on to a client): `n` puts from `client` to a subscriber in a second
+/// client session of the daemon's port, each timed from the put to the callback. Sorted, in
+/// microseconds.
+async fn zenoh_loopback(client: &zenoh::Session, port: u16, n: u64) -> Vec<f64> {
+    let echo = zenoh::open(loopback_config(0, &[port]).expect("config"))
+        .await
+        .expect("echo session");
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+    let key = "particled/bench/loopback";
+    let _sub = echo
+        .declare_subscriber(key)
+        .callback(move |s| {
+            let at = Instant::now();
+            let bytes = s.payload().to_bytes();
+            let seq = u64::from_le_bytes(bytes[..8].try_into().unwrap_or([0; 8]));
+            let _ = tx.send((seq, at));
+        })
+        .await
+        .expect("echo subscriber");
+    let publisher = client.declare_publisher(key).await.expect("publisher");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let mut out = Vec::new();
+    for seq in 1..=n {
+        let sent = Instant::now();
+        publisher
+            .put(seq.to_le_bytes().to_vec())
+            .await
+            .expect("put");
+        while let Ok(Some((got, at))) =
+            tokio::time::timeout(Duration::from_millis(500), rx.recv()).await
+        {
+            if got == seq {
+                out.push((at - sent).as_secs_f64() * 1e6);
+                break;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    drop(echo);
+    out.sort_by(f64::total_cmp);
+    out
 }

@@ -9,6 +9,19 @@ use particled::daemon::config::Settings;
 use particled::daemon::protocol::{self, Code, ControlCmd, Event, EventKind, ParamCmd, WireValue};
 use serde_json::json;
 
+/// Pulls particle_on_line's particle with 10 N and switches to explicit Euler at `dt`.
+async fn pull_under_euler(rig: &Rig, dt: f64) {
+    rig.force(&constant("pull", vec![0], [0.0, 10.0, 0.0], None))
+        .await
+        .expect("force set");
+    rig.param(&set_params(&[
+        ("integrator", WireValue::Str("euler".into())),
+        ("dt", WireValue::Float(dt)),
+    ]))
+    .await
+    .expect("params set");
+}
+
 /// A step that blows up leaves the simulation at its last good state, paused, with a
 /// `blowup` event carrying the diagnostics; it never holds or publishes a NaN. Found by the
 /// penalty sweep: a NaN used to stay in the state after the blow-up, so every later step
@@ -18,16 +31,8 @@ use serde_json::json;
 async fn regression_a_blow_up_rolls_back_to_the_last_good_state() {
     let rig = Rig::start(true).await;
     let events = rig.events().await;
-    rig.force(&constant("pull", vec![0], [0.0, 10.0, 0.0], None))
-        .await
-        .expect("force set");
     // Explicit Euler at h w = 0.5 * 31.6: the amplitude grows ~16x a step.
-    rig.param(&set_params(&[
-        ("integrator", WireValue::Str("euler".into())),
-        ("dt", WireValue::Float(0.5)),
-    ]))
-    .await
-    .expect("params set");
+    pull_under_euler(&rig, 0.5).await;
     let err = rig
         .control(ControlCmd::Step { n: 1000 })
         .await
@@ -83,15 +88,7 @@ async fn regression_a_blow_up_rolls_back_to_the_last_good_state() {
 async fn blowup_tick(poll: bool) -> u64 {
     let rig = Rig::start(true).await;
     let events = rig.events().await;
-    rig.force(&constant("pull", vec![0], [0.0, 10.0, 0.0], None))
-        .await
-        .expect("force set");
-    rig.param(&set_params(&[
-        ("integrator", WireValue::Str("euler".into())),
-        ("dt", WireValue::Float(0.03)),
-    ]))
-    .await
-    .expect("params set");
+    pull_under_euler(&rig, 0.03).await;
     let steps = if poll { 1 } else { 1000 };
     let mut caught = false;
     for _ in 0..1000 {
@@ -142,15 +139,7 @@ async fn the_halve_dt_policy_finds_a_stable_step() {
     settings.guard.policy = particled::daemon::config::BlowupPolicy::HalveDt;
     let rig = Rig::start_with(settings, true).await;
     let events = rig.events().await;
-    rig.force(&constant("pull", vec![0], [0.0, 10.0, 0.0], None))
-        .await
-        .expect("force set");
-    rig.param(&set_params(&[
-        ("integrator", WireValue::Str("euler".into())),
-        ("dt", WireValue::Float(0.5)),
-    ]))
-    .await
-    .expect("params set");
+    pull_under_euler(&rig, 0.5).await;
     // Euler on the damped penalty mode (w = 31.6, zeta = 0.33) is stable for
     // h < 2 zeta / w = 0.021 s: from 0.5 that takes five halvings, to 0.015625.
     let done = rig

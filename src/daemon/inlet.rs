@@ -16,9 +16,6 @@ use super::rejections::Rejections;
 use super::stepper::{Admission, Command, Lane, Request, Shared};
 use super::sync::lock;
 
-/// The command of a query that takes no payload.
-pub(super) type MakeCommand = fn() -> Command;
-
 /// How a command is decoded from its payload.
 pub(super) type Decoder = fn(&[u8], usize) -> Result<Command, Error>;
 
@@ -32,6 +29,11 @@ pub(super) fn decode_param(p: &[u8], limit: usize) -> Result<Command, Error> {
     Ok(Command::Param(protocol::decode_bounded::<ParamCmd>(
         p, limit,
     )?))
+}
+
+/// `P/snapshot` takes no payload: whatever comes is ignored.
+pub(super) fn decode_snapshot(_: &[u8], _: usize) -> Result<Command, Error> {
+    Ok(Command::Snapshot)
 }
 
 pub(super) fn decode_control(p: &[u8], limit: usize) -> Result<Command, Error> {
@@ -158,24 +160,12 @@ impl Inlet {
     /// Answers a query: decode and queue in the bus's callback, so that queries and puts
     /// reach the stepping thread in the order they arrived; then wait for the answer off
     /// the callback and reply on `key`.
-    pub(super) fn on_query(
-        &self,
-        key: String,
-        decode: Option<Decoder>,
-        fixed: Option<MakeCommand>,
-        query: Query,
-    ) {
-        let command = match (decode, fixed) {
-            (Some(decode), _) => {
-                let payload = query
-                    .payload()
-                    .map(|p| p.to_bytes().into_owned())
-                    .unwrap_or_default();
-                decode(&payload, self.max_payload)
-            }
-            (None, Some(make)) => Ok(make()),
-            (None, None) => Err(Error::internal("no command for this key")),
-        };
+    pub(super) fn on_query(&self, key: String, decode: Decoder, query: Query) {
+        let payload = query
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
+        let command = decode(&payload, self.max_payload);
         let answer = match command {
             Err(e) => {
                 self.reject_put(&key, &e);

@@ -23,7 +23,7 @@ use super::bus::msgpack;
 use super::config::Settings;
 use super::drags::Scope;
 use super::inlet::{
-    decode_control, decode_force, decode_param, send_reply, Decoder, Inlet, MakeCommand,
+    decode_control, decode_force, decode_param, decode_snapshot, send_reply, Decoder, Inlet,
 };
 use super::priority;
 use super::protocol::{self, Event, EventKind, KeySpace, ProtocolError};
@@ -261,9 +261,7 @@ impl Daemon {
             queryables.push(
                 session
                     .declare_queryable(key)
-                    .callback(move |query| {
-                        query_inlet.on_query(query_key.clone(), Some(decode), None, query)
-                    })
+                    .callback(move |query| query_inlet.on_query(query_key.clone(), decode, query))
                     .await
                     .map_err(zenoh_error)?,
             );
@@ -285,19 +283,16 @@ impl Daemon {
                 .await
                 .map_err(zenoh_error)?,
         );
-        let fixed: [(&str, MakeCommand); 1] = [(keys.snapshot(), || Command::Snapshot)];
-        for (key, make) in fixed {
-            let (query_inlet, query_key) = (inlet.clone(), key.to_string());
-            queryables.push(
-                session
-                    .declare_queryable(key)
-                    .callback(move |query| {
-                        query_inlet.on_query(query_key.clone(), None, Some(make), query)
-                    })
-                    .await
-                    .map_err(zenoh_error)?,
-            );
-        }
+        let (query_inlet, query_key) = (inlet.clone(), keys.snapshot().to_string());
+        queryables.push(
+            session
+                .declare_queryable(keys.snapshot())
+                .callback(move |query| {
+                    query_inlet.on_query(query_key.clone(), decode_snapshot, query)
+                })
+                .await
+                .map_err(zenoh_error)?,
+        );
 
         // A client's token going away releases the forces it tagged.
         let (release_inlet, release_keys) = (inlet.clone(), keys.clone());

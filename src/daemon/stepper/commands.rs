@@ -24,22 +24,10 @@ impl Stepper {
             reply: to,
         } = request;
         match command {
-            Command::Force(cmd) => {
-                let outcome = self.apply_force(&cmd);
-                if outcome.is_ok() {
-                    self.deadlines.note(&cmd, Instant::now());
-                    self.record(RecordedCommand::Force(cmd.clone()));
-                }
-                self.answer(outcome, &key, &cmd, to);
-            }
+            Command::Force(cmd) => self.force(cmd, &key, to),
             Command::Drag { id, ticket } => {
                 if let Some(cmd) = self.shared.drags.take(&id, ticket) {
-                    let outcome = self.apply_force(&cmd);
-                    if outcome.is_ok() {
-                        self.deadlines.note(&cmd, Instant::now());
-                        self.record(RecordedCommand::Force(cmd.clone()));
-                    }
-                    self.answer(outcome, &key, &cmd, to);
+                    self.force(cmd, &key, to);
                 }
             }
             Command::Param(cmd) => {
@@ -152,6 +140,17 @@ impl Stepper {
                 .with_detail("ids", vec![id]);
             self.emit(event);
         }
+    }
+
+    /// Applies a force command; once applied, its deadman deadline (if any) is noted and
+    /// it is recorded. Answered either way.
+    fn force(&mut self, cmd: ForceCmd, key: &str, to: Option<Reply>) {
+        let outcome = self.apply_force(&cmd);
+        if outcome.is_ok() {
+            self.deadlines.note(&cmd, Instant::now());
+            self.record(RecordedCommand::Force(cmd.clone()));
+        }
+        self.answer(outcome, key, &cmd, to);
     }
 
     fn apply_force(&mut self, cmd: &ForceCmd) -> Result<(), Error> {

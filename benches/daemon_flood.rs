@@ -16,6 +16,15 @@
 //!
 //! The flooding client is a separate process (this program, started again with
 //! `--flood-client`), as a real client would be; it shares the machine's cores with the daemon.
+//! With `-- --python` it is `benches/python_flood.py` instead, run by `$PARTICLED_PYTHON` (or
+//! the checkout's `.venv/bin/python`, which `scripts/test` makes): the rate a Python client
+//! can produce.
+//!
+//! During every phase a probe asks `info` every 20 ms, and sends a `pause` and then a `resume`
+//! (each an acknowledged `get`) every 250 ms (`-- --control-probe-ms N`; 0: never), and times
+//! each reply from its `get`. The real-time factor
+//! leaves out the time the probe held the daemon paused (from the `pause` reply to the
+//! `resume` reply).
 //!
 //! For each phase: the real-time factor over the phase (simulated time over wall time, from
 //! the ticks and times of the `stats` messages and their arrival), the loop's own `rtf` figure
@@ -31,7 +40,9 @@ use std::time::{Duration, Instant};
 
 use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
 use particled::daemon::config::{Priority, Settings};
-use particled::daemon::protocol::{self, Event, EventKind, ForceCmd, ParamCmd, Stats, WireValue};
+use particled::daemon::protocol::{
+    self, ControlCmd, Event, EventKind, ForceCmd, ParamCmd, Stats, WireValue,
+};
 use particled::daemon::{Daemon, DaemonConfig};
 use particled::headless::load_scene;
 use zenoh::qos::CongestionControl;
@@ -90,6 +101,7 @@ impl Flood {
 /// One phase's figures.
 struct Figures {
     rtf_measured: f64,
+    rtf_running: f64,
     rtf_reported: f64,
     late_p50: f64,
     late_p99: f64,
@@ -103,6 +115,17 @@ struct Figures {
     rejected_full: u64,
     rejected_other: u64,
     rejected_events: u64,
+    probes: Probes,
+}
+
+/// The probe's reply times, in microseconds, and the wall time it held the daemon paused.
+#[derive(Clone, Default)]
+struct Probes {
+    info_us: Vec<f64>,
+    pause_us: Vec<f64>,
+    resume_us: Vec<f64>,
+    failed: u64,
+    paused: Duration,
 }
 
 #[derive(Default)]
@@ -119,6 +142,8 @@ fn main() {
     let mut client_nice = None;
     let mut spin_margin_us = None;
     let mut priority = Priority::Normal;
+    let mut python = false;
+    let mut control_probe_ms = 250u64;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
@@ -153,6 +178,15 @@ fn main() {
                     other => panic!("--priority takes normal or realtime, got {other:?}"),
                 };
             }
+            // A Python flooding client.
+            "--python" => python = true,
+            // How often the probe sends a pause and a resume (0: never).
+            "--control-probe-ms" => {
+                control_probe_ms = args
+                    .next()
+                    .and_then(|n| n.parse().ok())
+                    .expect("--control-probe-ms takes a number");
+            }
             // The flooding client: `--flood-client PORT SIM MODE`.
             "--flood-client" => {
                 let port: u16 = args.next().and_then(|p| p.parse().ok()).expect("a port");
@@ -171,7 +205,14 @@ fn main() {
     match client {
         Some((_, _, Flood::CpuLoad)) => burn(seconds),
         Some((port, sim, mode)) => runtime.block_on(flood(port, &sim, mode, seconds)),
-        None => runtime.block_on(run(seconds, client_nice, spin_margin_us, priority)),
+        None => runtime.block_on(run(Options {
+            seconds,
+            client_nice,
+            spin_margin_us,
+            priority,
+            python,
+            control_probe: Duration::from_millis(control_probe_ms),
+        })),
     }
 }
 
@@ -237,12 +278,92 @@ async fn flood(port: u16, sim: &str, mode: Flood, seconds: f64) {
     let _ = session.close().await;
 }
 
-async fn run(
+/// How the bench runs.
+struct Options {
     seconds: f64,
     client_nice: Option<i32>,
     spin_margin_us: Option<u64>,
     priority: Priority,
-) {
+    python: bool,
+    control_probe: Duration,
+}
+
+/// The Python that runs `benches/python_flood.py`.
+fn python() -> std::path::PathBuf {
+    match std::env::var_os("PARTICLED_PYTHON").filter(|p| !p.is_empty()) {
+        Some(p) => p.into(),
+        None => Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"),
+    }
+}
+
+/// One acknowledged `get` on `key`: the time to its reply, or `None` without an ok reply.
+async fn ask(session: &zenoh::Session, key: &str, payload: Option<Vec<u8>>) -> Option<Duration> {
+    let started = Instant::now();
+    let mut get = session
+        .get(key)
+        .priority(zenoh::qos::Priority::InteractiveHigh)
+        .timeout(Duration::from_secs(2));
+    if let Some(payload) = payload {
+        get = get.payload(payload).encoding(msgpack());
+    }
+    let replies = get.await.ok()?;
+    let reply = replies.recv_async().await.ok()?;
+    reply.result().ok()?;
+    Some(started.elapsed())
+}
+
+/// Asks `info` every 20 ms, and sends `pause` and then `resume` every `control` (none when
+/// zero), until `stop` is set.
+async fn probe(
+    session: zenoh::Session,
+    keys: protocol::KeySpace,
+    control: Duration,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+) -> Probes {
+    let mut probes = Probes::default();
+    let us = |d: Duration| d.as_secs_f64() * 1e6;
+    let pause = protocol::encode(&ControlCmd::Pause {});
+    let resume = protocol::encode(&ControlCmd::Resume {});
+    let mut tick = tokio::time::interval(Duration::from_millis(20));
+    let mut last_pause = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        tick.tick().await;
+        match ask(&session, keys.info(), None).await {
+            Some(d) => probes.info_us.push(us(d)),
+            None => probes.failed += 1,
+        }
+        if control.is_zero() || last_pause.elapsed() < control {
+            continue;
+        }
+        last_pause = Instant::now();
+        let Some(d) = ask(&session, keys.control(), Some(pause.clone())).await else {
+            probes.failed += 1;
+            continue;
+        };
+        probes.pause_us.push(us(d));
+        let paused_at = Instant::now();
+        // Resume until it is acknowledged: a paused daemon would spoil the phase.
+        loop {
+            if let Some(d) = ask(&session, keys.control(), Some(resume.clone())).await {
+                probes.resume_us.push(us(d));
+                break;
+            }
+            probes.failed += 1;
+        }
+        probes.paused += paused_at.elapsed();
+    }
+    probes
+}
+
+async fn run(options: Options) {
+    let Options {
+        seconds,
+        client_nice,
+        spin_margin_us,
+        priority,
+        python: use_python,
+        control_probe,
+    } = options;
     let scene = load_scene(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/particle_on_line.toml"),
     )
@@ -334,27 +455,50 @@ async fn run(
         ] {
             c.store(0, Ordering::Relaxed);
         }
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let prober = tokio::spawn(probe(
+            watcher.clone(),
+            keys.clone(),
+            control_probe,
+            stop.clone(),
+        ));
         let child = (flood != Flood::Quiet).then(|| {
-            let exe = std::env::current_exe().expect("this program");
+            let (program, script): (std::path::PathBuf, Option<std::path::PathBuf>) = if use_python
+                && flood != Flood::CpuLoad
+            {
+                let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/python_flood.py");
+                (python(), Some(script))
+            } else {
+                (std::env::current_exe().expect("this program"), None)
+            };
             let mut command = match client_nice {
                 Some(n) => {
                     let mut c = std::process::Command::new("nice");
-                    c.args(["-n", &n.to_string()]).arg(exe);
+                    c.args(["-n", &n.to_string()]).arg(&program);
                     c
                 }
-                None => std::process::Command::new(exe),
+                None => std::process::Command::new(&program),
             };
-            command
-                .args([
-                    "--flood-client",
+            match script {
+                Some(script) => command.arg(script).args([
                     &port.to_string(),
                     daemon.name(),
                     flood.arg(),
-                ])
-                .args(["--seconds", &seconds.to_string()])
+                    &seconds.to_string(),
+                ]),
+                None => command
+                    .args([
+                        "--flood-client",
+                        &port.to_string(),
+                        daemon.name(),
+                        flood.arg(),
+                    ])
+                    .args(["--seconds", &seconds.to_string()]),
+            };
+            command
                 .stdout(std::process::Stdio::piped())
                 .spawn()
-                .expect("the flooding client starts")
+                .unwrap_or_else(|e| panic!("the flooding client {program:?} starts: {e}"))
         });
         let puts = match child {
             Some(child) => tokio::task::spawn_blocking(move || {
@@ -371,17 +515,20 @@ async fn run(
                 0
             }
         };
+        stop.store(true, Ordering::Relaxed);
+        let probes = prober.await.expect("the probe ends");
         // Let the queue drain and the last events and stats arrive.
         tokio::time::sleep(Duration::from_millis(300)).await;
         let phase = stats.lock().unwrap().clone();
-        results.push((flood, figures(&phase, puts, &counts)));
+        results.push((flood, figures(&phase, puts, &counts, probes)));
     }
 
     println!(
         "particle_on_line at {:.0} Hz (dt = {dt} s, rtf target 1), {seconds} s per phase; \
          queue_capacity {capacity}, max_per_step {per_step}, spin margin {spin} us, \
-         priority {priority:?}; flooding client at nice {}",
+         priority {priority:?}; flooding client {} at nice {}",
         1.0 / dt,
+        if use_python { "python" } else { "rust" },
         client_nice.unwrap_or(0)
     );
     let row = |label: &str, cell: &dyn Fn(&Figures) -> String| {
@@ -398,6 +545,9 @@ async fn run(
     println!("{header}");
     row("rtf, sim time / wall time over phase", &|f| {
         format!("{:.4}", f.rtf_measured)
+    });
+    row("rtf, leaving out probe pauses", &|f| {
+        format!("{:.4}", f.rtf_running)
     });
     row("rtf the loop reports (median)", &|f| {
         format!("{:.4}", f.rtf_reported)
@@ -429,11 +579,30 @@ async fn run(
         format!("{}", f.rejected_events)
     });
 
+    let probe_row = |label: &str, pick: &dyn Fn(&Probes) -> &Vec<f64>, q: f64| {
+        row(label, &|f| {
+            format!("{:.0}", quantile(&sorted(pick(&f.probes).clone()), q))
+        })
+    };
+    probe_row("info reply p50, us", &|p| &p.info_us, 0.5);
+    probe_row("info reply p99, us", &|p| &p.info_us, 0.99);
+    probe_row("pause reply p50, us", &|p| &p.pause_us, 0.5);
+    probe_row("pause reply p99, us", &|p| &p.pause_us, 0.99);
+    probe_row("resume reply p99, us", &|p| &p.resume_us, 0.99);
+    row("probes (info + pause), failed", &|f| {
+        format!(
+            "{} + {}, {}",
+            f.probes.info_us.len(),
+            f.probes.pause_us.len(),
+            f.probes.failed
+        )
+    });
+
     let _ = watcher.close().await;
     daemon.shutdown().await.expect("shutdown");
 }
 
-fn figures(phase: &[(Instant, Stats)], puts: u64, counts: &EventCounts) -> Figures {
+fn figures(phase: &[(Instant, Stats)], puts: u64, counts: &EventCounts, probes: Probes) -> Figures {
     let (first_at, first) = phase.first().expect("stats arrived");
     let (last_at, last) = phase.last().expect("stats arrived");
     let wall = last_at.duration_since(*first_at).as_secs_f64();
@@ -443,6 +612,7 @@ fn figures(phase: &[(Instant, Stats)], puts: u64, counts: &EventCounts) -> Figur
     let step = sorted(phase.iter().map(|(_, s)| s.step_us.p99).collect());
     Figures {
         rtf_measured: (last.t - first.t) / wall,
+        rtf_running: (last.t - first.t) / (wall - probes.paused.as_secs_f64()),
         rtf_reported: quantile(&reported, 0.5),
         late_p50: quantile(&p50, 0.5),
         late_p99: quantile(&p99, 0.5),
@@ -456,5 +626,6 @@ fn figures(phase: &[(Instant, Stats)], puts: u64, counts: &EventCounts) -> Figur
         rejected_full: counts.rejected_full.load(Ordering::Relaxed),
         rejected_other: counts.rejected_other.load(Ordering::Relaxed),
         rejected_events: counts.rejected_events.load(Ordering::Relaxed),
+        probes,
     }
 }

@@ -305,6 +305,7 @@ mod tests {
             },
             late_us: Quantiles::default(),
             missed: 0,
+            reanchored: 0,
             deriv_evals: 4,
             cg: None,
             newton: None,

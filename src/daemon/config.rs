@@ -98,6 +98,13 @@ pub struct Commands {
     pub rejection_burst: u32,
     /// That window, in milliseconds.
     pub rejection_window_ms: u64,
+    /// Commands a second accepted on each of `cmd/force` and `cmd/param` (puts and gets;
+    /// a drag's coalesced stream of targets is not limited), in bursts of up to
+    /// `rate_burst`; past it a command is shed: refused at once, like a full queue, and
+    /// counted in `stats.queue.shed`. 0: no limit.
+    pub rate_hz: f64,
+    /// The burst a client may send at once before the rate applies (at least 1).
+    pub rate_burst: u32,
 }
 
 /// How the stepping loop keeps time.
@@ -109,6 +116,11 @@ pub struct Pacing {
     pub spin_margin_us: u64,
     /// The stepping thread's scheduling class.
     pub priority: Priority,
+    /// A stall shorter than this many milliseconds (a preempted or descheduled stepping
+    /// thread) is caught up by stepping back to back, so the long-run rtf holds; a longer one
+    /// re-anchors the schedule and is counted in `stats.reanchored`. 0: a step a full period
+    /// late re-anchors.
+    pub catch_up_ms: u64,
 }
 
 /// How the OS schedules the stepping thread.
@@ -158,6 +170,8 @@ impl Default for Commands {
             max_payload_bytes: 65536,
             rejection_burst: 64,
             rejection_window_ms: 100,
+            rate_hz: 5000.0,
+            rate_burst: 256,
         }
     }
 }
@@ -167,9 +181,14 @@ impl Default for Pacing {
         Pacing {
             spin_margin_us: 500,
             priority: Priority::Normal,
+            catch_up_ms: 20,
         }
     }
 }
+
+/// The longest catch-up bound accepted: past it a stall would be made up by a burst of steps
+/// that clients would see as the simulation racing.
+const MAX_CATCH_UP_MS: u64 = 1_000;
 
 /// The longest spin margin accepted: beyond it the loop would spin most of any sensible period.
 const MAX_SPIN_MARGIN_US: u64 = 100_000;
@@ -267,6 +286,30 @@ impl Settings {
                 ),
             ));
         }
+        if !(self.commands.rate_hz.is_finite() && self.commands.rate_hz >= 0.0) {
+            return Err(invalid(
+                "commands.rate_hz",
+                format!(
+                    "must be a non-negative number (0: no limit), got {}",
+                    self.commands.rate_hz
+                ),
+            ));
+        }
+        if self.commands.rate_burst == 0 {
+            return Err(invalid(
+                "commands.rate_burst",
+                "must be at least 1, got 0".to_string(),
+            ));
+        }
+        if self.pacing.catch_up_ms > MAX_CATCH_UP_MS {
+            return Err(invalid(
+                "pacing.catch_up_ms",
+                format!(
+                    "must be at most {MAX_CATCH_UP_MS}, got {}",
+                    self.pacing.catch_up_ms
+                ),
+            ));
+        }
         Ok(())
     }
 
@@ -283,6 +326,11 @@ impl Settings {
     /// [`Commands::rejection_window_ms`] as a duration.
     pub fn rejection_window(&self) -> Duration {
         Duration::from_millis(self.commands.rejection_window_ms)
+    }
+
+    /// [`Pacing::catch_up_ms`] as a duration.
+    pub fn catch_up(&self) -> Duration {
+        Duration::from_millis(self.pacing.catch_up_ms)
     }
 
     /// [`Pacing::spin_margin_us`] as a duration.
@@ -438,6 +486,22 @@ mod tests {
             (
                 "[pacing]\nspin_margin_us = 100001\n",
                 "test.toml: pacing.spin_margin_us: must be at most 100000, got 100001",
+            ),
+            (
+                "[pacing]\ncatch_up_ms = 1001\n",
+                "test.toml: pacing.catch_up_ms: must be at most 1000, got 1001",
+            ),
+            (
+                "[commands]\nrate_hz = -1.0\n",
+                "test.toml: commands.rate_hz: must be a non-negative number (0: no limit), got -1",
+            ),
+            (
+                "[commands]\nrate_hz = nan\n",
+                "test.toml: commands.rate_hz: must be a non-negative number (0: no limit), got NaN",
+            ),
+            (
+                "[commands]\nrate_burst = 0\n",
+                "test.toml: commands.rate_burst: must be at least 1, got 0",
             ),
             ("scene = \"\"\n", "test.toml: scene: must not be empty"),
         ];

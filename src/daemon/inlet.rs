@@ -12,6 +12,7 @@ use zenoh::sample::Sample;
 use super::bus::msgpack;
 use super::drags::Scope;
 use super::protocol::{self, ControlCmd, Error, Event, EventKind, ForceCmd, ParamCmd};
+use super::rate::RateLimits;
 use super::rejections::Rejections;
 use super::stepper::{Admission, Command, Lane, Request, Shared};
 use super::sync::lock;
@@ -51,6 +52,7 @@ pub(super) struct Inlet {
     pub(super) events: mpsc::UnboundedSender<Event>,
     pub(super) shared: Arc<Shared>,
     pub(super) rejections: Arc<Rejections>,
+    pub(super) rates: Arc<RateLimits>,
     pub(super) max_payload: usize,
     pub(super) runtime: tokio::runtime::Handle,
 }
@@ -62,6 +64,19 @@ impl Inlet {
         request: Request,
     ) -> Result<(), (Error, Option<super::stepper::Reply>)> {
         let lane = Lane::of(&request.command);
+        let coalesced = matches!(request.command, Command::Drag { .. });
+        if lane == Lane::Commands
+            && !coalesced
+            && !self.rates.admit(&request.key, std::time::Instant::now())
+        {
+            self.admission.count_shed();
+            let message = format!(
+                "over the rate limit of {} commands a second on this key \
+                 (commands.rate_hz): shed; try again",
+                self.rates.rate()
+            );
+            return Err((Error::incorrect_state(message), request.reply));
+        }
         if !self.admission.admit(lane) {
             let message = format!("the {} queue is full; try again", lane.name());
             return Err((Error::incorrect_state(message), request.reply));

@@ -9,6 +9,7 @@ mod inlet;
 pub mod node;
 pub mod priority;
 pub mod protocol;
+pub mod rate;
 pub mod record;
 pub mod rejections;
 mod states;

@@ -27,6 +27,7 @@ use super::inlet::{
 };
 use super::priority;
 use super::protocol::{self, Event, EventKind, KeySpace, ProtocolError};
+use super::rate::RateLimits;
 use super::rejections::Rejections;
 use super::states::{publish_state, StatePublishers};
 use super::stepper::{Admission, Command, Request, Shared, Stepper, StepperOptions};
@@ -205,6 +206,7 @@ impl Daemon {
                 keys: keys.clone(),
                 rtf: scene.rtf,
                 spin_margin: settings.spin_margin(),
+                catch_up: settings.catch_up(),
                 max_per_step: settings.commands.max_per_step,
                 paused,
                 guard: settings.guard.clone(),
@@ -230,6 +232,11 @@ impl Daemon {
             events: events_tx,
             shared: shared.clone(),
             rejections: rejections.clone(),
+            rates: Arc::new(RateLimits::new(
+                settings.commands.rate_hz,
+                settings.commands.rate_burst,
+                [keys.force(), keys.param()],
+            )),
             max_payload: settings.commands.max_payload_bytes,
             runtime: tokio::runtime::Handle::current(),
         };

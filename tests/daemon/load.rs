@@ -232,3 +232,98 @@ async fn a_dead_stepping_thread_withdraws_alive_and_says_why() {
     assert!(matches!(stopped, Err(DaemonError::Panicked)), "{stopped:?}");
     client.close().await.expect("the client closes");
 }
+
+/// Past `commands.rate_hz` a command is shed at the door: refused like a full queue (a
+/// `rejected` event for a put, an error reply for a get) and counted in `stats.queue.shed`,
+/// while a drag's stream of targets (which coalesces) and run control still get through.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn commands_past_the_rate_limit_are_shed_and_counted_and_drags_and_control_pass() {
+    let mut settings = Settings::default();
+    settings.commands.rate_hz = 1e-6; // no token comes back within the test
+    settings.commands.rate_burst = 5;
+    settings.commands.rejection_burst = 1000;
+    settings.publish.stats_hz = 50.0;
+    let rig = Rig::start_with(settings, false).await;
+    let events = rig.events().await;
+    let stats = within(
+        "subscribe to stats",
+        rig.client
+            .declare_subscriber(rig.keys.stats())
+            .with(FifoChannel::new(4096))
+            .into_future(),
+    )
+    .await
+    .expect("stats subscriber");
+    const N: usize = 30;
+    for i in 0..N {
+        let cmd = set_params(&[("air.kd", WireValue::Float(1.0 + i as f64 * 1e-3))]);
+        rig.put_raw(rig.keys.param(), protocol::encode(&cmd)).await;
+    }
+    let (mut applied, mut shed) = (0, 0);
+    while applied + shed < N {
+        let event = events.next().await;
+        match event.kind {
+            EventKind::Applied => applied += 1,
+            EventKind::Rejected => {
+                assert_eq!(detail_code(&event), Some("incorrect_state"), "{event:?}");
+                let reason = event.reason.as_deref().unwrap_or("");
+                assert!(reason.contains("rate limit"), "{event:?}");
+                shed += 1;
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert_eq!(
+        (applied, shed),
+        (5, N - 5),
+        "the burst passes, the rest is shed"
+    );
+    // The first five values applied, in order: the last applied is the fifth.
+    let kd = rig
+        .param(&protocol::ParamCmd::Get {
+            names: Some(vec!["air.kd".into()]),
+        })
+        .await;
+    let e = kd.expect_err("a get over the limit is refused too");
+    assert_eq!(e.code, Code::IncorrectState, "{e:?}");
+    assert!(e.message.contains("rate limit"), "{e:?}");
+    // A drag put is not limited; run control is not either.
+    let drag = protocol::ForceCmd::Drag {
+        id: "mouse".into(),
+        particle: 0,
+        target: [0.0, 0.1, 0.0],
+        stiffness: 100.0,
+        damping_ratio: 1.0,
+        client: None,
+        ttl_ms: None,
+    };
+    rig.put_raw(rig.keys.force(), protocol::encode(&drag)).await;
+    let paused = rig
+        .control(ControlCmd::Pause {})
+        .await
+        .expect("pause applies");
+    assert_eq!(paused.kind, EventKind::Paused);
+    let snap = rig.snapshot().await;
+    assert_eq!(snap.params["air.kd"], WireValue::Float(1.0 + 4.0 * 1e-3));
+    assert!(
+        snap.forces
+            .iter()
+            .any(|f| matches!(f, protocol::ForceCmd::Drag { id, .. } if id == "mouse")),
+        "{:?}",
+        snap.forces
+    );
+    let queue = within("stats counting what was shed", async {
+        loop {
+            let sample = stats.recv_async().await.expect("stats");
+            let stats: Stats = protocol::decode(&sample.payload().to_bytes()).expect("Stats");
+            let queue = stats.queue.expect("stats.queue");
+            if queue.shed == (N - 5 + 1) as u64 {
+                return queue;
+            }
+            assert!(queue.shed <= (N - 5 + 1) as u64, "{queue:?}");
+        }
+    })
+    .await;
+    assert_eq!((queue.refused_commands, queue.refused_control), (0, 0));
+    rig.shutdown().await;
+}

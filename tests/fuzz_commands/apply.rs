@@ -62,6 +62,7 @@ impl Loop {
                 keys: keys.clone(),
                 rtf: scene.rtf,
                 spin_margin: settings.spin_margin(),
+                catch_up: settings.catch_up(),
                 max_per_step: settings.commands.max_per_step,
                 paused: true,
                 guard: settings.guard.clone(),

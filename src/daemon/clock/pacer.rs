@@ -12,18 +12,24 @@ pub struct StepStart {
     /// How long after its deadline the step started (zero when on time, and always zero when
     /// running as fast as possible).
     pub late: Duration,
-    /// Whether the step started a full period late, so the schedule was re-anchored at `at`.
+    /// Whether the step started a full period late or more.
     pub missed: bool,
+    /// Whether it was too late to catch up, so the schedule was re-anchored at `at` (the
+    /// simulated time fell behind the wall clock by the lateness).
+    pub reanchored: bool,
 }
 
 /// Paces steps at a fixed period `dt / rtf` (DESIGN.md, "Pacing").
 ///
 /// [`Pacer::wait`] sleeps until `spin_margin` before the deadline, then spins to it. A step
-/// that starts within a period of its deadline keeps the schedule (the next deadline is one
-/// period after this one), so occasional lateness is absorbed. A step that starts a full
-/// period late or more is counted as missed and the schedule is re-anchored at its start: the
-/// loop never bursts to catch up. With `rtf = 0` there is no schedule and steps run back to
-/// back.
+/// that starts a full period late or more is counted as missed. A step that starts less than
+/// the catch-up bound late ([`Pacer::with_catch_up`], at least one period) keeps the
+/// schedule: the next deadline is one period after this one, so the steps after a short stall
+/// run back to back until they are on time again, a burst of at most about bound / period
+/// steps, and the long-run rate holds. A step later than that re-anchors the schedule at its
+/// start and is counted as re-anchored: the loop does not burst to make up a long stall. With
+/// no catch-up bound (the default) a step a period late re-anchors. With `rtf = 0` there is no
+/// schedule and steps run back to back.
 ///
 /// Re-anchoring (after a pause, a reset, a change of rate) starts the next step at once, but
 /// never sooner than one period after the last step started: commands that re-anchor, however
@@ -37,7 +43,10 @@ pub struct Pacer {
     next: Option<Instant>,
     /// When the last paced step started.
     last: Option<Instant>,
+    /// Lateness below which the schedule is kept (never less than a period).
+    catch_up: Duration,
     missed: u64,
+    reanchored: u64,
 }
 
 impl Pacer {
@@ -49,8 +58,21 @@ impl Pacer {
             spin_margin,
             next: None,
             last: None,
+            catch_up: Duration::ZERO,
             missed: 0,
+            reanchored: 0,
         })
+    }
+
+    /// Catches up stalls shorter than `bound` by stepping back to back (see [`Pacer`]).
+    pub fn with_catch_up(mut self, bound: Duration) -> Self {
+        self.catch_up = bound;
+        self
+    }
+
+    /// Steps that re-anchored the schedule since the pacer was made.
+    pub fn reanchored(&self) -> u64 {
+        self.reanchored
     }
 
     /// The wall time between steps; `None` when running as fast as possible.
@@ -94,6 +116,7 @@ impl Pacer {
                 at: clock.now(),
                 late: Duration::ZERO,
                 missed: false,
+                reanchored: false,
             };
         };
         let Some(deadline) = self.next else {
@@ -107,6 +130,7 @@ impl Pacer {
                 at,
                 late: Duration::ZERO,
                 missed: false,
+                reanchored: false,
             };
         };
 
@@ -114,8 +138,10 @@ impl Pacer {
         self.last = Some(now);
         let late = now - deadline;
         let missed = late >= period;
-        if missed {
-            self.missed += 1;
+        let reanchored = late >= period.max(self.catch_up);
+        self.missed += u64::from(missed);
+        if reanchored {
+            self.reanchored += 1;
             self.next = Some(now + period);
         } else {
             self.next = Some(deadline + period);
@@ -124,6 +150,7 @@ impl Pacer {
             at: now,
             late,
             missed,
+            reanchored,
         }
     }
 }
@@ -462,6 +489,60 @@ mod tests {
             ]
         );
         assert_eq!(p.missed(), 3);
+    }
+
+    #[test]
+    fn a_stall_under_the_catch_up_bound_is_made_up_by_a_burst() {
+        // 10 ms period, 35 ms bound: a 30 ms stall is caught up, the steps after it start at
+        // once until they are on time, and the schedule is where it would have been.
+        let clock = FakeClock::new();
+        let mut p = pacer().with_catch_up(ms(35));
+        p.wait(&clock); // t = 0
+        clock.advance(ms(40)); // the next deadline was 10 ms: 30 ms late
+        let mut starts = Vec::new();
+        for _ in 0..5 {
+            let s = p.wait(&clock);
+            starts.push((clock.at(s.at), s.late, s.missed, s.reanchored));
+            clock.advance(ms(1));
+        }
+        assert_eq!(
+            starts,
+            vec![
+                (ms(40), ms(30), true, false),
+                (ms(41), ms(21), true, false),
+                (ms(42), ms(12), true, false),
+                (ms(43), ms(3), false, false),
+                (ms(50), Duration::ZERO, false, false),
+            ]
+        );
+        assert_eq!((p.missed(), p.reanchored()), (3, 0));
+        assert_eq!(p.deadline().map(|d| clock.at(d)), Some(ms(60)));
+    }
+
+    #[test]
+    fn a_stall_past_the_catch_up_bound_reanchors_and_is_counted() {
+        let clock = FakeClock::new();
+        let mut p = pacer().with_catch_up(ms(35));
+        p.wait(&clock);
+        clock.advance(ms(50)); // 40 ms late
+        let s = p.wait(&clock);
+        assert_eq!((s.late, s.missed, s.reanchored), (ms(40), true, true));
+        assert_eq!((p.missed(), p.reanchored()), (1, 1));
+        assert_eq!(p.deadline().map(|d| clock.at(d)), Some(ms(60)));
+        // No burst: the next step waits its period.
+        clock.advance(ms(1));
+        assert_eq!(clock.at(p.wait(&clock).at), ms(60));
+    }
+
+    #[test]
+    fn a_catch_up_bound_under_a_period_changes_nothing() {
+        let clock = FakeClock::new();
+        let mut p = pacer().with_catch_up(ms(3));
+        p.wait(&clock);
+        clock.advance(ms(25));
+        let s = p.wait(&clock);
+        assert!(s.missed && s.reanchored);
+        assert_eq!(p.deadline().map(|d| clock.at(d)), Some(ms(35)));
     }
 
     #[test]

@@ -40,13 +40,14 @@ pub const MSGPACK_ENCODING: &str = "application/msgpack";
 
 /// The protocol additions beyond the core contract that this daemon speaks, as
 /// `info.additions` lists them.
-pub const ADDITIONS: [&str; 6] = [
+pub const ADDITIONS: [&str; 7] = [
     "stats.newton",
     packed::ADDITION,
     "info.session",
     "events.stopped",
     "force.ttl_ms",
     "stats.queue",
+    "stats.reanchored",
 ];
 
 /// A vector on the wire: `[x, y, z]`.

@@ -33,6 +33,10 @@ pub struct Stats {
     pub late_us: Quantiles,
     /// Steps that started a full period late.
     pub missed: u64,
+    /// Steps that started too late to catch up, so the schedule was re-anchored and the
+    /// simulated time fell behind the wall clock (a protocol addition, `stats.reanchored`).
+    #[serde(default)]
+    pub reanchored: u64,
     /// Derivative evaluations in the last step.
     pub deriv_evals: u64,
     /// Implicit integrators only.
@@ -60,6 +64,9 @@ pub struct QueueStats {
     pub refused_commands: u64,
     /// Run-control commands refused for a full lane.
     pub refused_control: u64,
+    /// Force and parameter commands shed for being over `commands.rate_hz`.
+    #[serde(default)]
+    pub shed: u64,
 }
 
 /// Median, 99th percentile and maximum over a recent window.

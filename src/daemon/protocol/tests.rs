@@ -113,6 +113,7 @@ fn every_reply_and_publication_round_trips() {
         step_us: q,
         late_us: q,
         missed: 3,
+        reanchored: 1,
         deriv_evals: 1,
         cg: Some(Cg {
             iters: 14,
@@ -136,6 +137,7 @@ fn every_reply_and_publication_round_trips() {
             control: 0,
             refused_commands: 17,
             refused_control: 0,
+            shed: 40,
         }),
     });
     round_trip(

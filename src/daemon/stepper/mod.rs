@@ -93,6 +93,8 @@ pub struct StepperOptions {
     pub keys: KeySpace,
     pub rtf: f64,
     pub spin_margin: Duration,
+    /// Stalls shorter than this are caught up (see [`Pacer::with_catch_up`]).
+    pub catch_up: Duration,
     pub max_per_step: usize,
     /// Start paused instead of running.
     pub paused: bool,
@@ -150,7 +152,7 @@ impl Stepper {
         rx: Receiver<Request>,
         events: mpsc::UnboundedSender<Event>,
     ) -> Result<(Stepper, Arc<Shared>), super::clock::ClockError> {
-        let pacer = Pacer::new(sim.dt(), opts.rtf, opts.spin_margin)?;
+        let pacer = Pacer::new(sim.dt(), opts.rtf, opts.spin_margin)?.with_catch_up(opts.catch_up);
         let n = sim.system.len();
         let frame = Latest {
             tick: sim.tick(),
@@ -161,6 +163,7 @@ impl Stepper {
             late_us: QuantileWindow::new(WINDOW),
             rtf: RtfMeter::new(Duration::from_secs(1)),
             missed: 0,
+            reanchored: 0,
             tick: sim.tick(),
             t: sim.time(),
             paused: opts.paused,
@@ -369,6 +372,7 @@ impl Stepper {
                     board.late_us.record_micros(late);
                 }
                 board.missed = self.pacer.missed();
+                board.reanchored = self.pacer.reanchored();
                 board.rtf.record(Instant::now(), self.sim.time());
                 board.tick = self.sim.tick();
                 board.t = self.sim.time();

@@ -60,6 +60,8 @@ pub struct Admission {
     queued: [AtomicUsize; 2],
     /// Refused for a full lane, per lane, since the start.
     refused: [AtomicU64; 2],
+    /// Shed for a rate limit, since the start.
+    shed: AtomicU64,
 }
 
 impl Admission {
@@ -68,7 +70,13 @@ impl Admission {
             capacity: [commands, control],
             queued: Default::default(),
             refused: Default::default(),
+            shed: AtomicU64::new(0),
         }
+    }
+
+    /// Counts a command shed for a rate limit.
+    pub fn count_shed(&self) {
+        self.shed.fetch_add(1, Ordering::Relaxed);
     }
 
     /// The channel's capacity: both budgets and the daemon's own places.
@@ -120,6 +128,7 @@ impl Admission {
             control: self.queued[1].load(Ordering::Relaxed) as u64,
             refused_commands,
             refused_control,
+            shed: self.shed.load(Ordering::Relaxed),
         }
     }
 

@@ -11,6 +11,12 @@
 //! computed with the force). States are published as each step ends (publish.state_hz = 1000).
 //! Beside it, in the same run: Zenoh's own latency from a put to a subscriber in a second
 //! client session of the daemon's port, and the goal (one period plus twice its p99).
+//!
+//! The probes are 20 ms apart plus a pseudo-random 0 to 1000 us, spun rather than slept: the
+//! runtime's timer has millisecond ticks, so probes on it alone would all arrive at one phase
+//! of the 1 kHz step cycle (the same wait for the next boundary every time) instead of at
+//! every phase, as a client's commands do. `-- --no-jitter` leaves that out;
+//! `-- --spin-margin-us N` sets the daemon's `pacing.spin_margin_us`.
 
 use std::path::Path;
 use std::sync::{Arc, Mutex};
@@ -32,8 +38,17 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 
 fn main() {
     let mut seconds = 10.0;
+    let mut jitter = true;
+    let mut spin_margin_us = None;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
+        if a == "--no-jitter" {
+            jitter = false;
+        }
+        if a == "--spin-margin-us" {
+            spin_margin_us = args.next().and_then(|s| s.parse().ok());
+            assert!(spin_margin_us.is_some(), "--spin-margin-us takes a number");
+        }
         if a == "--seconds" {
             seconds = args
                 .next()
@@ -46,10 +61,10 @@ fn main() {
         .enable_all()
         .build()
         .expect("runtime");
-    runtime.block_on(run(seconds));
+    runtime.block_on(run(seconds, jitter, spin_margin_us));
 }
 
-async fn run(seconds: f64) {
+async fn run(seconds: f64, jitter: bool, spin_margin_us: Option<u64>) {
     let scene = load_scene(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/particle_on_line.toml"),
     )
@@ -58,6 +73,9 @@ async fn run(seconds: f64) {
     let mut settings = Settings::default();
     settings.publish.state_hz = 1000.0;
     settings.publish.stats_hz = 10.0;
+    if let Some(us) = spin_margin_us {
+        settings.pacing.spin_margin_us = us;
+    }
     let port = free_loopback_port().expect("port");
     let daemon = Daemon::spawn(DaemonConfig {
         settings,
@@ -140,6 +158,16 @@ async fn run(seconds: f64) {
         // Alternate the pull so the particle stays near the line; the value names the probe.
         let sign = if probe % 2 == 0 { 1.0 } else { -1.0 };
         let fy = sign * (1.0 + probe as f64 * 1e-6);
+        if jitter {
+            // A 64-bit LCG (Knuth's MMIX constants): the same phases on every run.
+            let r = probe
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let until = Instant::now() + Duration::from_micros((r >> 33) % 1000);
+            while Instant::now() < until {
+                std::hint::spin_loop();
+            }
+        }
         arrivals.lock().unwrap().clear();
         let sent = Instant::now();
         force

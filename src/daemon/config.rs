@@ -179,7 +179,7 @@ impl Default for Commands {
 impl Default for Pacing {
     fn default() -> Self {
         Pacing {
-            spin_margin_us: 500,
+            spin_margin_us: 100,
             priority: Priority::Normal,
             catch_up_ms: 20,
         }
@@ -403,7 +403,7 @@ mod tests {
         assert_eq!(s.commands.queue_capacity, 1024);
         assert_eq!(s.commands.max_per_step, 64);
         assert_eq!(s.commands.max_payload_bytes, 65536);
-        assert_eq!(s.spin_margin(), Duration::from_micros(500));
+        assert_eq!(s.spin_margin(), Duration::from_micros(100));
         assert_eq!(s.stats_period(), Duration::from_millis(100));
         s.validate(origin()).expect("defaults are valid");
     }

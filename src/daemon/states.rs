@@ -32,22 +32,32 @@ pub(super) async fn publish_state(
 ) {
     let mut inbox = Inbox::default();
     let mut sent = u64::MAX;
-    let mut last = tokio::time::Instant::now() - period;
+    // States are due on a fixed schedule, one period apart, not a period after the last one
+    // went out: a publisher woken late (encoding, a busy core) would otherwise push every
+    // later due time back, past the step that should have answered it, and skip a state.
+    let mut due = tokio::time::Instant::now();
     let (mut plain, mut packer) = (Vec::new(), protocol::Packer::default());
     loop {
         let to_plain = matching(&publishers.plain).await;
         let to_packed = matching(&publishers.packed).await;
         if !to_plain && !to_packed {
             tokio::time::sleep(period).await;
+            due = tokio::time::Instant::now();
             continue;
         }
-        // A step that ends within a quarter period of the period counts: steps land where
-        // they land, and waiting for the one after the exact period would halve the rate
-        // when states are published about as often as steps are taken.
-        let due = last + period - period / 4;
+        // A step that ends within a quarter period before its due time counts: steps land
+        // where they land, and waiting for the one after the exact time would halve the
+        // rate when states are published about as often as steps are taken.
+        let asked = due - period / 4;
+        due += period;
+        // Far behind (a pause, a stall): the schedule starts again from now, without a burst.
+        let now = tokio::time::Instant::now();
+        if due + period < now {
+            due = now;
+        }
         plain.clear();
         let packed = {
-            let frame = inbox.next(&shared.states, due).await;
+            let frame = inbox.next(&shared.states, asked).await;
             if frame.version == sent {
                 continue;
             }
@@ -68,7 +78,6 @@ pub(super) async fn publish_state(
                 None => None,
             }
         };
-        last = tokio::time::Instant::now();
         if !plain.is_empty() {
             if let Err(e) = publishers.plain.put(plain.clone()).await {
                 tracing::warn!("state not published: {e}");

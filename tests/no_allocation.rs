@@ -75,6 +75,48 @@ fn stepping_allocates_nothing() {
     }
 }
 
+/// The constrained scenes (Witkin's constraint force inside derivEval, its CG, the XPBD
+/// projection) step without allocating under every integrator, XPBD included, also after
+/// their constraint parameters change.
+#[test]
+fn constrained_stepping_allocates_nothing() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes");
+    for (scene, dt, param) in [
+        ("particle_on_line_constrained", 1.0 / 60.0, "rail.alpha"),
+        ("bead_on_wire", 1.0 / 60.0, "wire.radius"),
+        ("rod_chain", 1e-3, "chain.alpha"),
+    ] {
+        let scene = load_scene(&dir.join(format!("{scene}.toml"))).unwrap();
+        for method in Method::EVERY {
+            let mut sim = scene.build_with(Some(method), Some(dt));
+            let mut during = 0;
+            for round in 0..2 {
+                if round == 1 {
+                    let value = if param.ends_with("alpha") { 1e-3 } else { 1.1 };
+                    sim.set_params(&[
+                        (param.to_string(), Value::Float(value)),
+                        ("constraints.ks".to_string(), Value::Float(200.0)),
+                    ])
+                    .unwrap();
+                }
+                for _ in 0..3 {
+                    sim.step().unwrap();
+                }
+                let before = allocations();
+                for _ in 0..30 {
+                    sim.step().unwrap();
+                }
+                during += allocations() - before;
+            }
+            assert_eq!(
+                during, 0,
+                "{} with {method}: {during} allocations in 60 steps",
+                scene.name
+            );
+        }
+    }
+}
+
 /// The second-order implicit integrator on both of its paths: the backward Euler step that
 /// starts it (at the beginning, and again after a reset, which drops its history) and the
 /// BDF2 steps that follow (also across a stiffness change, and the comparison with the state

@@ -107,6 +107,8 @@ fn sweep(method: Method) -> Vec<f64> {
         Method::Dop853 => (3..=8).map(|e| 10f64.powi(-e)).collect(),
         Method::ImplicitEuler => halvings(2.5e-3, 5),
         Method::Bdf2 => halvings(5e-3, 5),
+        // Not an ODE integrator (not in Method::ALL, which this file sweeps).
+        Method::Xpbd => unreachable!("xpbd is measured in tests/constraints"),
     }
 }
 

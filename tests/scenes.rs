@@ -45,13 +45,18 @@ fn every_shipped_scene_runs_one_second_with_each_integrator_that_suits_it() {
     use Method::*;
     let all = Method::ALL.to_vec();
     let stiff = vec![Dopri5, ImplicitEuler];
-    let cases: [(&str, Vec<Method>); 6] = [
+    // The constrained scenes also under XPBD, which holds them by projection.
+    let every = Method::EVERY.to_vec();
+    let cases: [(&str, Vec<Method>); 9] = [
         ("particle_on_line", all.clone()),
         ("bouncing", all.clone()),
         ("chain", stiff.clone()),
         ("cloth", stiff),
         ("oscillator", all.clone()),
         ("rotation", all),
+        ("particle_on_line_constrained", every.clone()),
+        ("bead_on_wire", every),
+        ("rod_chain", vec![Dopri5, ImplicitEuler, Xpbd]),
     ];
     for (name, methods) in cases {
         let scene = shipped(name);
@@ -67,7 +72,7 @@ fn every_shipped_scene_runs_one_second_with_each_integrator_that_suits_it() {
                         );
                     }
                 }
-                "chain" | "cloth" => {
+                "chain" | "cloth" | "rod_chain" => {
                     let p = &sim.system.particles;
                     let start = &scene.system().particles;
                     for i in (0..p.len()).filter(|&i| p.pinned[i]) {

@@ -6,6 +6,8 @@
 //! - [`particles`]: state in structure-of-arrays form.
 //! - [`force`]: the force objects (gravity, drag, springs, penalty, fields, user forces).
 //! - [`collide`]: point-plane contact.
+//! - [`constraint`]: constraints (particle on a line, plane or circle, rods, a moving
+//!   point) and Witkin's constraint-force solve.
 //! - [`system`]: the particle system, derivEval and energy.
 //! - [`integrate`]: explicit, adaptive and implicit integrators, CG.
 //! - [`lanes`]: deterministic chunked parallelism for the implicit solve.
@@ -13,6 +15,7 @@
 //! - [`scene`]: scene descriptions (TOML) with validation.
 
 pub mod collide;
+pub mod constraint;
 pub mod force;
 pub mod guard;
 pub mod integrate;

@@ -8,10 +8,13 @@ use super::system::{Energy, ParticleSystem};
 use super::Vec3;
 
 /// Parameter names the simulation itself owns; scenes may not name objects after them.
-pub const RESERVED_NAMES: [&str; 3] = ["dt", "integrator", "rtf"];
+pub const RESERVED_NAMES: [&str; 4] = ["dt", "integrator", "rtf", "constraints"];
 
 /// Largest accepted step (s).
 pub const MAX_DT: f64 = 1.0;
+
+/// Most XPBD substeps per step.
+pub const MAX_SUBSTEPS: u32 = 10_000;
 
 /// The system and everything needed to step it deterministically: the same scene and the
 /// same commands at the same ticks give the same bits.
@@ -62,6 +65,13 @@ impl Simulation {
         let mut report = self
             .integrator
             .step(&mut self.system, self.dt, &self.settings)?;
+        if !self.system.constraints.is_empty() {
+            let stats = self.system.constraints.take_stats();
+            report.constraint_iters = stats.iters;
+            report.constraint_residual = stats.residual;
+            report.constraint_degraded = stats.degraded();
+            report.converged &= !stats.degraded();
+        }
         self.system.t += self.dt;
         self.tick += 1;
         if has_planes {
@@ -229,12 +239,22 @@ impl Simulation {
             )
             .at_least(1.0)
             .at_most(MAX_THREADS as f64),
+            Param::int(
+                "integrator.substeps",
+                s.substeps as i64,
+                "xpbd: substeps per step",
+            )
+            .at_least(1.0)
+            .at_most(MAX_SUBSTEPS as f64),
         ];
         for named in &self.system.forces {
             named.force.params(&named.name, &mut out);
         }
         for named in &self.system.planes {
             named.plane.params(&named.name, &mut out);
+        }
+        if !self.system.constraints.is_empty() {
+            self.system.constraints.params(&mut out);
         }
         out
     }
@@ -303,6 +323,7 @@ impl Simulation {
                         })?;
                 }
             }
+            "integrator.substeps" => self.settings.substeps = value.as_f64() as u32,
             "integrator.threads" => {
                 let threads = value.as_f64() as u32;
                 self.integrator
@@ -322,7 +343,7 @@ impl Simulation {
                     force.set(field, value)?;
                 } else if let Some(plane) = sys.planes.iter_mut().find(|p| p.name == object) {
                     plane.plane.set(field, value)?;
-                } else {
+                } else if !sys.constraints.set(object, field, value, sys.t)? {
                     return Err(ParamError::NotFound {
                         name: name.to_string(),
                     });

@@ -1,6 +1,7 @@
 //! The particle system: particles, force objects and colliders; derivEval and energy.
 
 use super::collide::{Contacts, Plane};
+use super::constraint::{check_rank, ConstraintError, Constraints, NamedConstraint, Row};
 use super::force::{Eval, Force, ForceMut, Forces, JacobianMode, UserForces};
 use super::integrate::SystemMatrix;
 use super::lanes::Lanes;
@@ -51,6 +52,9 @@ pub struct ParticleSystem {
     /// Forces set by clients at run time.
     pub user: UserForces,
     pub planes: Vec<NamedPlane>,
+    /// The constraints with their solver's workspace; empty, and never visited, when the
+    /// scene declares none. Set with [`ParticleSystem::set_constraints`].
+    pub(crate) constraints: Constraints,
     pub t: f64,
     pub counters: Counters,
 }
@@ -78,6 +82,7 @@ impl ParticleSystem {
             forces: Forces::default(),
             user: UserForces::default(),
             planes,
+            constraints: Constraints::default(),
             t: 0.0,
             counters: Counters::default(),
         };
@@ -136,6 +141,9 @@ impl ParticleSystem {
             mass: &p.mass,
         };
         accumulate(&self.forces, &self.user, &s, &mut p.f);
+        if !self.constraints.is_empty() {
+            self.constraints.apply(t, x, v, &p.inv_mass, &mut p.f);
+        }
         gather(&p.f, &p.inv_mass, a);
     }
 
@@ -151,7 +159,83 @@ impl ParticleSystem {
             mass: &p.mass,
         };
         accumulate(&self.forces, &self.user, &s, &mut p.f);
+        if !self.constraints.is_empty() {
+            let c = &mut self.constraints;
+            c.apply(self.t, &p.x, &p.v, &p.inv_mass, &mut p.f);
+        }
         gather(&p.f, &p.inv_mass, a);
+    }
+
+    /// derivEval of the applied forces alone at the system's own state, without the
+    /// constraint pass: what position-based integrators (XPBD) predict with.
+    #[inline]
+    pub fn derive_applied(&mut self, a: &mut [Vec3]) {
+        self.counters.derive += 1;
+        let p = &mut self.particles;
+        let s = Eval {
+            t: self.t,
+            x: &p.x,
+            v: &p.v,
+            mass: &p.mass,
+        };
+        accumulate(&self.forces, &self.user, &s, &mut p.f);
+        gather(&p.f, &p.inv_mass, a);
+    }
+
+    /// Sets the system's constraints, after checking that they name existing particles
+    /// and that their hard rows are neither redundant nor conflicting at the current
+    /// state (see `constraint::check_rank`). On error the system keeps the ones it had.
+    pub fn set_constraints(&mut self, list: Vec<NamedConstraint>) -> Result<(), ConstraintError> {
+        let n = self.len();
+        for c in &list {
+            if let Some(bad) = c
+                .constraint
+                .particles()
+                .into_iter()
+                .find(|&i| i as usize >= n)
+            {
+                return Err(ConstraintError::Degenerate {
+                    name: c.name.clone(),
+                    detail: format!("particle {bad} does not exist (the system has {n})"),
+                });
+            }
+        }
+        let p = &self.particles;
+        check_rank(&list, self.t, &p.x, &p.inv_mass)?;
+        let feedback = self.constraints.feedback;
+        self.constraints = Constraints::new(list, n);
+        self.constraints.feedback = feedback;
+        Ok(())
+    }
+
+    /// The constraints, their last multipliers and constraint force.
+    pub fn constraints(&self) -> &Constraints {
+        &self.constraints
+    }
+
+    /// The constraints, to set parameters or take the solves' counters.
+    pub fn constraints_mut(&mut self) -> &mut Constraints {
+        &mut self.constraints
+    }
+
+    /// Evaluates the constraint force at the system's own state (the applied forces, then
+    /// the solve), so that [`Constraints::force`] and [`Constraints::lambda`] describe the
+    /// current state rather than the last derivEval's (an integrator's last stage). Does
+    /// nothing without constraints.
+    pub fn refresh_constraints(&mut self) {
+        if self.constraints.is_empty() {
+            return;
+        }
+        let p = &mut self.particles;
+        let s = Eval {
+            t: self.t,
+            x: &p.x,
+            v: &p.v,
+            mass: &p.mass,
+        };
+        accumulate(&self.forces, &self.user, &s, &mut p.f);
+        self.constraints
+            .apply(self.t, &p.x, &p.v, &p.inv_mass, &mut p.f);
     }
 
     /// The conservative forces at a state (minus the gradient of the potential energy of
@@ -355,6 +439,13 @@ impl ParticleSystem {
             }
         }
         self.user.apply(&s, out);
+        // The constraint force of the last solve: it does no work on a fixed constraint
+        // (to the step's order), but a moving target's and the drift feedback's do.
+        if !self.constraints.is_empty() {
+            for (o, q) in out.iter_mut().zip(self.constraints.force()) {
+                *o += q;
+            }
+        }
         for (f, &pinned) in out.iter_mut().zip(&p.pinned) {
             if pinned {
                 *f = Vec3::zeros();
@@ -366,7 +457,9 @@ impl ParticleSystem {
     /// constant forces, mouse springs, wind, swirl, impulses): without one, no step of a
     /// dissipative integrator may raise the energy.
     pub fn has_external_work(&self) -> bool {
-        !self.user.is_empty() || self.forces.iter().any(|f| f.force.does_external_work())
+        !self.user.is_empty()
+            || self.forces.iter().any(|f| f.force.does_external_work())
+            || self.constraints.has_moving()
     }
 
     /// The absolute sizes of the energy's parts, kinetic plus each potential's magnitude:
@@ -387,7 +480,25 @@ impl ParticleSystem {
         let s = self.current();
         // Pinned particles have no kinetic energy and their potential is a constant:
         // counting it keeps the total comparable across parameter changes.
-        self.forces.iter().map(|f| f.force.potential(&s)).sum()
+        let forces: f64 = self.forces.iter().map(|f| f.force.potential(&s)).sum();
+        forces + self.compliant_potential()
+    }
+
+    /// The potential of the compliant constraints, sum of C^2 / (2 alpha): the energy of
+    /// the penalty springs they stand for.
+    fn compliant_potential(&self) -> f64 {
+        let mut e = 0.0;
+        let p = &self.particles;
+        let mut rows = [Row::zero(); 3];
+        for c in self.constraints.list().iter().filter(|c| c.alpha > 0.0) {
+            let k = c.constraint.group_rows();
+            for g in 0..c.constraint.groups() {
+                c.constraint
+                    .eval_group(g, self.t, &p.x, &p.v, &mut rows[..k]);
+                e += rows[..k].iter().map(|r| r.c * r.c).sum::<f64>() / (2.0 * c.alpha);
+            }
+        }
+        e
     }
 
     pub fn energy(&self) -> Energy {

@@ -13,6 +13,7 @@ mod explicit;
 mod implicit;
 mod matrix;
 mod newton;
+mod xpbd;
 
 pub use cg::{Cg, CgError, CgReport, Filter, Start};
 pub use dop853::Dop853;
@@ -20,6 +21,7 @@ pub use dopri5::Dopri5;
 pub use explicit::{Euler, Midpoint, Rk4, SymplecticEuler};
 pub use implicit::{Bdf2, ImplicitEuler};
 pub use matrix::{EdgeBlock, SystemMatrix};
+pub use xpbd::Xpbd;
 
 use super::system::ParticleSystem;
 use super::Vec3;
@@ -38,6 +40,10 @@ pub enum Method {
     Dop853,
     ImplicitEuler,
     Bdf2,
+    /// Extended position-based dynamics (Macklin, Mueller, Chentanez 2016): constraints
+    /// held by projection, not by a force. Not in [`Method::ALL`], the ODE integrators
+    /// the benchmarks sweep; [`Method::EVERY`] has it.
+    Xpbd,
 }
 
 impl Method {
@@ -52,6 +58,19 @@ impl Method {
         Method::Bdf2,
     ];
 
+    /// Every method, the ODE integrators of [`Method::ALL`] and then XPBD.
+    pub const EVERY: [Method; 9] = [
+        Method::Euler,
+        Method::SymplecticEuler,
+        Method::Midpoint,
+        Method::Rk4,
+        Method::Dopri5,
+        Method::Dop853,
+        Method::ImplicitEuler,
+        Method::Bdf2,
+        Method::Xpbd,
+    ];
+
     pub fn name(self) -> &'static str {
         match self {
             Method::Euler => "euler",
@@ -62,17 +81,18 @@ impl Method {
             Method::Dop853 => "dop853",
             Method::ImplicitEuler => "implicit_euler",
             Method::Bdf2 => "bdf2",
+            Method::Xpbd => "xpbd",
         }
     }
 
     pub fn names() -> Vec<&'static str> {
-        Method::ALL.iter().map(|m| m.name()).collect()
+        Method::EVERY.iter().map(|m| m.name()).collect()
     }
 
     /// Order of accuracy (global error ~ h^order).
     pub fn order(self) -> u32 {
         match self {
-            Method::Euler | Method::SymplecticEuler | Method::ImplicitEuler => 1,
+            Method::Euler | Method::SymplecticEuler | Method::ImplicitEuler | Method::Xpbd => 1,
             Method::Midpoint | Method::Bdf2 => 2,
             Method::Rk4 => 4,
             Method::Dopri5 => 5,
@@ -97,13 +117,13 @@ impl fmt::Display for Method {
 
 /// An unknown integrator name.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("unknown integrator '{0}' (known: euler, symplectic_euler, midpoint, rk4, dopri5, dop853, implicit_euler, bdf2)")]
+#[error("unknown integrator '{0}' (known: euler, symplectic_euler, midpoint, rk4, dopri5, dop853, implicit_euler, bdf2, xpbd)")]
 pub struct UnknownMethod(pub String);
 
 impl FromStr for Method {
     type Err = UnknownMethod;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Method::ALL
+        Method::EVERY
             .into_iter()
             .find(|m| m.name() == s)
             .ok_or_else(|| UnknownMethod(s.to_string()))
@@ -146,6 +166,9 @@ pub struct Settings {
     /// Threads the implicit integrators' assembly and linear solves run on (1: the
     /// stepping thread alone). Any number gives the same result bit for bit.
     pub threads: u32,
+    /// XPBD's substeps per step, each one prediction and one Gauss-Seidel pass over the
+    /// constraints.
+    pub substeps: u32,
 }
 
 impl Default for Settings {
@@ -160,6 +183,7 @@ impl Default for Settings {
             max_substeps: 100_000,
             curvature: Curvature::Clamped,
             threads: 1,
+            substeps: 10,
         }
     }
 }
@@ -184,6 +208,19 @@ pub enum Curvature {
 
 impl Curvature {
     pub const NAMES: [&'static str; 2] = ["clamped", "exact"];
+
+    /// Every method, the ODE integrators of [`Method::ALL`] and then XPBD.
+    pub const EVERY: [Method; 9] = [
+        Method::Euler,
+        Method::SymplecticEuler,
+        Method::Midpoint,
+        Method::Rk4,
+        Method::Dopri5,
+        Method::Dop853,
+        Method::ImplicitEuler,
+        Method::Bdf2,
+        Method::Xpbd,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -237,6 +274,15 @@ pub struct StepReport {
     pub contacts: u32,
     /// Particles held in resting contact inside the implicit solve (Baraff-Witkin filter).
     pub solve_contacts: u32,
+    /// Constraint solves' CG iterations, summed over the step's derivEvals (Witkin's
+    /// constraint force; zero without constraints).
+    pub constraint_iters: u32,
+    /// The largest relative residual of the step's constraint solves.
+    pub constraint_residual: f64,
+    /// Whether a constraint solve fell short (a breakdown of CG on a singular J W J^T, or
+    /// the iteration cap): the step used the best multipliers it had, and is also marked
+    /// `converged: false`. Never a failure: the guard judges the state.
+    pub constraint_degraded: bool,
 }
 
 impl Default for StepReport {
@@ -254,6 +300,9 @@ impl Default for StepReport {
             backward_euler: false,
             contacts: 0,
             solve_contacts: 0,
+            constraint_iters: 0,
+            constraint_residual: 0.0,
+            constraint_degraded: false,
         }
     }
 }
@@ -282,6 +331,7 @@ pub enum Integrator {
     ImplicitEuler(Box<ImplicitEuler>),
     /// Boxed, as implicit Euler.
     Bdf2(Box<Bdf2>),
+    Xpbd(Xpbd),
 }
 
 impl Integrator {
@@ -299,6 +349,7 @@ impl Integrator {
                 Integrator::ImplicitEuler(Box::new(ImplicitEuler::new(system)))
             }
             Method::Bdf2 => Integrator::Bdf2(Box::new(Bdf2::new(system))),
+            Method::Xpbd => Integrator::Xpbd(Xpbd::new(n)),
         }
     }
 
@@ -312,6 +363,7 @@ impl Integrator {
             Integrator::Dop853(_) => Method::Dop853,
             Integrator::ImplicitEuler(_) => Method::ImplicitEuler,
             Integrator::Bdf2(_) => Method::Bdf2,
+            Integrator::Xpbd(_) => Method::Xpbd,
         }
     }
 
@@ -331,6 +383,7 @@ impl Integrator {
             Integrator::Dop853(i) => i.step(system, h, settings),
             Integrator::ImplicitEuler(i) => i.step(system, h, settings),
             Integrator::Bdf2(i) => i.step(system, h, settings),
+            Integrator::Xpbd(i) => Ok(i.step(system, h, settings)),
         }
     }
 

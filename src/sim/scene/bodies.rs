@@ -1,8 +1,9 @@
 //! The scene's particles: the listed ones, then the chains and grids it generates (with
-//! their springs), in file order.
+//! their springs, or a chain's rods), in file order.
 
 use super::check::{Check, SceneError};
-use super::spec::SceneSpec;
+use super::spec::{Links, SceneSpec};
+use crate::sim::constraint::{Constraint, NamedConstraint, Rods, MAX_COMPLIANCE};
 use crate::sim::force::{Force, Springs, MAX_STIFFNESS};
 use crate::sim::particles::Particles;
 use crate::sim::system::NamedForce;
@@ -11,13 +12,21 @@ use crate::sim::Vec3;
 /// Most particles a scene may hold.
 pub const MAX_PARTICLES: usize = 1_000_000;
 
-/// The particles of `spec`, and the springs of its chains and grids, one named force each.
-/// The chains' and grids' ids go into `taken`.
+/// The generated bodies: particles, the springs of chains and grids (one named force each)
+/// and the rods of chains with rod links (one named constraint each).
+pub(super) struct Bodies {
+    pub(super) particles: Particles,
+    pub(super) forces: Vec<NamedForce>,
+    pub(super) constraints: Vec<NamedConstraint>,
+}
+
+/// The particles of `spec`, with the springs of its chains and grids and the rods of its
+/// rod-linked chains. The chains' and grids' ids go into `taken`.
 pub(super) fn bodies(
     c: &Check,
     spec: &SceneSpec,
     taken: &mut Vec<String>,
-) -> Result<(Particles, Vec<NamedForce>), SceneError> {
+) -> Result<Bodies, SceneError> {
     // Particles: listed ones first, then chains, then grids, in file order.
     let mut total = spec.particles.len();
     for (k, ch) in spec.chains.iter().enumerate() {
@@ -56,13 +65,41 @@ pub(super) fn bodies(
         particles.push(x, v, m, p.pinned);
     }
     let mut forces = Vec::new();
+    let mut constraints = Vec::new();
     for (k, ch) in spec.chains.iter().enumerate() {
         let f = format!("chains[{k}]");
         c.name(&format!("{f}.id"), &ch.id, taken)?;
         let start = c.vec(&format!("{f}.start"), ch.start)?;
         let end = c.vec(&format!("{f}.end"), ch.end)?;
         let m = c.positive(&format!("{f}.mass"), ch.mass)?;
-        let ks = c.stiffness(&format!("{f}.ks"), ch.ks, MAX_STIFFNESS)?;
+        let (ks, alpha) = match (ch.links, ch.ks, ch.alpha) {
+            (Links::Springs, Some(ks), None) => {
+                (c.stiffness(&format!("{f}.ks"), ks, MAX_STIFFNESS)?, 0.0)
+            }
+            (Links::Springs, None, _) => {
+                return Err(c.err(format!("{f}.ks"), "spring links need a stiffness ks"))
+            }
+            (Links::Springs, Some(_), Some(_)) => {
+                return Err(c.err(
+                    format!("{f}.alpha"),
+                    "alpha is for rod links (links = \"rods\")",
+                ))
+            }
+            (Links::Rods, Some(_), _) => {
+                return Err(c.err(
+                    format!("{f}.ks"),
+                    "rod links have no stiffness (give a compliance alpha for soft rods)",
+                ))
+            }
+            (Links::Rods, None, alpha) => {
+                let alpha =
+                    c.stiffness(&format!("{f}.alpha"), alpha.unwrap_or(0.0), MAX_COMPLIANCE)?;
+                if ch.kd != 0.0 {
+                    return Err(c.err(format!("{f}.kd"), "rod links have no damping"));
+                }
+                (0.0, alpha)
+            }
+        };
         let kd = c.non_negative(&format!("{f}.kd"), ch.kd)?;
         if let Some(&bad) = ch.pinned.iter().find(|&&i| i >= ch.count) {
             return Err(c.err(
@@ -86,16 +123,39 @@ pub(super) fn bodies(
             .map(|i| [base + i, base + i + 1])
             .collect();
         let rest = vec![step.norm(); pairs.len()];
-        forces.push(NamedForce {
-            name: ch.id.clone(),
-            force: Force::Springs(Springs {
-                ks,
-                kd,
-                pairs,
-                rest,
-                edge_base: 0,
+        match ch.links {
+            Links::Springs => forces.push(NamedForce {
+                name: ch.id.clone(),
+                force: Force::Springs(Springs {
+                    ks,
+                    kd,
+                    pairs,
+                    rest,
+                    edge_base: 0,
+                }),
             }),
-        });
+            Links::Rods => {
+                // A rod between two pins can never act (and would make J W J^T singular).
+                let pairs: Vec<[u32; 2]> = pairs
+                    .into_iter()
+                    .filter(|&[a, b]| {
+                        !(particles.pinned[a as usize] && particles.pinned[b as usize])
+                    })
+                    .collect();
+                if pairs.is_empty() {
+                    return Err(c.err(
+                        format!("{f}.pinned"),
+                        "every rod joins two pinned particles",
+                    ));
+                }
+                let lengths = vec![step.norm(); pairs.len()];
+                constraints.push(NamedConstraint {
+                    name: ch.id.clone(),
+                    constraint: Constraint::Rods(Rods { pairs, lengths }),
+                    alpha,
+                });
+            }
+        }
     }
     for (k, g) in spec.grids.iter().enumerate() {
         let f = format!("grids[{k}]");
@@ -174,7 +234,11 @@ pub(super) fn bodies(
             }),
         });
     }
-    Ok((particles, forces))
+    Ok(Bodies {
+        particles,
+        forces,
+        constraints,
+    })
 }
 
 /// Which of `count` particles are pinned, from their indices (already checked to be below

@@ -6,10 +6,12 @@
 //! the README for the format.
 //!
 //! The file's schema is in `spec`; validation builds the particles (`bodies`), then the
-//! force objects and colliders (`objects`), with the field checks of `check`.
+//! force objects and colliders (`objects`) and the constraints (`constraints`), with the
+//! field checks of `check`.
 
 mod bodies;
 mod check;
+mod constraints;
 mod objects;
 mod spec;
 
@@ -17,12 +19,12 @@ pub use bodies::MAX_PARTICLES;
 pub use check::SceneError;
 pub use objects::MAX_SPRINGS;
 pub use spec::{
-    ChainSpec, ColliderSpec, ForceSpec, GridSpec, LineSpec, ParticleSpec, PlaneSpec, RunSpec,
-    SceneSpec,
+    ChainSpec, ColliderSpec, ConstraintSpec, FeedbackSpec, ForceSpec, GridSpec, LineSpec, Links,
+    ParticleSpec, PlaneSpec, RunSpec, SceneSpec,
 };
 
 use super::integrate::{Curvature, Method, Settings};
-use super::simulation::{Simulation, MAX_DT};
+use super::simulation::{Simulation, MAX_DT, MAX_SUBSTEPS};
 use super::system::ParticleSystem;
 use crate::sim::lanes::MAX_THREADS;
 use check::Check;
@@ -139,9 +141,27 @@ impl Scene {
             settings.threads = threads;
         }
 
-        let (particles, mut forces) = bodies::bodies(&c, spec, &mut taken)?;
+        if let Some(substeps) = run.substeps {
+            if !(1..=MAX_SUBSTEPS).contains(&substeps) {
+                return Err(c.err(
+                    "run.substeps",
+                    format!("must be in [1, {MAX_SUBSTEPS}], got {substeps}"),
+                ));
+            }
+            settings.substeps = substeps;
+        }
+        let feedback = constraints::feedback(&c, &run.constraints)?;
+
+        let bodies::Bodies {
+            particles,
+            mut forces,
+            constraints: mut held,
+        } = bodies::bodies(&c, spec, &mut taken)?;
         objects::add_forces(&c, &spec.forces, &particles, &mut forces, &mut taken)?;
         let planes = objects::planes(&c, &spec.colliders, &mut taken)?;
+        constraints::add_constraints(&c, &spec.constraints, &particles, &mut held, &mut taken)?;
+        let mut system = ParticleSystem::new(particles, forces, planes);
+        constraints::attach(&c, &mut system, held, feedback)?;
 
         Ok(Scene {
             name: spec.name.clone(),
@@ -150,7 +170,7 @@ impl Scene {
             dt,
             rtf,
             settings,
-            system: ParticleSystem::new(particles, forces, planes),
+            system,
         })
     }
 

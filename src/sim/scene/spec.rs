@@ -25,6 +25,20 @@ pub struct RunSpec {
     pub newton_max_iter: Option<u32>,
     pub threads: Option<u32>,
     pub newton_curvature: Option<String>,
+    /// XPBD's substeps per step.
+    pub substeps: Option<u32>,
+    /// Witkin's constraint solve: drift feedback and CG limits (`constraints.*`).
+    pub constraints: Option<FeedbackSpec>,
+}
+
+/// The constraint solve's scene-wide settings; the parameters `constraints.ks` and so on.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FeedbackSpec {
+    pub ks: Option<f64>,
+    pub kd: Option<f64>,
+    pub tol: Option<f64>,
+    pub max_iter: Option<u32>,
 }
 
 fn default_integrator() -> String {
@@ -51,6 +65,8 @@ impl Default for RunSpec {
             newton_max_iter: None,
             threads: None,
             newton_curvature: None,
+            substeps: None,
+            constraints: None,
         }
     }
 }
@@ -66,7 +82,19 @@ pub struct ParticleSpec {
     pub pinned: bool,
 }
 
-/// `count` particles evenly from `start` to `end`, joined by springs of their spacing.
+/// What joins a chain's consecutive particles.
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Links {
+    /// Damped springs of stiffness `ks`: a force object named after the chain.
+    #[default]
+    Springs,
+    /// Rods of the spacing's length: a `rods` constraint named after the chain.
+    Rods,
+}
+
+/// `count` particles evenly from `start` to `end`, joined by springs (or rods) of their
+/// spacing.
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ChainSpec {
@@ -79,9 +107,14 @@ pub struct ChainSpec {
     /// Indices within the chain of the pinned particles.
     #[serde(default)]
     pub pinned: Vec<usize>,
-    pub ks: f64,
+    #[serde(default)]
+    pub links: Links,
+    /// Spring stiffness (spring links only, and required for them).
+    pub ks: Option<f64>,
     #[serde(default)]
     pub kd: f64,
+    /// The rods' compliance (rod links only).
+    pub alpha: Option<f64>,
 }
 
 /// A rows x cols grid of particles at origin + r row_step + c col_step, with structural
@@ -199,6 +232,57 @@ fn one() -> f64 {
     1.0
 }
 
+/// A named constraint.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ConstraintSpec {
+    OnLine {
+        particle: u32,
+        point: V3,
+        direction: V3,
+        #[serde(default)]
+        alpha: f64,
+    },
+    OnPlane {
+        particle: u32,
+        point: V3,
+        normal: V3,
+        #[serde(default)]
+        alpha: f64,
+    },
+    OnCircle {
+        particle: u32,
+        center: V3,
+        normal: V3,
+        radius: f64,
+        #[serde(default)]
+        alpha: f64,
+    },
+    Distance {
+        particles: [u32; 2],
+        /// The starting distance when absent.
+        length: Option<f64>,
+        #[serde(default)]
+        alpha: f64,
+    },
+    Rods {
+        pairs: Vec<[u32; 2]>,
+        /// The starting distances when absent.
+        lengths: Option<Vec<f64>>,
+        #[serde(default)]
+        alpha: f64,
+    },
+    ToPoint {
+        particle: u32,
+        /// The particle's starting position when absent.
+        point: Option<V3>,
+        #[serde(default)]
+        velocity: V3,
+        #[serde(default)]
+        alpha: f64,
+    },
+}
+
 /// A named collider.
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
@@ -237,4 +321,6 @@ pub struct SceneSpec {
     pub forces: BTreeMap<String, ForceSpec>,
     #[serde(default)]
     pub colliders: BTreeMap<String, ColliderSpec>,
+    #[serde(default)]
+    pub constraints: BTreeMap<String, ConstraintSpec>,
 }

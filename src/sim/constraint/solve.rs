@@ -1,0 +1,443 @@
+//! Witkin's constraint force: solve J W J^T lambda = -J_dot q_dot - J W Q - ks C - kd C_dot
+//! by conjugate gradient and add Q_hat = J^T lambda to the force accumulators, inside
+//! derivEval, after the applied forces and before the gather.
+
+use super::{NamedConstraint, Row};
+use crate::sim::params::{Param, ParamError, Value};
+use crate::sim::Vec3;
+use serde::Serialize;
+
+/// `p^T A p` at or below this fraction of `|p|^2 max diag(A)` is a breakdown: the direction
+/// lies (to rounding) in the null space of J W J^T, which a redundant or conflicting set
+/// has. CG stops there instead of dividing by it.
+const BREAKDOWN: f64 = 1e-13;
+
+/// The feedback that holds drift down, and the solve's limits: the scene-wide parameters
+/// `constraints.ks`, `constraints.kd`, `constraints.tol`, `constraints.max_iter`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Feedback {
+    /// Restoring gain (1/s^2): the constraint error obeys C'' = -ks C - kd C' on its own.
+    pub ks: f64,
+    /// Damping gain (1/s).
+    pub kd: f64,
+    /// Relative residual |b - A lambda| / |b| at which CG stops.
+    pub tol: f64,
+    /// CG iteration cap per solve.
+    pub max_iter: u32,
+}
+
+impl Default for Feedback {
+    /// ks = 400 / s^2 with kd = 2 sqrt(ks) = 40 / s: the error dynamics are critically
+    /// damped at 20 rad/s, a time constant of three steps at 60 Hz. Measured on the bead
+    /// (config/scenes/bead_on_wire.toml, 60 s at h = 1/60): with these, rk4 keeps |C| below
+    /// 1.3e-6 m and symplectic Euler below 2.4e-3 m; with ks = 100, kd = 20 symplectic
+    /// Euler drifts to 6e-3 m and its energy error triples; with ks = 900, kd = 60 it is
+    /// unstable at h = 1/30 (its error loop needs h kd < 2), and rk4's energy error grows
+    /// with the gains (the feedback does work).
+    fn default() -> Self {
+        Feedback {
+            ks: 400.0,
+            kd: 40.0,
+            tol: 1e-10,
+            max_iter: 200,
+        }
+    }
+}
+
+/// What the constraint solves did since the counters were last taken.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct SolveStats {
+    /// Solves (one per derivEval).
+    pub solves: u32,
+    /// CG iterations, summed.
+    pub iters: u32,
+    /// The largest final relative residual.
+    pub residual: f64,
+    /// Solves that stopped at a breakdown (p^T A p <= tiny: a singular J W J^T).
+    pub breakdowns: u32,
+    /// Solves that reached the iteration cap above tolerance.
+    pub unconverged: u32,
+}
+
+impl SolveStats {
+    /// Whether some solve fell short: the step used a constraint force that does not
+    /// meet the tolerance.
+    pub fn degraded(&self) -> bool {
+        self.breakdowns > 0 || self.unconverged > 0
+    }
+}
+
+/// A system's constraints with the solver's workspace, all allocated when built: solving
+/// allocates nothing. Empty (and never visited by derivEval) when a scene declares none.
+#[derive(Clone, Debug, Default)]
+pub struct Constraints {
+    pub(super) list: Vec<NamedConstraint>,
+    /// The first row of each constraint, and the total at the end.
+    pub(super) starts: Vec<usize>,
+    pub(super) rows: Vec<Row>,
+    /// Per row: solved for (hard, alpha = 0, and able to act), or not.
+    hard: Vec<bool>,
+    pub(super) lambda: Vec<f64>,
+    b: Vec<f64>,
+    r: Vec<f64>,
+    z: Vec<f64>,
+    p: Vec<f64>,
+    q: Vec<f64>,
+    diag: Vec<f64>,
+    /// Per particle: J^T y during CG.
+    scratch: Vec<Vec3>,
+    /// Per particle: the constraint force of the last solve (zero off `touched`).
+    pub(super) force: Vec<Vec3>,
+    /// The distinct particles any constraint touches.
+    pub(super) touched: Vec<u32>,
+    pub feedback: Feedback,
+    stats: SolveStats,
+}
+
+impl Constraints {
+    /// The constraints of a system of `n` particles (indices already checked).
+    pub fn new(list: Vec<NamedConstraint>, n: usize) -> Self {
+        if list.is_empty() {
+            return Constraints::default();
+        }
+        let mut starts = Vec::with_capacity(list.len() + 1);
+        let mut m = 0;
+        for c in &list {
+            starts.push(m);
+            m += c.constraint.rows();
+        }
+        starts.push(m);
+        let mut seen = vec![false; n];
+        let mut touched = Vec::new();
+        for c in &list {
+            for i in c.constraint.particles() {
+                if !std::mem::replace(&mut seen[i as usize], true) {
+                    touched.push(i);
+                }
+            }
+        }
+        touched.sort_unstable();
+        Constraints {
+            list,
+            starts,
+            rows: vec![Row::zero(); m],
+            hard: vec![false; m],
+            lambda: vec![0.0; m],
+            b: vec![0.0; m],
+            r: vec![0.0; m],
+            z: vec![0.0; m],
+            p: vec![0.0; m],
+            q: vec![0.0; m],
+            diag: vec![0.0; m],
+            scratch: vec![Vec3::zeros(); n],
+            force: vec![Vec3::zeros(); n],
+            touched,
+            feedback: Feedback::default(),
+            stats: SolveStats::default(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.list.is_empty()
+    }
+
+    /// The constraint objects, in order.
+    pub fn list(&self) -> &[NamedConstraint] {
+        &self.list
+    }
+
+    pub fn get(&self, name: &str) -> Option<&NamedConstraint> {
+        self.list.iter().find(|c| c.name == name)
+    }
+
+    /// Scalar rows in all.
+    pub fn rows(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// The rows as last evaluated.
+    pub fn last_rows(&self) -> &[Row] {
+        &self.rows
+    }
+
+    /// The multipliers of the constraint named `name` from the last solve (for a
+    /// compliant one, -C / alpha): its force is J^T lambda.
+    pub fn lambda(&self, name: &str) -> Option<&[f64]> {
+        let k = self.list.iter().position(|c| c.name == name)?;
+        Some(&self.lambda[self.starts[k]..self.starts[k + 1]])
+    }
+
+    /// The constraint force Q_hat on every particle from the last solve.
+    pub fn force(&self) -> &[Vec3] {
+        &self.force
+    }
+
+    /// |Q_hat| over all particles from the last solve.
+    pub fn force_norm(&self) -> f64 {
+        self.touched
+            .iter()
+            .map(|&i| self.force[i as usize].norm_squared())
+            .sum::<f64>()
+            .sqrt()
+    }
+
+    /// Whether some constraint moves on its own (and so does work).
+    pub fn has_moving(&self) -> bool {
+        self.list.iter().any(|c| c.constraint.is_moving())
+    }
+
+    /// The solves' counters since the last call, which resets them.
+    pub fn take_stats(&mut self) -> SolveStats {
+        std::mem::take(&mut self.stats)
+    }
+
+    /// Evaluates every row at (t, x, v).
+    pub fn eval(&mut self, t: f64, x: &[Vec3], v: &[Vec3]) {
+        for (k, c) in self.list.iter().enumerate() {
+            let rows = &mut self.rows[self.starts[k]..self.starts[k + 1]];
+            c.constraint.eval(t, x, v, rows);
+        }
+    }
+
+    /// The scene-wide parameters, named `constraints.<field>`, then each constraint's.
+    pub fn params(&self, out: &mut Vec<Param>) {
+        let f = &self.feedback;
+        out.push(
+            Param::float("constraints.ks", f.ks, "drift feedback gain on C (1/s^2)")
+                .at_least(0.0)
+                .at_most(1e8),
+        );
+        out.push(
+            Param::float("constraints.kd", f.kd, "drift feedback gain on dC/dt (1/s)")
+                .at_least(0.0)
+                .at_most(1e4),
+        );
+        out.push(
+            Param::float(
+                "constraints.tol",
+                f.tol,
+                "relative residual at which the constraint CG stops",
+            )
+            .at_least(1e-16)
+            .at_most(0.1),
+        );
+        out.push(
+            Param::int(
+                "constraints.max_iter",
+                f.max_iter as i64,
+                "constraint CG iteration cap per solve",
+            )
+            .at_least(1.0)
+            .at_most(1e6),
+        );
+        for c in &self.list {
+            c.params(out);
+        }
+    }
+
+    /// Sets `constraints.<field>` or `<constraint>.<field>` (checked against its `Param`)
+    /// at time `t`. `Ok(false)` when `object` is no constraint.
+    pub fn set(
+        &mut self,
+        object: &str,
+        field: &str,
+        value: &Value,
+        t: f64,
+    ) -> Result<bool, ParamError> {
+        if object == "constraints" && !self.is_empty() {
+            let f = &mut self.feedback;
+            match field {
+                "ks" => f.ks = value.as_f64(),
+                "kd" => f.kd = value.as_f64(),
+                "tol" => f.tol = value.as_f64(),
+                "max_iter" => f.max_iter = value.as_f64() as u32,
+                _ => {
+                    return Err(ParamError::NotFound {
+                        name: format!("{object}.{field}"),
+                    })
+                }
+            }
+            return Ok(true);
+        }
+        match self.list.iter_mut().find(|c| c.name == object) {
+            Some(c) => c.set(field, value, t).map(|_| true),
+            None => Ok(false),
+        }
+    }
+
+    /// derivEval's constraint pass at (t, x, v), with `f` holding the applied forces Q:
+    /// adds the compliant constraints' forces -J^T C / alpha, then solves for the hard
+    /// constraints' lambda against the total and adds J^T lambda. `f` ends holding
+    /// Q + Q_hat; [`Constraints::force`] holds Q_hat.
+    pub fn apply(&mut self, t: f64, x: &[Vec3], v: &[Vec3], inv_mass: &[f64], f: &mut [Vec3]) {
+        self.eval(t, x, v);
+        for &i in &self.touched {
+            self.force[i as usize] = Vec3::zeros();
+        }
+        let mut any_hard = false;
+        for (k, c) in self.list.iter().enumerate() {
+            for r in self.starts[k]..self.starts[k + 1] {
+                let row = &self.rows[r];
+                let w = row.weight(inv_mass);
+                if c.alpha > 0.0 {
+                    self.hard[r] = false;
+                    self.diag[r] = 0.0;
+                    self.lambda[r] = -row.c / c.alpha;
+                    row.scatter(self.lambda[r], &mut self.force);
+                } else {
+                    // A row on pinned particles alone cannot act: it is left out, not
+                    // divided by (scenes refuse it; a parameter change cannot make one).
+                    self.hard[r] = w > 0.0;
+                    self.diag[r] = w;
+                    any_hard |= self.hard[r];
+                    if !self.hard[r] {
+                        self.lambda[r] = 0.0;
+                    }
+                }
+            }
+        }
+        for &i in &self.touched {
+            f[i as usize] += self.force[i as usize];
+        }
+        if !any_hard {
+            return;
+        }
+        let fb = self.feedback;
+        for (r, row) in self.rows.iter().enumerate() {
+            self.b[r] = if self.hard[r] {
+                let jwq: f64 = row.entries().map(|(i, j)| inv_mass[i] * j.dot(&f[i])).sum();
+                -row.jdot_qdot - jwq - fb.ks * row.c - fb.kd * row.c_dot
+            } else {
+                0.0
+            };
+        }
+        self.solve(inv_mass);
+        for &i in &self.touched {
+            self.scratch[i as usize] = Vec3::zeros();
+        }
+        for (r, row) in self.rows.iter().enumerate() {
+            if self.hard[r] {
+                row.scatter(self.lambda[r], &mut self.scratch);
+            }
+        }
+        for &i in &self.touched {
+            let i = i as usize;
+            f[i] += self.scratch[i];
+            self.force[i] += self.scratch[i];
+        }
+    }
+
+    /// out = J W J^T y over the hard rows (zero on the others).
+    fn mul(&mut self, inv_mass: &[f64], which: Vector) {
+        for &i in &self.touched {
+            self.scratch[i as usize] = Vec3::zeros();
+        }
+        let y = match which {
+            Vector::Lambda => &self.lambda,
+            Vector::P => &self.p,
+        };
+        for (r, row) in self.rows.iter().enumerate() {
+            if self.hard[r] {
+                row.scatter(y[r], &mut self.scratch);
+            }
+        }
+        for &i in &self.touched {
+            self.scratch[i as usize] *= inv_mass[i as usize];
+        }
+        for (r, row) in self.rows.iter().enumerate() {
+            self.q[r] = if self.hard[r] {
+                row.dot(&self.scratch)
+            } else {
+                0.0
+            };
+        }
+    }
+
+    /// Jacobi-preconditioned CG for the hard rows' lambda, warm-started from the last
+    /// solve's. Never divides by a vanishing p^T A p: it stops there and counts a
+    /// breakdown, keeping the iterate it has.
+    fn solve(&mut self, inv_mass: &[f64]) {
+        let fb = self.feedback;
+        self.stats.solves += 1;
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        let b_norm = dot(&self.b, &self.b).sqrt();
+        if b_norm == 0.0 {
+            for (l, &h) in self.lambda.iter_mut().zip(&self.hard) {
+                if h {
+                    *l = 0.0;
+                }
+            }
+            return;
+        }
+        if !self.lambda.iter().all(|l| l.is_finite()) {
+            self.lambda.fill(0.0);
+        }
+        let d_max = self.diag.iter().fold(0.0f64, |a, &d| a.max(d));
+        self.mul(inv_mass, Vector::Lambda);
+        for r in 0..self.rows.len() {
+            self.r[r] = if self.hard[r] {
+                self.b[r] - self.q[r]
+            } else {
+                0.0
+            };
+            self.z[r] = if self.hard[r] {
+                self.r[r] / self.diag[r]
+            } else {
+                0.0
+            };
+            self.p[r] = self.z[r];
+        }
+        let mut rz = dot(&self.r, &self.z);
+        let mut r_norm = dot(&self.r, &self.r).sqrt();
+        let mut iters = 0;
+        let mut converged = r_norm <= fb.tol * b_norm;
+        while !converged && iters < fb.max_iter {
+            self.mul(inv_mass, Vector::P);
+            let pap = dot(&self.p, &self.q);
+            let pp = dot(&self.p, &self.p);
+            // NaN fails the comparisons too.
+            let healthy = pap > BREAKDOWN * pp * d_max && rz > 0.0;
+            if !healthy {
+                self.stats.breakdowns += 1;
+                break;
+            }
+            iters += 1;
+            let a = rz / pap;
+            for r in 0..self.rows.len() {
+                self.lambda[r] += a * self.p[r];
+                self.r[r] -= a * self.q[r];
+            }
+            r_norm = dot(&self.r, &self.r).sqrt();
+            converged = r_norm <= fb.tol * b_norm;
+            if converged {
+                break;
+            }
+            for r in 0..self.rows.len() {
+                self.z[r] = if self.hard[r] {
+                    self.r[r] / self.diag[r]
+                } else {
+                    0.0
+                };
+            }
+            let rz_next = dot(&self.r, &self.z);
+            let beta = rz_next / rz;
+            rz = rz_next;
+            for r in 0..self.rows.len() {
+                self.p[r] = self.z[r] + beta * self.p[r];
+            }
+        }
+        self.stats.iters += iters;
+        let residual = r_norm / b_norm;
+        self.stats.residual = self.stats.residual.max(residual);
+        if !converged && iters >= fb.max_iter {
+            self.stats.unconverged += 1;
+        }
+    }
+}
+
+/// Which vector [`Constraints::mul`] multiplies.
+#[derive(Clone, Copy)]
+enum Vector {
+    Lambda,
+    P,
+}

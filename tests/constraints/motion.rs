@@ -1,0 +1,200 @@
+//! Witkin's constraint force in motion: the particle on its line under a 100 N pull at
+//! 60 Hz, the bead's pendulum period and energy, the rod chain's lengths; with rk4 and
+//! symplectic Euler (and the others where they apply).
+
+use crate::{parse, shipped, steps};
+use particled::sim::params::Value;
+use particled::sim::{Method, Simulation, Vec3};
+
+const H: f64 = 1.0 / 60.0;
+
+/// The constrained particle-on-line under a steady pull `force`, at h = 1/60 for `seconds`,
+/// with its line along the unit `direction` through the origin: the largest distance from
+/// the line seen after any step.
+fn line_drift(method: Method, force: Vec3, direction: Vec3, seconds: f64) -> (Simulation, f64) {
+    let scene = shipped("particle_on_line_constrained");
+    let text = include_str!("../../config/scenes/particle_on_line_constrained.toml").replace(
+        "direction = [1.0, 0.0, 0.0]",
+        &format!(
+            "direction = [{}, {}, {}]",
+            direction.x, direction.y, direction.z
+        ),
+    );
+    let tilted = parse(&text);
+    assert_eq!(tilted.system().len(), scene.system().len());
+    let mut sim = tilted.build_with(Some(method), Some(H));
+    sim.set_params(&[(
+        "pull.force".into(),
+        Value::Vec3([force.x, force.y, force.z]),
+    )])
+    .unwrap();
+    let mut worst = 0.0f64;
+    let n = (seconds / H).round() as usize;
+    steps(&mut sim, n, |sim| {
+        let x = sim.x()[0];
+        worst = worst.max((x - direction * direction.dot(&x)).norm());
+    });
+    (sim, worst)
+}
+
+#[test]
+fn a_100_newton_pull_leaves_the_constrained_particle_within_1e_6_of_its_line() {
+    let axis = Vec3::x();
+    let tilted = Vec3::new(1.0, 2.0, -0.5).normalize();
+    let pulls = [
+        (axis, Vec3::new(0.0, 100.0, 0.0)),
+        (axis, Vec3::new(60.0, 80.0, 0.0)),
+        (axis, Vec3::new(0.0, 60.0, -80.0)),
+        (tilted, Vec3::new(0.0, 100.0, 0.0)),
+        (tilted, Vec3::new(-48.0, 36.0, 80.0)),
+    ];
+    for method in [Method::Rk4, Method::SymplecticEuler] {
+        for (direction, force) in pulls {
+            let (sim, worst) = line_drift(method, force, direction, 10.0);
+            println!(
+                "{method}, line {direction:?}, pull {force:?}: largest distance from it {worst:.2e} m"
+            );
+            assert!(
+                worst < 1e-6,
+                "{method}, pull {force:?}: {worst:e} m off the line"
+            );
+            // Along the line the pull meets the air drag alone: s'' = (f.d - kd s') / m with
+            // m = 1 and kd = 1 from rest, s = f.d (t - 1 + e^-t).
+            let t = sim.time();
+            let along = force.dot(&direction);
+            let exact = along * (t - 1.0 + (-t).exp());
+            let s = sim.x()[0].dot(&direction);
+            // rk4's error at h = 1/60 is far below this; symplectic Euler's is first order,
+            // measured 1.0 m (0.2 %) for the 60 N component at t = 10 s.
+            let tol = if method == Method::Rk4 {
+                1e-6
+            } else {
+                2e-3 * along.abs() * t
+            };
+            assert!(
+                (s - exact).abs() <= tol.max(1e-9),
+                "{method}, pull {force:?}: s = {s}, expected {exact}"
+            );
+        }
+    }
+}
+
+/// The bead scene released `theta0` from the bottom of its wire.
+fn bead(theta0: f64, method: Method) -> Simulation {
+    let scene = shipped("bead_on_wire");
+    let text = format!(
+        "name = \"bead\"\n[run]\nintegrator = \"{method}\"\ndt = {H}\n\
+         [[particles]]\nx = [{}, {}, 0.0]\nmass = 0.1\n\
+         [constraints.wire]\ntype = \"on_circle\"\nparticle = 0\ncenter = [0.0, 0.0, 0.0]\n\
+         normal = [0.0, 0.0, 1.0]\nradius = 1.0\n\
+         [forces.gravity]\ntype = \"gravity\"\ng = [0.0, -9.81, 0.0]\n",
+        theta0.sin(),
+        -theta0.cos()
+    );
+    // The same wire and gravity as the shipped scene.
+    let shipped = scene.system().constraints().list()[0].clone();
+    let sim = parse(&text).build();
+    assert_eq!(sim.system.constraints().list()[0], shipped);
+    sim
+}
+
+/// Times at which x crosses zero going up, by linear interpolation between steps.
+fn upward_crossings(sim: &mut Simulation, seconds: f64) -> Vec<f64> {
+    let mut out = Vec::new();
+    let mut last = (sim.time(), sim.x()[0].x);
+    let n = (seconds / sim.dt()).round() as usize;
+    steps(sim, n, |sim| {
+        let now = (sim.time(), sim.x()[0].x);
+        if last.1 < 0.0 && now.1 >= 0.0 {
+            out.push(last.0 + (now.0 - last.0) * (-last.1) / (now.1 - last.1));
+        }
+        last = now;
+    });
+    out
+}
+
+#[test]
+fn the_beads_small_swing_period_is_the_pendulums_within_half_a_percent() {
+    // 2 pi sqrt(r / g), r = 1 m; at 0.05 rad the finite amplitude adds theta0^2 / 16 =
+    // 1.6e-4 of it.
+    let exact = 2.0 * std::f64::consts::PI * (1.0f64 / 9.81).sqrt();
+    for method in [Method::Rk4, Method::SymplecticEuler] {
+        // Start at the left extreme, so the upward crossings of x are a period apart.
+        let mut sim = bead(-0.05, method);
+        let crossings = upward_crossings(&mut sim, 30.0);
+        assert!(crossings.len() >= 10, "{method}: {crossings:?}");
+        let periods = crossings.len() - 1;
+        let period = (crossings[periods] - crossings[0]) / periods as f64;
+        let error = (period - exact) / exact;
+        println!(
+            "{method}: period {period:.6} s over {periods} swings, analytic {exact:.6} s, error {:.3} %",
+            100.0 * error
+        );
+        assert!(
+            error.abs() < 0.005,
+            "{method}: period {period} s against {exact} s"
+        );
+    }
+}
+
+/// Energy of the bead over 60 s at 60 Hz, released 0.5 rad from the bottom: the largest
+/// |E - E0| / E_swing, with E_swing = m g r (1 - cos 0.5) the swing's energy.
+fn bead_energy_drift(method: Method) -> f64 {
+    let mut sim = shipped("bead_on_wire").build_with(Some(method), Some(H));
+    let e0 = sim.energy().total;
+    let swing = 0.1 * 9.81 * (1.0 - 0.5f64.cos());
+    let mut worst = 0.0f64;
+    steps(&mut sim, 3600, |sim| {
+        worst = worst.max((sim.energy().total - e0).abs() / swing);
+    });
+    worst
+}
+
+#[test]
+fn the_beads_energy_stays_bounded_over_60_seconds() {
+    // Measured with the default feedback (ks = 400, kd = 40): rk4 7.2e-5 of the swing's
+    // energy, growing slowly (the feedback does a little work every step); symplectic Euler
+    // 0.27, growing about 0.45 % of the swing's energy per second: with a constraint force
+    // that depends on the velocity (the centripetal J_dot q_dot, the kd feedback) the
+    // scheme is no longer symplectic, and the chord it steps along leaves the wire by
+    // O(h^2 v^2 / r) every step for the feedback to undo. The bounds leave a factor of about
+    // two; a doubling of either (a feedback or solve that did work) fails them.
+    for (method, bound) in [(Method::Rk4, 1.5e-4), (Method::SymplecticEuler, 0.5)] {
+        let worst = bead_energy_drift(method);
+        println!("{method}: largest |E - E0| over 60 s = {worst:.3e} of the swing's energy");
+        assert!(worst < bound, "{method}: energy drift {worst:e}");
+    }
+}
+
+#[test]
+fn the_rod_chain_keeps_its_links_and_its_pin() {
+    let scene = shipped("rod_chain");
+    // Its own dopri5 at 60 Hz, and rk4 at the 1 ms its whip needs (at 1/240 s rk4's links
+    // drift by 5e-3 m as the free end whips round near t = 1.5 s).
+    for (method, dt, bound) in [
+        (Method::Dopri5, 1.0 / 60.0, 1e-5),
+        (Method::Rk4, 1e-3, 1e-4),
+    ] {
+        let mut sim = scene.build_with(Some(method), Some(dt));
+        let rest = 0.05;
+        let mut worst = 0.0f64;
+        let mut lowest = 0.0f64;
+        let n = (3.0 / sim.dt()).round() as usize;
+        steps(&mut sim, n, |sim| {
+            let x = sim.x();
+            for pair in x.windows(2) {
+                worst = worst.max(((pair[0] - pair[1]).norm() - rest).abs());
+            }
+            lowest = lowest.min(x.iter().map(|p| p.y).fold(0.0, f64::min));
+        });
+        println!("{method} at h = {dt:.4}: largest link length error over 3 s {worst:.2e} m; lowest y {lowest:.3}");
+        assert_eq!(
+            sim.x()[0],
+            scene.system().particles.x[0],
+            "{method}: the pin moved"
+        );
+        // It fell and swung, and no link changed its length by more than the bound.
+        assert!(lowest < -0.9, "{method}: lowest {lowest}");
+        assert!(worst < bound, "{method}: a link is off by {worst:e} m");
+    }
+}

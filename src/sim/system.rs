@@ -306,6 +306,10 @@ impl ParticleSystem {
             mass: &self.particles.mass,
         };
         assemble(&self.forces, &self.user, &s, mode, jx, jv);
+        if mode == JacobianMode::Solver && !self.constraints.is_empty() {
+            let w = &self.particles.inv_mass;
+            self.constraints.feedback_blocks(t, x, v, w, jx, jv);
+        }
     }
 
     /// The Jacobians at the system's own state.
@@ -320,6 +324,11 @@ impl ParticleSystem {
         self.counters.jacobians += 1;
         let s = self.current();
         assemble(&self.forces, &self.user, &s, mode, jx, jv);
+        if mode == JacobianMode::Solver && !self.constraints.is_empty() {
+            let p = &self.particles;
+            self.constraints
+                .feedback_blocks(self.t, &p.x, &p.v, &p.inv_mass, jx, jv);
+        }
     }
 
     /// An empty system matrix (`integrate::matrix`) with this system's pattern.
@@ -327,9 +336,11 @@ impl ParticleSystem {
         SystemMatrix::new(self.len(), self.forces.edges())
     }
 
-    /// Whether a force other than the springs has Jacobian blocks (its diagonal ones).
+    /// Whether a force other than the springs has Jacobian blocks (its diagonal ones), or
+    /// the constraints' feedback does.
     fn has_own_jacobian(&self) -> bool {
         !self.user.is_empty()
+            || !self.constraints.is_empty()
             || self
                 .forces
                 .iter()
@@ -397,6 +408,11 @@ impl ParticleSystem {
             }
             self.user
                 .jacobian(&s, JacobianMode::Solver, &mut a.own_jx, &mut a.own_jv);
+            if !self.constraints.is_empty() {
+                let w = &self.particles.inv_mass;
+                let (jx, jv) = (&mut a.own_jx, &mut a.own_jv);
+                self.constraints.feedback_blocks(t, x, v, w, jx, jv);
+            }
         }
         a.finish(&self.particles.mass, g, own, w, lanes);
     }

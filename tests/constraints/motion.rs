@@ -198,3 +198,101 @@ fn the_rod_chain_keeps_its_links_and_its_pin() {
         assert!(worst < bound, "{method}: a link is off by {worst:e} m");
     }
 }
+
+/// A hard drag: a particle under gravity held to a target that starts moving at
+/// u = 0.5 m/s lags it as the feedback's critically damped response to a velocity step,
+/// C(t) = -u t e^(-w t) with w = sqrt(ks) = 20 rad/s, at most u / (w e) = 9.197e-3 m at
+/// t = 1/w; started at the target's velocity it follows exactly. The constraint force
+/// carries the weight; a target moved at run time through its parameters is reached.
+#[test]
+fn a_particle_held_to_a_moving_point_follows_it() {
+    let text = |v: f64| {
+        format!(
+            "name = \"drag\"\n[run]\nintegrator = \"rk4\"\ndt = 0.016666666666666666\n\
+             [[particles]]\nx = [0.0, 0.0, 0.0]\nv = [{v}, 0.0, 0.0]\nmass = 2.0\n\
+             [constraints.hand]\ntype = \"to_point\"\nparticle = 0\nvelocity = [0.5, 0.0, 0.0]\n\
+             [forces.gravity]\ntype = \"gravity\"\ng = [0.0, -9.81, 0.0]\n"
+        )
+    };
+    let lag = |v: f64| {
+        let mut sim = parse(&text(v)).build();
+        let mut worst = 0.0f64;
+        steps(&mut sim, 120, |sim| {
+            let target = Vec3::new(0.5 * sim.time(), 0.0, 0.0);
+            worst = worst.max((sim.x()[0] - target).norm());
+        });
+        (sim, worst)
+    };
+    let (_, from_rest) = lag(0.0);
+    let expected = 0.5 / (20.0 * std::f64::consts::E);
+    println!("largest lag from rest {from_rest:.4e} m, analytic {expected:.4e} m");
+    // Sampled at the steps, the peak at t = 0.05 s falls between steps 3 and 4.
+    assert!(
+        from_rest <= expected * 1.001 && from_rest > 0.97 * expected,
+        "{from_rest:e}"
+    );
+    let (mut sim, moving) = lag(0.5);
+    println!("largest distance when started at the target's velocity: {moving:.2e} m");
+    assert!(moving < 1e-9, "{moving:e}");
+    // The multipliers hold the weight: lambda = (0, m g, 0).
+    sim.system.refresh_constraints();
+    let lambda = sim.system.constraints().lambda("hand").unwrap().to_vec();
+    assert!((lambda[1] - 2.0 * 9.81).abs() < 1e-6, "{lambda:?}");
+    assert!(
+        lambda[0].abs() < 1e-6 && lambda[2].abs() < 1e-6,
+        "{lambda:?}"
+    );
+    assert!((sim.system.constraints().force_norm() - 2.0 * 9.81).abs() < 1e-6);
+    // Moved to (0, 1, 0) at t = 2 and stopped: it goes there (within 1e-6 m after a
+    // second of the critically damped approach) and stays.
+    sim.set_params(&[
+        ("hand.velocity".into(), Value::Vec3([0.0, 0.0, 0.0])),
+        ("hand.point".into(), Value::Vec3([0.0, 1.0, 0.0])),
+    ])
+    .unwrap();
+    steps(&mut sim, 60, |_| {});
+    let off = (sim.x()[0] - Vec3::new(0.0, 1.0, 0.0)).norm();
+    assert!(off < 1e-6, "{off:e}");
+    assert!(sim.v()[0].norm() < 1e-5, "{:?}", sim.v()[0]);
+}
+
+/// The implicit integrators take the constraint force as an ordinary force (evaluated at
+/// every Newton iterate, its feedback's derivatives in the matrix): on the bead at 60 Hz
+/// Newton converges in every step, the bead stays on its wire, and backward Euler damps
+/// the swing as it damps any oscillator, by 1 / (1 + h^2 w^2) in energy per step with
+/// w = sqrt(g / r).
+#[test]
+fn implicit_integrators_hold_the_bead_and_converge() {
+    for (method, bound) in [(Method::ImplicitEuler, 3e-3), (Method::Bdf2, 3e-4)] {
+        let mut sim = shipped("bead_on_wire").build_with(Some(method), Some(H));
+        let bottom = sim.energy().total - 0.1 * 9.81 * (1.0 - 0.5f64.cos());
+        let swing = |sim: &Simulation| sim.energy().total - bottom;
+        let start = swing(&sim);
+        let (mut off, mut newton) = (0.0f64, 0);
+        for i in 0..3600 {
+            let report = sim.step().unwrap();
+            assert!(
+                report.converged,
+                "{method}: step {i} unconverged: {report:?}"
+            );
+            newton += report.newton_iters;
+            let x = sim.x()[0];
+            off = off.max(((x.x * x.x + x.y * x.y).sqrt() - 1.0).abs().max(x.z.abs()));
+        }
+        let left = swing(&sim) / start;
+        println!(
+            "{method}: |C| below {off:.2e} m, {:.2} Newton iterates a step, {left:.3e} of the swing's energy left after 60 s",
+            newton as f64 / 3600.0
+        );
+        assert!(off < bound, "{method}: {off:e} m off the wire");
+        if method == Method::ImplicitEuler {
+            let hw2 = H * H * 9.81;
+            let linear = (1.0 + hw2).powi(-3600);
+            println!("  the linear oscillator's factor: {linear:.3e}");
+            assert!(
+                left > 0.5 * linear && left < 2.0 * linear,
+                "{left:e} against {linear:e}"
+            );
+        }
+    }
+}

@@ -4,6 +4,7 @@
 
 use super::{NamedConstraint, Row};
 use crate::sim::params::{Param, ParamError, Value};
+use crate::sim::sparse::BlockSparse;
 use crate::sim::Vec3;
 use serde::Serialize;
 
@@ -324,6 +325,53 @@ impl Constraints {
             let i = i as usize;
             f[i] += self.scratch[i];
             self.force[i] += self.scratch[i];
+        }
+    }
+
+    /// Adds the implicit solve's approximation of the constraint forces' derivatives at
+    /// (t, x, v) to the diagonal blocks of `jx` and `jv`, row by row on each free particle
+    /// i a row touches:
+    /// - hard rows: the drift feedback's -ks M_c and -kd M_c, M_c = J^T (J W J^T)^-1 J
+    ///   replaced by its row-by-row (Jacobi) part J_i^T J_i / (J W J^T)_rr;
+    /// - compliant rows: the penalty's -J_i^T J_i / alpha.
+    ///
+    /// Exact for a particle's own rows when their gradients are orthogonal (a line, a
+    /// circle, a target), the diagonal blocks only for rods. Symmetric negative
+    /// semidefinite, so the implicit matrix stays positive definite. What it leaves out
+    /// (the cross blocks of rods, the projection of the applied forces' derivatives, the
+    /// derivative of J itself and of J_dot q_dot) only slows Newton: its residual uses the
+    /// constraint force itself.
+    pub fn feedback_blocks(
+        &self,
+        t: f64,
+        x: &[Vec3],
+        v: &[Vec3],
+        inv_mass: &[f64],
+        jx: &mut BlockSparse,
+        jv: &mut BlockSparse,
+    ) {
+        let fb = self.feedback;
+        let mut rows = [Row::zero(); 3];
+        for c in &self.list {
+            let k = c.constraint.group_rows();
+            for g in 0..c.constraint.groups() {
+                c.constraint.eval_group(g, t, x, v, &mut rows[..k]);
+                for row in &rows[..k] {
+                    let w = row.weight(inv_mass);
+                    if !(w > 0.0 && w.is_finite()) {
+                        continue;
+                    }
+                    for (i, j) in row.entries().filter(|(i, _)| inv_mass[*i] > 0.0) {
+                        let b = j * j.transpose();
+                        if c.alpha > 0.0 {
+                            jx.diag[i] -= b / c.alpha;
+                        } else {
+                            jx.diag[i] -= (fb.ks / w) * b;
+                            jv.diag[i] -= (fb.kd / w) * b;
+                        }
+                    }
+                }
+            }
         }
     }
 

@@ -47,7 +47,7 @@ fn every_shipped_scene_runs_one_second_with_each_integrator_that_suits_it() {
     let stiff = vec![Dopri5, ImplicitEuler];
     // The constrained scenes also under XPBD, which holds them by projection.
     let every = Method::EVERY.to_vec();
-    let cases: [(&str, Vec<Method>); 9] = [
+    let cases: [(&str, Vec<Method>); 10] = [
         ("particle_on_line", all.clone()),
         ("bouncing", all.clone()),
         ("chain", stiff.clone()),
@@ -55,7 +55,8 @@ fn every_shipped_scene_runs_one_second_with_each_integrator_that_suits_it() {
         ("oscillator", all.clone()),
         ("rotation", all),
         ("particle_on_line_constrained", every.clone()),
-        ("bead_on_wire", every),
+        ("bead_on_wire", every.clone()),
+        ("particle_on_line_xpbd", every),
         ("rod_chain", vec![Dopri5, ImplicitEuler, Xpbd]),
     ];
     for (name, methods) in cases {

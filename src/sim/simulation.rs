@@ -147,6 +147,8 @@ impl Simulation {
         let p = &mut self.system.particles;
         p.x.copy_from_slice(&self.initial_x);
         p.v.copy_from_slice(&self.initial_v);
+        let from = self.system.t;
+        self.system.constraints.retime(from, self.initial_t);
         self.system.t = self.initial_t;
         self.system.user.end_step();
         self.tick = 0;
@@ -165,6 +167,8 @@ impl Simulation {
         for (dst, src) in p.v.iter_mut().zip(v) {
             *dst = Vec3::from(*src);
         }
+        let from = self.system.t;
+        self.system.constraints.retime(from, t);
         self.system.t = t;
         self.tick = tick;
         self.system.user.end_step();

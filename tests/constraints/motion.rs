@@ -254,6 +254,19 @@ fn a_particle_held_to_a_moving_point_follows_it() {
     let off = (sim.x()[0] - Vec3::new(0.0, 1.0, 0.0)).norm();
     assert!(off < 1e-6, "{off:e}");
     assert!(sim.v()[0].norm() < 1e-5, "{:?}", sim.v()[0]);
+    // A reset puts the particle back but leaves the target, a parameter, where it is (a
+    // moving one moves on from there): here the scene's own target, moving at 0.5 m/s, is
+    // at x = 1 after 2 s, and after the reset it is there at t = 0.
+    let (mut sim, _) = lag(0.5);
+    sim.reset();
+    assert_eq!(sim.time(), 0.0);
+    let Value::Vec3(point) = sim.get_param("hand.point").unwrap() else {
+        panic!("hand.point is a vector");
+    };
+    assert!(
+        (point[0] - 1.0).abs() < 1e-12 && point[1] == 0.0,
+        "{point:?}"
+    );
 }
 
 /// The implicit integrators take the constraint force as an ordinary force (evaluated at
@@ -293,6 +306,57 @@ fn implicit_integrators_hold_the_bead_and_converge() {
                 left > 0.5 * linear && left < 2.0 * linear,
                 "{left:e} against {linear:e}"
             );
+        }
+    }
+}
+
+/// The blow-up guard counts the constraint force's work: a particle lifted 5 m by a
+/// target rising at 0.5 m/s gains 98 J of potential energy, five times the scene's energy
+/// scale, and the guard at a factor of 2 lets it (the work came from the constraint);
+/// the constrained scenes' stable runs never trip it.
+#[test]
+fn the_guard_counts_the_constraint_forces_work() {
+    use particled::sim::guard::Guard;
+    let text = "name = \"lift\"\n[run]\nintegrator = \"rk4\"\ndt = 0.016666666666666666\n\
+        [[particles]]\nx = [0.0, 0.0, 0.0]\nv = [0.0, 0.5, 0.0]\nmass = 2.0\n\
+        [constraints.hand]\ntype = \"to_point\"\nparticle = 0\nvelocity = [0.0, 0.5, 0.0]\n\
+        [forces.gravity]\ntype = \"gravity\"\ng = [0.0, -9.81, 0.0]\n";
+    let mut sim = parse(text).build();
+    let mut guard = Guard::new(&sim, 2.0);
+    let e0 = sim.energy().total;
+    for i in 0..600 {
+        sim.step().unwrap();
+        guard
+            .check(&sim, sim.dt())
+            .unwrap_or_else(|b| panic!("step {i}: {b}"));
+    }
+    let gained = sim.energy().total - e0;
+    assert!((gained - 2.0 * 9.81 * 5.0).abs() < 1e-6, "{gained}");
+    assert!(
+        gained > 4.0 * guard.scale(),
+        "{gained} against {}",
+        guard.scale()
+    );
+    assert!((guard.external_work() - gained).abs() < 1e-3 * gained);
+    for (name, methods) in [
+        ("particle_on_line_constrained", &Method::EVERY[..]),
+        ("bead_on_wire", &Method::EVERY[1..]),
+        ("rod_chain", &[Method::Dopri5, Method::Xpbd][..]),
+    ] {
+        let scene = shipped(name);
+        for &method in methods {
+            let mut sim = scene.build_with(Some(method), None);
+            if name == "particle_on_line_constrained" {
+                sim.set_params(&[("pull.force".into(), Value::Vec3([60.0, 80.0, 0.0]))])
+                    .unwrap();
+            }
+            let mut guard = Guard::new(&sim, 2.0);
+            for i in 0..600 {
+                sim.step().unwrap();
+                guard
+                    .check(&sim, sim.dt())
+                    .unwrap_or_else(|b| panic!("{name} {method} step {i}: {b}"));
+            }
         }
     }
 }

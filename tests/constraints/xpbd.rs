@@ -150,3 +150,23 @@ fn a_particle_on_a_compliant_line_moves_like_the_penalty_force() {
     assert!((last.x - 2.0).abs() < 1e-9, "{last:?}");
     assert!((last.y - 0.1 * (20.0f64).cos()).abs() < 5e-3, "{last:?}");
 }
+
+/// The shipped XPBD particle-on-line: under a steady pull fy the compliant rail settles the
+/// particle at y = fy alpha, the penalty force's fy / k; with alpha = 0 it stays on the line.
+#[test]
+fn the_xpbd_rail_settles_where_the_penalty_force_would() {
+    let scene = crate::shipped("particle_on_line_xpbd");
+    let mut sim = scene.build();
+    sim.set_params(&[("pull.force".into(), Value::Vec3([0.0, 5.0, 0.0]))])
+        .unwrap();
+    // Undamped across the line (XPBD's own damping aside): average over the last second.
+    let path = trajectory(&mut sim, 20.0, 1);
+    let last: Vec<f64> = path[path.len() - 60..].iter().map(|x| x.y).collect();
+    let mean = last.iter().sum::<f64>() / last.len() as f64;
+    println!("mean y over the last second {mean:.6e} m; fy / k = 5e-3 m");
+    assert!((mean - 5e-3).abs() < 1e-4, "{mean}");
+    sim.set_params(&[("rail.alpha".into(), Value::Float(0.0))])
+        .unwrap();
+    let path = trajectory(&mut sim, 1.0, 1);
+    assert!(path.iter().all(|x| x.y.abs() < 1e-12), "{:?}", path.last());
+}

@@ -187,6 +187,17 @@ impl Constraints {
         self.list.iter().any(|c| c.constraint.is_moving())
     }
 
+    /// The clock jumps from `from` to `to` (a reset, a restored state): moving targets keep
+    /// where they are now and move on from there at the new time.
+    pub fn retime(&mut self, from: f64, to: f64) {
+        for c in &mut self.list {
+            if let super::Constraint::ToPoint(k) = &mut c.constraint {
+                k.point = k.target(from);
+                k.since = to;
+            }
+        }
+    }
+
     /// The solves' counters since the last call, which resets them.
     pub fn take_stats(&mut self) -> SolveStats {
         std::mem::take(&mut self.stats)

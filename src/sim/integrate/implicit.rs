@@ -43,6 +43,12 @@ use crate::sim::system::ParticleSystem;
 /// Pinned particles are filtered out of every solve, so they never move. Particles in
 /// resting contact with a plane are filtered to move along it (`contact.rs`), with Coulomb
 /// friction from their reaction.
+///
+/// Constraints: Witkin's constraint force is part of f, solved afresh at every evaluation
+/// (the linearized step's at the start, each iterate's at the iterate), so a converged step
+/// holds it at the step's end. The matrix has only the row-by-row part of its drift
+/// feedback's derivatives (`Constraints::feedback_blocks`): the rest of its derivative is
+/// missing from the Newton matrix, which slows convergence but not what it converges to.
 #[derive(Clone, Debug)]
 pub struct ImplicitEuler(Newton);
 

@@ -360,3 +360,27 @@ fn the_guard_counts_the_constraint_forces_work() {
         }
     }
 }
+
+/// A rope of 300 rods (a pin and 300 free particles) under rk4 at 1 ms: every constraint
+/// solve converges within the default cap (CG takes about one iteration per rod), and the
+/// links hold.
+#[test]
+fn a_rope_of_300_rods_converges_at_the_default_cap() {
+    let text = "name = \"rope\"\n[run]\nintegrator = \"rk4\"\ndt = 0.001\n\
+        [[chains]]\nid = \"rope\"\ncount = 301\nstart = [0.0, 0.0, 0.0]\nend = [3.0, 0.0, 0.0]\n\
+        mass = 0.01\npinned = [0]\nlinks = \"rods\"\n\
+        [forces.gravity]\ntype = \"gravity\"\ng = [0.0, -9.81, 0.0]\n";
+    let mut sim = parse(text).build();
+    let mut iters = 0;
+    let mut worst = 0.0f64;
+    steps(&mut sim, 200, |sim| {
+        iters += sim.last_report().constraint_iters;
+        for pair in sim.x().windows(2) {
+            worst = worst.max(((pair[0] - pair[1]).norm() - 0.01).abs());
+        }
+    });
+    let per_solve = iters as f64 / 800.0;
+    println!("300 rods: {per_solve:.1} CG iterations a solve, links within {worst:.2e} m");
+    assert!(per_solve < 1000.0 && per_solve > 100.0, "{per_solve}");
+    assert!(worst < 1e-6, "{worst:e}");
+}

@@ -23,7 +23,9 @@ pub struct Feedback {
     pub kd: f64,
     /// Relative residual |b - A lambda| / |b| at which CG stops.
     pub tol: f64,
-    /// CG iteration cap per solve.
+    /// CG iteration cap per solve. A chain of rods, whose J W J^T has a condition number
+    /// growing with the square of its length, takes about one iteration per rod even
+    /// warm-started; 1000 by default.
     pub max_iter: u32,
 }
 
@@ -40,7 +42,7 @@ impl Default for Feedback {
             ks: 400.0,
             kd: 40.0,
             tol: 1e-10,
-            max_iter: 200,
+            max_iter: 1000,
         }
     }
 }

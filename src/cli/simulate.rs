@@ -12,7 +12,7 @@ pub struct SimulateArgs {
     #[arg(long)]
     scene: PathBuf,
     /// Integrator (euler, symplectic_euler, midpoint, rk4, dopri5, dop853,
-    /// implicit_euler, bdf2); the scene's when absent.
+    /// implicit_euler, bdf2, xpbd); the scene's when absent.
     #[arg(long)]
     integrator: Option<Method>,
     /// Step size in seconds; the scene's when absent.

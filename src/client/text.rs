@@ -309,6 +309,7 @@ mod tests {
             deriv_evals: 4,
             cg: None,
             newton: None,
+            constraints: None,
             energy: Energy::default(),
             particles: 1,
             queue: None,

@@ -6,6 +6,7 @@
 mod common_daemon;
 
 mod blowups;
+mod constraints;
 mod control;
 mod forces;
 mod load;

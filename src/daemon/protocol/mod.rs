@@ -30,7 +30,7 @@ pub use keys::{check_key_prefix, check_key_segment, KeySpace};
 pub use packed::{Bin, PackedState, Packer, DTYPE_F64};
 pub use param::{ParamCmd, WireValue};
 pub use queries::{Info, Keys, ParamInfo, ParamKind, Snapshot};
-pub use state::{Cg, Energy, Newton, Quantiles, QueueStats, State, Stats};
+pub use state::{Cg, ConstraintStats, Energy, Newton, Quantiles, QueueStats, State, Stats};
 
 /// The protocol version `info` reports.
 pub const PROTOCOL_VERSION: u32 = 1;
@@ -40,7 +40,7 @@ pub const MSGPACK_ENCODING: &str = "application/msgpack";
 
 /// The protocol additions beyond the core contract that this daemon speaks, as
 /// `info.additions` lists them.
-pub const ADDITIONS: [&str; 7] = [
+pub const ADDITIONS: [&str; 8] = [
     "stats.newton",
     packed::ADDITION,
     "info.session",
@@ -48,6 +48,7 @@ pub const ADDITIONS: [&str; 7] = [
     "force.ttl_ms",
     "stats.queue",
     "stats.reanchored",
+    "stats.constraints",
 ];
 
 /// A vector on the wire: `[x, y, z]`.

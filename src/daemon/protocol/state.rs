@@ -47,6 +47,9 @@ pub struct Stats {
     pub newton: Option<Newton>,
     pub energy: Energy,
     pub particles: u32,
+    /// Scenes with constraints only (a protocol addition, `stats.constraints`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub constraints: Option<ConstraintStats>,
     /// The command queue (a protocol addition, `stats.queue`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub queue: Option<QueueStats>,
@@ -100,6 +103,22 @@ pub struct Newton {
     pub residual: f64,
     /// Unconverged steps since the daemon started.
     pub unconverged: u64,
+}
+
+/// The constraint force of a scene with constraints (Witkin's method, or compliant ones):
+/// what the last step's solve gave, and the degraded solves since the start.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ConstraintStats {
+    /// |Q_hat|, the constraint force over all particles, from the last solve (N).
+    pub force: f64,
+    /// Conjugate-gradient iterations of the last step's constraint solves.
+    pub iters: u32,
+    /// The largest relative residual of the last step's constraint solves.
+    pub residual: f64,
+    /// Steps whose constraint solve fell short (CG broke down on a redundant or
+    /// conflicting set, or hit `constraints.max_iter`) since the daemon started: marked,
+    /// never a reason to stop.
+    pub degraded: u64,
 }
 
 /// Energy of the system.

@@ -126,6 +126,12 @@ fn every_reply_and_publication_round_trips() {
             residual: 2.5e-4,
             unconverged: 7,
         }),
+        constraints: Some(ConstraintStats {
+            force: 9.81,
+            iters: 4,
+            residual: 1e-11,
+            degraded: 2,
+        }),
         energy: Energy {
             kinetic: 1.0,
             potential: -2.0,

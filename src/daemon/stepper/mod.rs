@@ -31,7 +31,8 @@ use super::apply::RecordedCommand;
 use super::clock::{Pacer, QuantileWindow, RtfMeter, SystemClock};
 use super::drags::Drags;
 use super::protocol::{
-    Cg, Code, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace, Newton, ParamCmd,
+    Cg, Code, ConstraintStats, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace, Newton,
+    ParamCmd,
 };
 use super::record::Recorder;
 use super::sync::lock;
@@ -173,6 +174,7 @@ impl Stepper {
             deriv_evals: 0,
             cg: None,
             newton: None,
+            constraints: None,
             unconverged: 0,
             energy: energy(&sim),
             particles: n as u32,
@@ -383,6 +385,16 @@ impl Stepper {
                     residual: report.cg_residual,
                 });
                 board.unconverged += u64::from(!report.converged);
+                let constraints = self.sim.system.constraints();
+                if !constraints.is_empty() {
+                    let degraded = board.constraints.map_or(0, |c| c.degraded);
+                    board.constraints = Some(ConstraintStats {
+                        force: constraints.force_norm(),
+                        iters: report.constraint_iters,
+                        residual: report.constraint_residual,
+                        degraded: degraded + u64::from(report.constraint_degraded),
+                    });
+                }
                 board.newton = implicit.then_some(Newton {
                     iters: report.newton_iters,
                     backtracks: report.line_search_backtracks,

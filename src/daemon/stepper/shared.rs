@@ -9,7 +9,7 @@ use super::handover::Handover;
 use super::Stepper;
 use crate::daemon::clock::{QuantileWindow, RtfMeter};
 use crate::daemon::drags::Drags;
-use crate::daemon::protocol::{Cg, Energy, Newton, Stats};
+use crate::daemon::protocol::{Cg, ConstraintStats, Energy, Newton, Stats};
 use crate::daemon::sync::lock;
 use crate::sim::{Method, Simulation};
 
@@ -38,6 +38,7 @@ pub struct Board {
     pub deriv_evals: u64,
     pub cg: Option<Cg>,
     pub newton: Option<Newton>,
+    pub constraints: Option<ConstraintStats>,
     /// Implicit steps that ended unconverged since the start.
     pub unconverged: u64,
     pub energy: Energy,
@@ -66,6 +67,7 @@ impl Board {
             deriv_evals: self.deriv_evals,
             cg: self.cg,
             newton: self.newton,
+            constraints: self.constraints,
             energy: self.energy,
             particles: self.particles,
             queue: None,

@@ -170,3 +170,79 @@ fn the_xpbd_rail_settles_where_the_penalty_force_would() {
     let path = trajectory(&mut sim, 1.0, 1);
     assert!(path.iter().all(|x| x.y.abs() < 1e-12), "{:?}", path.last());
 }
+
+/// A grid with `links = "rods"` (a cloth for xpbd) projects its rods the same as the same
+/// links written out one `distance` constraint each: the rods' own projection and the
+/// general one agree to rounding, over a second of falling and swinging.
+#[test]
+fn a_grids_rods_project_as_the_same_links_as_distance_constraints() {
+    let (rows, cols, step) = (4usize, 5usize, 0.1);
+    let head = |links: &str| {
+        format!(
+            "name = \"sheet\"\n[run]\nintegrator = \"xpbd\"\ndt = {H}\nsubsteps = 8\n{links}\
+             [forces.gravity]\ntype = \"gravity\"\ng = [0.0, -9.81, 0.0]\n"
+        )
+    };
+    let grid = format!(
+        "[[grids]]\nid = \"sheet\"\nrows = {rows}\ncols = {cols}\nrow_step = [0.0, 0.0, {step}]\n\
+         col_step = [{step}, 0.0, 0.0]\nmass = 0.05\npinned = [[0, 0], [0, {}]]\n\
+         links = \"rods\"\nalpha = 1e-4\nshear = true\n",
+        cols - 1
+    );
+    let mut by_rods = parse(&head(&grid)).build();
+    // The same particles and links: structural and shear pairs in the grid's order.
+    let at = |r: usize, c: usize| r * cols + c;
+    let mut text = String::new();
+    for r in 0..rows {
+        for c in 0..cols {
+            let pinned = r == 0 && (c == 0 || c == cols - 1);
+            text.push_str(&format!(
+                "[[particles]]\nx = [{}, 0.0, {}]\nmass = 0.05\npinned = {pinned}\n",
+                c as f64 * step,
+                r as f64 * step
+            ));
+        }
+    }
+    let mut pairs = Vec::new();
+    for r in 0..rows {
+        for c in 0..cols {
+            if c + 1 < cols {
+                pairs.push((at(r, c), at(r, c + 1), ()));
+            }
+            if r + 1 < rows {
+                pairs.push((at(r, c), at(r + 1, c), ()));
+            }
+            if r + 1 < rows && c + 1 < cols {
+                pairs.push((at(r, c), at(r + 1, c + 1), ()));
+                pairs.push((at(r, c + 1), at(r + 1, c), ()));
+            }
+        }
+    }
+    for (k, (a, b, _)) in pairs.iter().enumerate() {
+        text.push_str(&format!(
+            // Zero-padded: the constraints are projected in the order of their names.
+            "[constraints.l{k:03}]\ntype = \"distance\"\nparticles = [{a}, {b}]\nlength = {}\nalpha = 1e-4\n",
+            {
+                let (ra, ca, rb, cb) = (a / cols, a % cols, b / cols, b % cols);
+                let dx = (ca as f64 - cb as f64) * step;
+                let dz = (ra as f64 - rb as f64) * step;
+                (dx * dx + dz * dz).sqrt()
+            }
+        ));
+    }
+    let mut by_distance = parse(&head(&text)).build();
+    assert_eq!(by_rods.system.constraints().rows(), pairs.len());
+    for _ in 0..60 {
+        by_rods.step().expect("a step");
+        by_distance.step().expect("a step");
+    }
+    let worst = by_rods
+        .x()
+        .iter()
+        .zip(by_distance.x())
+        .map(|(a, b)| (a - b).norm())
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-12, "the two projections part by {worst:e} m");
+    // And the sheet did fall and swing.
+    assert!(by_rods.x()[at(rows - 1, 2)].y < -0.05);
+}

@@ -37,6 +37,7 @@ pub use report::{csv_text, markdown, slope, slopes, CSV_HEADER};
 pub use timing::{time_case, Plan, Timing};
 
 const CLOTH: &str = include_str!("../../../config/scenes/cloth.toml");
+const CLOTH_XPBD: &str = include_str!("../../../config/scenes/cloth_xpbd.toml");
 
 /// Grid spacing of every scale cloth (m).
 pub const SPACING: f64 = 0.01;
@@ -56,8 +57,18 @@ pub const RESET: u64 = 200;
 /// shear). Side 3 at least, so that no spring joins the two pinned corners (the scene drops
 /// such a spring).
 pub fn cloth(side: usize) -> Scene {
+    resized(CLOTH, side)
+}
+
+/// config/scenes/cloth_xpbd.toml (the same cloth with compliant rods, stepped by xpbd)
+/// resized as [`cloth`] is.
+pub fn cloth_xpbd(side: usize) -> Scene {
+    resized(CLOTH_XPBD, side)
+}
+
+fn resized(scene: &str, side: usize) -> Scene {
     assert!(side >= 3, "a scale cloth needs a side of at least 3");
-    let mut table: toml::Table = toml::from_str(CLOTH).expect("cloth.toml parses");
+    let mut table: toml::Table = toml::from_str(scene).expect("the cloth scene parses");
     let grid = table["grids"]
         .as_array_mut()
         .and_then(|g| g.first_mut())

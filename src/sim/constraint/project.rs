@@ -24,6 +24,31 @@ impl Constraints {
         }
         for (k, c) in self.list.iter().enumerate() {
             let alpha_tilde = c.alpha / h2;
+            if let super::Constraint::Rods(rods) = &c.constraint {
+                // A cloth's or a rope's thousands of rods: the same projection without the
+                // general row (C = |x_a - x_b| - L, gradient u and -u).
+                let lambda = &mut self.lambda[self.starts[k]..self.starts[k + 1]];
+                for ((&[a, b], &length), l) in rods.pairs.iter().zip(&rods.lengths).zip(lambda) {
+                    let (a, b) = (a as usize, b as usize);
+                    let d = x[a] - x[b];
+                    let len = d.norm();
+                    let (wa, wb) = (inv_mass[a], inv_mass[b]);
+                    let denominator = wa + wb + alpha_tilde;
+                    if !(len > 0.0 && denominator > 0.0 && denominator.is_finite()) {
+                        *l = 0.0;
+                        continue;
+                    }
+                    let u = d / len;
+                    let d_lambda = (length - len) / denominator;
+                    *l = d_lambda;
+                    x[a] += (wa * d_lambda) * u;
+                    x[b] -= (wb * d_lambda) * u;
+                    let f = (d_lambda / h2) * u;
+                    self.force[a] += f;
+                    self.force[b] -= f;
+                }
+                continue;
+            }
             let per = c.constraint.group_rows();
             for g in 0..c.constraint.groups() {
                 let first = self.starts[k] + g * per;

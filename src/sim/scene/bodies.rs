@@ -72,34 +72,7 @@ pub(super) fn bodies(
         let start = c.vec(&format!("{f}.start"), ch.start)?;
         let end = c.vec(&format!("{f}.end"), ch.end)?;
         let m = c.positive(&format!("{f}.mass"), ch.mass)?;
-        let (ks, alpha) = match (ch.links, ch.ks, ch.alpha) {
-            (Links::Springs, Some(ks), None) => {
-                (c.stiffness(&format!("{f}.ks"), ks, MAX_STIFFNESS)?, 0.0)
-            }
-            (Links::Springs, None, _) => {
-                return Err(c.err(format!("{f}.ks"), "spring links need a stiffness ks"))
-            }
-            (Links::Springs, Some(_), Some(_)) => {
-                return Err(c.err(
-                    format!("{f}.alpha"),
-                    "alpha is for rod links (links = \"rods\")",
-                ))
-            }
-            (Links::Rods, Some(_), _) => {
-                return Err(c.err(
-                    format!("{f}.ks"),
-                    "rod links have no stiffness (give a compliance alpha for soft rods)",
-                ))
-            }
-            (Links::Rods, None, alpha) => {
-                let alpha =
-                    c.stiffness(&format!("{f}.alpha"), alpha.unwrap_or(0.0), MAX_COMPLIANCE)?;
-                if ch.kd != 0.0 {
-                    return Err(c.err(format!("{f}.kd"), "rod links have no damping"));
-                }
-                (0.0, alpha)
-            }
-        };
+        let (ks, alpha) = link_params(c, &f, ch.links, ch.ks, ch.alpha, ch.kd)?;
         let kd = c.non_negative(&format!("{f}.kd"), ch.kd)?;
         if let Some(&bad) = ch.pinned.iter().find(|&&i| i >= ch.count) {
             return Err(c.err(
@@ -173,7 +146,7 @@ pub(super) fn bodies(
             ));
         }
         let m = c.positive(&format!("{f}.mass"), g.mass)?;
-        let ks = c.stiffness(&format!("{f}.ks"), g.ks, MAX_STIFFNESS)?;
+        let (ks, alpha) = link_params(c, &f, g.links, g.ks, g.alpha, g.kd)?;
         let kd = c.non_negative(&format!("{f}.kd"), g.kd)?;
         if let Some(bad) = g
             .pinned
@@ -223,16 +196,34 @@ pub(super) fn bodies(
             .iter()
             .map(|&[a, b]| (particles.x[a as usize] - particles.x[b as usize]).norm())
             .collect();
-        forces.push(NamedForce {
-            name: g.id.clone(),
-            force: Force::Springs(Springs {
-                ks,
-                kd,
-                pairs,
-                rest,
-                edge_base: 0,
+        match g.links {
+            Links::Springs => forces.push(NamedForce {
+                name: g.id.clone(),
+                force: Force::Springs(Springs {
+                    ks,
+                    kd,
+                    pairs,
+                    rest,
+                    edge_base: 0,
+                }),
             }),
-        });
+            Links::Rods => {
+                if pairs.is_empty() {
+                    return Err(c.err(
+                        format!("{f}.pinned"),
+                        "every rod joins two pinned particles",
+                    ));
+                }
+                constraints.push(NamedConstraint {
+                    name: g.id.clone(),
+                    constraint: Constraint::Rods(Rods {
+                        pairs,
+                        lengths: rest,
+                    }),
+                    alpha,
+                });
+            }
+        }
     }
     Ok(Bodies {
         particles,
@@ -250,4 +241,39 @@ fn pin_mask(count: usize, pinned: impl Iterator<Item = usize>) -> Vec<bool> {
         mask[i] = true;
     }
     mask
+}
+
+/// The stiffness (springs) or compliance (rods) of a chain's or grid's links, checked: springs
+/// need `ks` and take no `alpha`; rods take no `ks` and no damping, and an optional `alpha`.
+fn link_params(
+    c: &Check,
+    f: &str,
+    links: Links,
+    ks: Option<f64>,
+    alpha: Option<f64>,
+    kd: f64,
+) -> Result<(f64, f64), SceneError> {
+    match (links, ks, alpha) {
+        (Links::Springs, Some(ks), None) => {
+            Ok((c.stiffness(&format!("{f}.ks"), ks, MAX_STIFFNESS)?, 0.0))
+        }
+        (Links::Springs, None, _) => {
+            Err(c.err(format!("{f}.ks"), "spring links need a stiffness ks"))
+        }
+        (Links::Springs, Some(_), Some(_)) => Err(c.err(
+            format!("{f}.alpha"),
+            "alpha is for rod links (links = \"rods\")",
+        )),
+        (Links::Rods, Some(_), _) => Err(c.err(
+            format!("{f}.ks"),
+            "rod links have no stiffness (give a compliance alpha for soft rods)",
+        )),
+        (Links::Rods, None, alpha) => {
+            let alpha = c.stiffness(&format!("{f}.alpha"), alpha.unwrap_or(0.0), MAX_COMPLIANCE)?;
+            if kd != 0.0 {
+                return Err(c.err(format!("{f}.kd"), "rod links have no damping"));
+            }
+            Ok((0.0, alpha))
+        }
+    }
 }

@@ -118,7 +118,8 @@ pub struct ChainSpec {
 }
 
 /// A rows x cols grid of particles at origin + r row_step + c col_step, with structural
-/// springs, and shear (diagonal) and bend (skip-one) springs when asked.
+/// springs, and shear (diagonal) and bend (skip-one) springs when asked; or the same links
+/// as rods (`links = "rods"`, compliant with `alpha`), e.g. for a cloth stepped by xpbd.
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct GridSpec {
@@ -134,9 +135,14 @@ pub struct GridSpec {
     /// [row, col] of each pinned particle.
     #[serde(default)]
     pub pinned: Vec<[usize; 2]>,
-    pub ks: f64,
+    #[serde(default)]
+    pub links: Links,
+    /// Spring stiffness (spring links only, and required for them).
+    pub ks: Option<f64>,
     #[serde(default)]
     pub kd: f64,
+    /// The rods' compliance (rod links only).
+    pub alpha: Option<f64>,
     #[serde(default = "yes")]
     pub shear: bool,
     #[serde(default)]

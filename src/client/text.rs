@@ -313,6 +313,7 @@ mod tests {
             energy: Energy::default(),
             particles: 1,
             queue: None,
+            states: None,
         };
         let line = stats_line(&stats);
         assert!(line.starts_with("tick 10 t 0.01 rtf 0.999 step_us p50 1.0 p99 2.0"));

@@ -469,6 +469,10 @@ async fn publish_stats(
         }
         let mut stats = lock(&shared.board).stats();
         stats.queue = Some(admission.figures());
+        stats.states = Some(protocol::StateCounts {
+            published: shared.states_published.load(Ordering::Relaxed),
+            skipped: shared.states_skipped.load(Ordering::Relaxed),
+        });
         if let Err(e) = publisher.put(protocol::encode(&stats)).await {
             tracing::warn!("stats not published: {e}");
         }

@@ -2,6 +2,7 @@
 //! when one is due and somebody listens, and sends it on `P/state` (arrays of `[x, y, z]`)
 //! and `P/state/packed` (little-endian binaries), in whichever encodings have subscribers.
 
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -53,6 +54,10 @@ pub(super) async fn publish_state(
         // Far behind (a pause, a stall): the schedule starts again from now, without a burst.
         let now = tokio::time::Instant::now();
         if due + period < now {
+            let behind = (now - due).as_nanos() / period.as_nanos().max(1);
+            shared
+                .states_skipped
+                .fetch_add(behind as u64, Ordering::Relaxed);
             due = now;
         }
         plain.clear();
@@ -78,6 +83,9 @@ pub(super) async fn publish_state(
                 None => None,
             }
         };
+        if !plain.is_empty() || packed.is_some() {
+            shared.states_published.fetch_add(1, Ordering::Relaxed);
+        }
         if !plain.is_empty() {
             if let Err(e) = publishers.plain.put(plain.clone()).await {
                 tracing::warn!("state not published: {e}");

@@ -1,6 +1,7 @@
 //! What the daemon publishes and says about itself: states paced at the configured rate (and
 //! as fast as possible at rtf = 0), `info` and the snapshot.
 
+use std::future::IntoFuture;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -227,5 +228,69 @@ async fn info_and_snapshot_describe_the_run() {
     assert!(snap.forces.contains(&push), "{:?}", snap.forces);
     assert!(snap.forces.contains(&mouse), "{:?}", snap.forces);
 
+    rig.shutdown().await;
+}
+
+/// `stats.states` counts the states the daemon sent: a subscriber never receives more than
+/// that, and once it has received some, the count has passed them (what the bus dropped on
+/// the way is the difference).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stats_count_the_states_published_and_a_subscriber_receives_no_more() {
+    let mut settings = Settings::default();
+    settings.publish.state_hz = 200.0;
+    settings.publish.stats_hz = 50.0;
+    let rig = Rig::start_with(settings, false).await;
+    let received = Arc::new(Mutex::new(0u64));
+    let counter = received.clone();
+    let _states = within(
+        "subscribe to states",
+        rig.client
+            .declare_subscriber(rig.keys.state())
+            .callback(move |_| *counter.lock().unwrap() += 1)
+            .into_future(),
+    )
+    .await
+    .expect("state subscriber");
+    let stats = within(
+        "subscribe to stats",
+        rig.client
+            .declare_subscriber(rig.keys.stats())
+            .with(zenoh::handlers::FifoChannel::new(4096))
+            .into_future(),
+    )
+    .await
+    .expect("stats subscriber");
+    within("twenty states", async {
+        while *received.lock().unwrap() < 20 {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    })
+    .await;
+    rig.control(ControlCmd::Pause {}).await.expect("paused");
+    // Paused, the counts stop moving: take them from a stats message that says paused, a
+    // moment later, when whatever was sent has arrived (or was dropped).
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let counts = within("stats while paused", async {
+        loop {
+            let sample = stats.recv_async().await.expect("stats");
+            let s: protocol::Stats = protocol::decode(&sample.payload().to_bytes()).expect("Stats");
+            if s.paused && stats.is_empty() {
+                return s.states.expect("stats.states");
+            }
+        }
+    })
+    .await;
+    let received = *received.lock().unwrap();
+    assert!(
+        received <= counts.published,
+        "{received} received, {counts:?}"
+    );
+    assert!(counts.published >= 20 && received >= 20, "{counts:?}");
+    assert!(rig
+        .info()
+        .await
+        .additions
+        .iter()
+        .any(|a| a == "stats.states"));
     rig.shutdown().await;
 }

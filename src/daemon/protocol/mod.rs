@@ -30,7 +30,9 @@ pub use keys::{check_key_prefix, check_key_segment, KeySpace};
 pub use packed::{Bin, PackedState, Packer, DTYPE_F64};
 pub use param::{ParamCmd, WireValue};
 pub use queries::{Info, Keys, ParamInfo, ParamKind, Snapshot};
-pub use state::{Cg, ConstraintStats, Energy, Newton, Quantiles, QueueStats, State, Stats};
+pub use state::{
+    Cg, ConstraintStats, Energy, Newton, Quantiles, QueueStats, State, StateCounts, Stats,
+};
 
 /// The protocol version `info` reports.
 pub const PROTOCOL_VERSION: u32 = 1;
@@ -40,7 +42,7 @@ pub const MSGPACK_ENCODING: &str = "application/msgpack";
 
 /// The protocol additions beyond the core contract that this daemon speaks, as
 /// `info.additions` lists them.
-pub const ADDITIONS: [&str; 8] = [
+pub const ADDITIONS: [&str; 9] = [
     "stats.newton",
     packed::ADDITION,
     "info.session",
@@ -49,6 +51,7 @@ pub const ADDITIONS: [&str; 8] = [
     "stats.queue",
     "stats.reanchored",
     "stats.constraints",
+    "stats.states",
 ];
 
 /// A vector on the wire: `[x, y, z]`.

@@ -50,6 +50,9 @@ pub struct Stats {
     /// Scenes with constraints only (a protocol addition, `stats.constraints`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub constraints: Option<ConstraintStats>,
+    /// The state publisher's counts (a protocol addition, `stats.states`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub states: Option<StateCounts>,
     /// The command queue (a protocol addition, `stats.queue`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub queue: Option<QueueStats>,
@@ -119,6 +122,17 @@ pub struct ConstraintStats {
     /// conflicting set, or hit `constraints.max_iter`) since the daemon started: marked,
     /// never a reason to stop.
     pub degraded: u64,
+}
+
+/// What became of the states that were due: sent, or skipped because the publisher was a
+/// period or more behind. A subscriber that counts what it receives sees from the
+/// difference what the bus dropped (states are the one message that may be dropped).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct StateCounts {
+    /// States published since the start (one per state, in either encoding or both).
+    pub published: u64,
+    /// Due states never published, the publisher having fallen behind.
+    pub skipped: u64,
 }
 
 /// Energy of the system.

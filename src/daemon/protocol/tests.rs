@@ -138,6 +138,10 @@ fn every_reply_and_publication_round_trips() {
             total: -1.0,
         },
         particles: 100,
+        states: Some(StateCounts {
+            published: 1200,
+            skipped: 3,
+        }),
         queue: Some(QueueStats {
             commands: 3,
             control: 0,

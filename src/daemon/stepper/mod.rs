@@ -19,7 +19,7 @@ mod queue;
 mod shared;
 mod state;
 
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, AtomicU64};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -187,6 +187,8 @@ impl Stepper {
             drags: Drags::default(),
             info: Mutex::new(Vec::new()),
             clients: Mutex::new(Default::default()),
+            states_published: AtomicU64::new(0),
+            states_skipped: AtomicU64::new(0),
         });
         let guard = Guard::new(&sim, opts.guard.energy_factor);
         let mut stepper = Stepper {

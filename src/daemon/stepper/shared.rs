@@ -2,7 +2,7 @@
 //! state publisher (`handover`), and the board of figures the stats publisher reads.
 
 use std::collections::HashSet;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Mutex;
 
 use super::handover::Handover;
@@ -71,6 +71,7 @@ impl Board {
             energy: self.energy,
             particles: self.particles,
             queue: None,
+            states: None,
         }
     }
 }
@@ -92,6 +93,11 @@ pub struct Shared {
     /// The clients whose liveliness token (`P/clients/<client>`) is alive, as the bus's
     /// liveliness subscriber sees them.
     pub clients: Mutex<HashSet<String>>,
+    /// States the state publisher sent (in one encoding or both).
+    pub states_published: AtomicU64,
+    /// States that were due and never went out: the publisher fell more than a period
+    /// behind its schedule (encoding, a slow link) and started it again from now.
+    pub states_skipped: AtomicU64,
 }
 
 impl Stepper {

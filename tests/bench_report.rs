@@ -100,3 +100,52 @@ fn quick_report_writes_every_file_with_one_row_per_point() {
         }
     }
 }
+
+/// The penalty against the constraint, from the quick penalty run: the table's claim holds
+/// (the penalty needs a step below 1/60 at eps = 1e-4, f_max = 100; the constraint holds
+/// the line at 1/60 under the same pull).
+#[test]
+fn quick_penalty_report_sets_the_constraint_beside_the_penalty() {
+    use particled::bench::penalty::{self, Bound};
+    use particled::sim::Method;
+    let opts = penalty::Options { quick: true };
+    let measured = penalty::measure(&opts, &indicatif::ProgressBar::hidden()).unwrap();
+    let h = 1.0 / 60.0;
+    match measured.largest_step(1e-4, 100.0, Method::Rk4) {
+        Some(Bound::At(step)) => assert!(step < h, "rk4 holds at {step} s"),
+        other => panic!("rk4 at eps 1e-4, f_max 100: {other:?}"),
+    }
+    for method in [Method::Rk4, Method::SymplecticEuler, Method::Xpbd] {
+        let run = measured.line_run(method, h, 100.0).unwrap();
+        println!("{method}: {run:?}");
+        assert!(!run.failed, "{method}: {run:?}");
+        assert!(run.max_drift < 1e-6, "{method}: {run:?}");
+        assert_eq!(run.work.steps, 60.0, "{method}");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    penalty::write_measured(dir.path(), &measured).unwrap();
+    let text = std::fs::read_to_string(dir.path().join("penalty.md")).unwrap();
+    assert!(text.contains("## The constraint instead of the penalty"));
+    assert!(text.contains("At eps = 1e-4 m and f_max = 100 N the penalty needs k = 1e6 N/m"));
+}
+
+/// `--penalty-only` writes the penalty report and nothing else.
+#[test]
+fn penalty_only_writes_the_penalty_report_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("report");
+    let status = Command::new(env!("CARGO_BIN_EXE_particled"))
+        .args(["bench", "--quick", "--penalty-only", "--out"])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let mut names: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names, ["penalty.md", "penalty.svg"]);
+    let text = std::fs::read_to_string(out.join("penalty.md")).unwrap();
+    assert!(text.contains("| eps, f_max: k | penalty rk4: h, us |"));
+}

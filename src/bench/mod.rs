@@ -61,6 +61,8 @@ pub struct Options {
     pub step_cost_only: bool,
     /// Only the scale section (no work-precision sweep, stability maps or penalty report).
     pub scale_only: bool,
+    /// Only the penalty report (penalty.md and penalty.svg; no index.md).
+    pub penalty_only: bool,
 }
 
 /// The ratio particled's step may be of the floor's: the step's own tax over the arithmetic.
@@ -107,6 +109,9 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
     let started = Instant::now();
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
+    if opts.penalty_only {
+        return penalty_only(opts);
+    }
     let scenes = if opts.scale_only {
         Vec::new()
     } else {
@@ -235,6 +240,20 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
     std::fs::write(&index, text).with_context(|| format!("cannot write {}", index.display()))?;
     files.push(index);
     Ok(files)
+}
+
+/// The penalty report alone: its files, without index.md.
+fn penalty_only(opts: &Options) -> Result<Vec<PathBuf>> {
+    let pen_opts = penalty::Options { quick: opts.quick };
+    let progress = ProgressBar::new(penalty::runs(&pen_opts));
+    progress.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} {msg}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    let pen = penalty::write(&opts.out, &pen_opts, &progress)?;
+    progress.finish_and_clear();
+    Ok(pen.files)
 }
 
 /// Every solver's sweep on one scene, coarse to fine. A sweep stops refining (the rest of

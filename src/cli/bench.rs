@@ -33,6 +33,11 @@ pub struct BenchArgs {
     /// markdown table (no files written).
     #[arg(long, conflicts_with_all = ["scale", "scenes", "step_cost_only"])]
     encode: bool,
+    /// Only the penalty report: penalty.md (the penalty against the constraint, the bead on
+    /// its wire, the rod chain against the spring chain) and penalty.svg; index.md is left
+    /// as it is (a full run includes it).
+    #[arg(long, conflicts_with_all = ["scale", "scenes", "step_cost_only", "encode"])]
+    penalty_only: bool,
 }
 
 /// Runs the report and prints the files it wrote.
@@ -56,6 +61,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         command_line,
         step_cost_only: args.step_cost_only,
         scale_only: args.scale,
+        penalty_only: args.penalty_only,
     };
     let files = particled::bench::run(&opts)?;
     for f in files {

@@ -13,14 +13,20 @@
 //! the bound is loose so that it tells a stable step from an unstable one, not an accurate
 //! one from a coarse one (the display-rate table shows the drift actually held).
 //! The largest h that holds comes from a bisection on log h between 1e-3 / w and [`H_CAP`].
+//!
+//! Beside it, from the same run: the same particle held by a constraint instead
+//! ([`constrained`]).
 
+pub mod constrained;
+pub mod cost;
 mod experiment;
 mod plot;
 mod report;
 
 use crate::sim::Method;
 use anyhow::Context;
-use experiment::{Row, DISPLAY_STEPS};
+use constrained::{Line, LineRun};
+use experiment::{Row, DISPLAY_STEPS, REPEATS};
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 
@@ -42,7 +48,7 @@ pub struct Summary {
 /// The cases run: every pair of drift and pull.
 pub fn cases(opts: &Options) -> Vec<Case> {
     let (eps, pulls): (&[f64], &[f64]) = if opts.quick {
-        (&[1e-2, 1e-3], &[1.0, 10.0])
+        (&[1e-2, 1e-4], &[1.0, 100.0])
     } else {
         (&[1e-2, 1e-3, 1e-4], &[1.0, 10.0, 100.0])
     };
@@ -51,14 +57,57 @@ pub fn cases(opts: &Options) -> Vec<Case> {
         .collect()
 }
 
-/// Progress increments [`write`] makes: one per case and method.
+/// Progress increments [`write`] makes: one per case and method, and one per constrained run.
 pub fn runs(opts: &Options) -> u64 {
-    (cases(opts).len() * Method::ALL.len()) as u64
+    let cases = cases(opts);
+    (cases.len() * Method::ALL.len()) as u64 + constrained::runs(&cases)
 }
 
-/// Writes `penalty.md` and `penalty.svg` into `out` and returns the index section.
+/// Wall-time repeats of the constrained runs.
+fn repeats(opts: &Options) -> usize {
+    if opts.quick {
+        3
+    } else {
+        REPEATS
+    }
+}
+
+/// Everything the report is written from.
+pub struct Measured {
+    exp: Experiment,
+    table: Vec<(Case, Vec<Row>)>,
+    line: Line,
+    /// The constrained line's runs.
+    pub line_runs: Vec<LineRun>,
+    repeats: usize,
+}
+
+impl Measured {
+    /// The penalty's largest step that holds for one case and method (None for adaptive
+    /// methods and cases not run).
+    pub fn largest_step(&self, eps: f64, f_max: f64, method: Method) -> Option<Bound> {
+        let i = Method::ALL.iter().position(|&m| m == method)?;
+        self.table
+            .iter()
+            .find(|(c, _)| c.eps == eps && c.f_max == f_max)
+            .and_then(|(_, rows)| rows[i].bound)
+    }
+
+    /// The constrained line's run of `method` at step h under pull f_max.
+    pub fn line_run(&self, method: Method, h: f64, f_max: f64) -> Option<&LineRun> {
+        constrained::find(&self.line_runs, method, h, f_max)
+    }
+}
+
+/// Measures, then writes `penalty.md` and `penalty.svg` into `out`; returns the index
+/// section.
 pub fn write(out: &Path, opts: &Options, progress: &ProgressBar) -> anyhow::Result<Summary> {
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let measured = measure(opts, progress)?;
+    write_measured(out, &measured)
+}
+
+/// Runs every case, and the constrained scenes beside them.
+pub fn measure(opts: &Options, progress: &ProgressBar) -> anyhow::Result<Measured> {
     let exp = Experiment::new()?;
     let rel = if opts.quick { 1e-2 } else { 1e-3 };
     let cases = cases(opts);
@@ -99,15 +148,40 @@ pub fn write(out: &Path, opts: &Options, progress: &ProgressBar) -> anyhow::Resu
         }
         table.push((case, rows));
     }
+    let repeats = repeats(opts);
+    let (line, line_runs) = constrained::measure(&cases, repeats, |msg| {
+        progress.set_message(msg.to_string());
+        progress.inc(1);
+    })?;
+    Ok(Measured {
+        exp,
+        table,
+        line,
+        line_runs,
+        repeats,
+    })
+}
+
+/// Writes `penalty.md` and `penalty.svg` into `out` from what was measured.
+pub fn write_measured(out: &Path, m: &Measured) -> anyhow::Result<Summary> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let md_path = out.join("penalty.md");
     let svg_path = out.join("penalty.svg");
-    std::fs::write(&md_path, report::report(&exp, &table))
-        .with_context(|| format!("writing {}", md_path.display()))?;
-    plot::draw(&svg_path, &exp, &table)
+    let mut text = report::report(&m.exp, &m.table);
+    text.push('\n');
+    text.push_str(&constrained::markdown(
+        &m.exp,
+        &m.table,
+        &m.line,
+        &m.line_runs,
+        m.repeats,
+    ));
+    std::fs::write(&md_path, text).with_context(|| format!("writing {}", md_path.display()))?;
+    plot::draw(&svg_path, &m.exp, &m.table)
         .with_context(|| format!("drawing {}", svg_path.display()))?;
     Ok(Summary {
         files: vec![md_path, svg_path],
-        markdown: report::index_section(&exp, &table),
+        markdown: report::index_section(&m.exp, &m.table),
     })
 }
 

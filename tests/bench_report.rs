@@ -103,7 +103,8 @@ fn quick_report_writes_every_file_with_one_row_per_point() {
 
 /// The penalty against the constraint, from the quick penalty run: the table's claim holds
 /// (the penalty needs a step below 1/60 at eps = 1e-4, f_max = 100; the constraint holds
-/// the line at 1/60 under the same pull).
+/// the line at 1/60 under the same pull); the bead keeps the pendulum's period; the rod
+/// chain keeps its links better than the spring chain.
 #[test]
 fn quick_penalty_report_sets_the_constraint_beside_the_penalty() {
     use particled::bench::penalty::{self, Bound};
@@ -122,10 +123,51 @@ fn quick_penalty_report_sets_the_constraint_beside_the_penalty() {
         assert!(run.max_drift < 1e-6, "{method}: {run:?}");
         assert_eq!(run.work.steps, 60.0, "{method}");
     }
+    // The bead on its wire at 60 Hz: the pendulum's period, and rk4's energy held.
+    for method in [Method::Rk4, Method::SymplecticEuler, Method::Xpbd] {
+        let bead = measured
+            .bead_runs
+            .iter()
+            .find(|r| r.method == method)
+            .unwrap();
+        println!("bead {method}: {bead:?}");
+        assert!(bead.periods >= 10, "{method}: {bead:?}");
+        assert!(bead.period_error.abs() < 0.005, "{method}: {bead:?}");
+    }
+    let rk4 = measured
+        .bead_runs
+        .iter()
+        .find(|r| r.method == Method::Rk4)
+        .unwrap();
+    assert!(rk4.energy_drift < 1e-3, "{rk4:?}");
+    // The rods (dopri5 as the scene ships) hold their length better than the ks = 1e6
+    // springs do at any of their settings that hold.
+    use penalty::chain::Links;
+    let rods = measured
+        .chain_runs
+        .iter()
+        .find(|r| r.links == Links::Rods && r.method == Method::Dopri5)
+        .unwrap();
+    assert!(!rods.failed, "{rods:?}");
+    let springs: Vec<_> = measured
+        .chain_runs
+        .iter()
+        .filter(|r| r.links == Links::Springs)
+        .collect();
+    assert!(springs.iter().any(|r| !r.failed), "{springs:?}");
+    for spring in &springs {
+        println!("rods {:.2e} m, {spring:?}", rods.link_error);
+        assert!(
+            spring.failed || rods.link_error < spring.link_error,
+            "rods {rods:?} against {spring:?}"
+        );
+    }
     let dir = tempfile::tempdir().unwrap();
     penalty::write_measured(dir.path(), &measured).unwrap();
     let text = std::fs::read_to_string(dir.path().join("penalty.md")).unwrap();
     assert!(text.contains("## The constraint instead of the penalty"));
+    assert!(text.contains("## A bead on a circular wire"));
+    assert!(text.contains("## A chain of rods against a chain of stiff springs"));
     assert!(text.contains("At eps = 1e-4 m and f_max = 100 N the penalty needs k = 1e6 N/m"));
 }
 

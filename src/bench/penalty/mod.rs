@@ -15,20 +15,25 @@
 //! The largest h that holds comes from a bisection on log h between 1e-3 / w and [`H_CAP`].
 //!
 //! Beside it, from the same run: the same particle held by a constraint instead
-//! ([`constrained`]).
+//! ([`constrained`]), the bead on its wire ([`wire`]), and a chain of rods against a chain of
+//! stiff springs ([`chain`]).
 
+pub mod chain;
 pub mod constrained;
 pub mod cost;
 mod experiment;
 mod plot;
 mod report;
+pub mod wire;
 
 use crate::sim::Method;
 use anyhow::Context;
+use chain::{ChainRun, Chains};
 use constrained::{Line, LineRun};
 use experiment::{Row, DISPLAY_STEPS, REPEATS};
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
+use wire::BeadRun;
 
 pub use super::measure::GUARD_FACTOR;
 pub use experiment::{Bound, Case, Damping, Experiment, Second, DRIFT_BOUND, H_CAP};
@@ -60,7 +65,10 @@ pub fn cases(opts: &Options) -> Vec<Case> {
 /// Progress increments [`write`] makes: one per case and method, and one per constrained run.
 pub fn runs(opts: &Options) -> u64 {
     let cases = cases(opts);
-    (cases.len() * Method::ALL.len()) as u64 + constrained::runs(&cases)
+    (cases.len() * Method::ALL.len()) as u64
+        + constrained::runs(&cases)
+        + wire::runs()
+        + chain::runs()
 }
 
 /// Wall-time repeats of the constrained runs.
@@ -79,6 +87,11 @@ pub struct Measured {
     line: Line,
     /// The constrained line's runs.
     pub line_runs: Vec<LineRun>,
+    /// The bead's runs, one per integrator.
+    pub bead_runs: Vec<BeadRun>,
+    chains: Chains,
+    /// The rod chain's and the spring chain's runs.
+    pub chain_runs: Vec<ChainRun>,
     repeats: usize,
 }
 
@@ -149,15 +162,21 @@ pub fn measure(opts: &Options, progress: &ProgressBar) -> anyhow::Result<Measure
         table.push((case, rows));
     }
     let repeats = repeats(opts);
-    let (line, line_runs) = constrained::measure(&cases, repeats, |msg| {
+    let tick = |msg: &str| {
         progress.set_message(msg.to_string());
         progress.inc(1);
-    })?;
+    };
+    let (line, line_runs) = constrained::measure(&cases, repeats, tick)?;
+    let bead_runs = wire::measure(repeats, tick)?;
+    let (chains, chain_runs) = chain::measure(opts.quick, repeats, tick)?;
     Ok(Measured {
         exp,
         table,
         line,
         line_runs,
+        bead_runs,
+        chains,
+        chain_runs,
         repeats,
     })
 }
@@ -176,6 +195,10 @@ pub fn write_measured(out: &Path, m: &Measured) -> anyhow::Result<Summary> {
         &m.line_runs,
         m.repeats,
     ));
+    text.push('\n');
+    text.push_str(&wire::markdown(&m.bead_runs, m.repeats));
+    text.push('\n');
+    text.push_str(&chain::markdown(&m.chains, &m.chain_runs, m.repeats));
     std::fs::write(&md_path, text).with_context(|| format!("writing {}", md_path.display()))?;
     plot::draw(&svg_path, &m.exp, &m.table)
         .with_context(|| format!("drawing {}", svg_path.display()))?;

@@ -316,13 +316,18 @@ fn summary(exp: &Experiment, table: &[(Case, Vec<Row>)], line: &Line, runs: &[Li
         let _ = write!(
             s,
             "The constraint holds the particle within {:.1e} m of its line at h = 1/60 with rk4, \
-             for {:.0} steps, {:.0} derivative evaluations, {:.0} constraint CG iterations and \
-             {} us a simulated second (within {:.1e} m with symplectic Euler, for {} us), and \
+             for {:.0} steps, {:.0} derivative evaluations, {:.0} constraint CG iteration{} \
+             and {} us a simulated second (within {:.1e} m with symplectic Euler, for {} us), and \
              XPBD ({} substeps, alpha = 0) within {:.1e} m for {} us: ",
             rk4.max_drift,
             rk4.work.steps,
             rk4.work.deriv_evals,
             rk4.work.constraint_iters,
+            if rk4.work.constraint_iters == 1.0 {
+                ""
+            } else {
+                "s"
+            },
             us(rk4.wall),
             se.max_drift,
             us(se.wall),

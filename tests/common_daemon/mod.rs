@@ -111,6 +111,21 @@ impl Rig {
             .expect("the client closes");
     }
 
+    /// Subscribes to `P/stats`, every message kept in arrival order.
+    pub async fn stats(
+        &self,
+    ) -> zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>> {
+        within(
+            "subscribe to stats",
+            self.client
+                .declare_subscriber(self.keys.stats())
+                .with(zenoh::handlers::FifoChannel::new(4096))
+                .into_future(),
+        )
+        .await
+        .expect("stats subscriber")
+    }
+
     /// Subscribes to `P/events`. Call before sending the commands whose events are wanted.
     pub async fn events(&self) -> Events {
         Events::subscribe(&self.client, self.keys.events()).await

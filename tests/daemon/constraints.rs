@@ -1,14 +1,12 @@
 //! A scene with a constraint through the daemon: its parameters in `info` and settable, a
 //! mouse spring pulling against it, and the constraint force in the stats.
 
-use std::future::IntoFuture;
 use std::path::Path;
 
 use crate::common_daemon::{within, Rig};
 use crate::set_params;
 use particled::daemon::config::Settings;
 use particled::daemon::protocol::{self, Code, ControlCmd, ForceCmd, Stats, WireValue};
-use zenoh::handlers::FifoChannel;
 
 fn constrained() -> particled::sim::Scene {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -30,15 +28,7 @@ async fn a_mouse_spring_pulls_against_the_constraint_and_the_stats_carry_its_for
     for name in ["constraints.ks", "constraints.kd", "rail.alpha"] {
         assert!(names.contains(&name), "{name} in {names:?}");
     }
-    let stats = within(
-        "subscribe to stats",
-        rig.client
-            .declare_subscriber(rig.keys.stats())
-            .with(FifoChannel::new(4096))
-            .into_future(),
-    )
-    .await
-    .expect("stats subscriber");
+    let stats = rig.stats().await;
     rig.force(&ForceCmd::Drag {
         id: "mouse".into(),
         particle: 0,

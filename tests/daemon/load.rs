@@ -11,7 +11,6 @@ use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
 use particled::daemon::config::Settings;
 use particled::daemon::protocol::{self, Code, ControlCmd, EventKind, Stats, WireValue};
 use particled::daemon::{Daemon, DaemonConfig, DaemonError};
-use zenoh::handlers::FifoChannel;
 use zenoh::sample::SampleKind;
 
 /// Puts and gets sent back to back, without waiting for any answer, apply in the order they
@@ -86,15 +85,7 @@ async fn info_and_pause_get_through_a_full_command_lane_and_no_outcome_is_lost()
     settings.publish.stats_hz = 50.0;
     let rig = Rig::start_scene(settings, scene, false).await;
     let events = rig.events().await;
-    let stats = within(
-        "subscribe to stats",
-        rig.client
-            .declare_subscriber(rig.keys.stats())
-            .with(FifoChannel::new(4096))
-            .into_future(),
-    )
-    .await
-    .expect("stats subscriber");
+    let stats = rig.stats().await;
     const N: usize = 100;
     for i in 0..N {
         let cmd = constant(&format!("f{i}"), vec![0], [0.0, 1.0, 0.0], None);
@@ -245,15 +236,7 @@ async fn commands_past_the_rate_limit_are_shed_and_counted_and_drags_and_control
     settings.publish.stats_hz = 50.0;
     let rig = Rig::start_with(settings, false).await;
     let events = rig.events().await;
-    let stats = within(
-        "subscribe to stats",
-        rig.client
-            .declare_subscriber(rig.keys.stats())
-            .with(FifoChannel::new(4096))
-            .into_future(),
-    )
-    .await
-    .expect("stats subscriber");
+    let stats = rig.stats().await;
     const N: usize = 30;
     for i in 0..N {
         let cmd = set_params(&[("air.kd", WireValue::Float(1.0 + i as f64 * 1e-3))]);

@@ -251,15 +251,7 @@ async fn stats_count_the_states_published_and_a_subscriber_receives_no_more() {
     )
     .await
     .expect("state subscriber");
-    let stats = within(
-        "subscribe to stats",
-        rig.client
-            .declare_subscriber(rig.keys.stats())
-            .with(zenoh::handlers::FifoChannel::new(4096))
-            .into_future(),
-    )
-    .await
-    .expect("stats subscriber");
+    let stats = rig.stats().await;
     within("twenty states", async {
         while *received.lock().unwrap() < 20 {
             tokio::time::sleep(Duration::from_millis(10)).await;

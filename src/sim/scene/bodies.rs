@@ -96,39 +96,22 @@ pub(super) fn bodies(
             .map(|i| [base + i, base + i + 1])
             .collect();
         let rest = vec![step.norm(); pairs.len()];
-        match ch.links {
-            Links::Springs => forces.push(NamedForce {
-                name: ch.id.clone(),
-                force: Force::Springs(Springs {
-                    ks,
-                    kd,
-                    pairs,
-                    rest,
-                    edge_base: 0,
-                }),
-            }),
-            Links::Rods => {
-                // A rod between two pins can never act (and would make J W J^T singular).
-                let pairs: Vec<[u32; 2]> = pairs
-                    .into_iter()
-                    .filter(|&[a, b]| {
-                        !(particles.pinned[a as usize] && particles.pinned[b as usize])
-                    })
-                    .collect();
-                if pairs.is_empty() {
-                    return Err(c.err(
-                        format!("{f}.pinned"),
-                        "every rod joins two pinned particles",
-                    ));
-                }
-                let lengths = vec![step.norm(); pairs.len()];
-                constraints.push(NamedConstraint {
-                    name: ch.id.clone(),
-                    constraint: Constraint::Rods(Rods { pairs, lengths }),
-                    alpha,
-                });
-            }
-        }
+        let links = LinkSet {
+            id: &ch.id,
+            kind: ch.links,
+            ks,
+            kd,
+            alpha,
+        };
+        links.push(
+            c,
+            &f,
+            pairs,
+            rest,
+            &particles.pinned,
+            &mut forces,
+            &mut constraints,
+        )?;
     }
     for (k, g) in spec.grids.iter().enumerate() {
         let f = format!("grids[{k}]");
@@ -196,34 +179,22 @@ pub(super) fn bodies(
             .iter()
             .map(|&[a, b]| (particles.x[a as usize] - particles.x[b as usize]).norm())
             .collect();
-        match g.links {
-            Links::Springs => forces.push(NamedForce {
-                name: g.id.clone(),
-                force: Force::Springs(Springs {
-                    ks,
-                    kd,
-                    pairs,
-                    rest,
-                    edge_base: 0,
-                }),
-            }),
-            Links::Rods => {
-                if pairs.is_empty() {
-                    return Err(c.err(
-                        format!("{f}.pinned"),
-                        "every rod joins two pinned particles",
-                    ));
-                }
-                constraints.push(NamedConstraint {
-                    name: g.id.clone(),
-                    constraint: Constraint::Rods(Rods {
-                        pairs,
-                        lengths: rest,
-                    }),
-                    alpha,
-                });
-            }
-        }
+        let links = LinkSet {
+            id: &g.id,
+            kind: g.links,
+            ks,
+            kd,
+            alpha,
+        };
+        links.push(
+            c,
+            &f,
+            pairs,
+            rest,
+            &particles.pinned,
+            &mut forces,
+            &mut constraints,
+        )?;
     }
     Ok(Bodies {
         particles,
@@ -241,6 +212,64 @@ fn pin_mask(count: usize, pinned: impl Iterator<Item = usize>) -> Vec<bool> {
         mask[i] = true;
     }
     mask
+}
+
+/// A chain's or grid's links, checked: springs (a force object) or rods (a constraint).
+struct LinkSet<'a> {
+    id: &'a str,
+    kind: Links,
+    ks: f64,
+    kd: f64,
+    alpha: f64,
+}
+
+impl LinkSet<'_> {
+    /// Adds the links between `pairs` of rest lengths `rest`, named after the body: springs
+    /// as they are; rods without those between two pins (which can never act, and would
+    /// make J W J^T singular), an error if none is left.
+    #[allow(clippy::too_many_arguments)]
+    fn push(
+        &self,
+        c: &Check,
+        f: &str,
+        pairs: Vec<[u32; 2]>,
+        rest: Vec<f64>,
+        pinned: &[bool],
+        forces: &mut Vec<NamedForce>,
+        constraints: &mut Vec<NamedConstraint>,
+    ) -> Result<(), SceneError> {
+        match self.kind {
+            Links::Springs => forces.push(NamedForce {
+                name: self.id.to_string(),
+                force: Force::Springs(Springs {
+                    ks: self.ks,
+                    kd: self.kd,
+                    pairs,
+                    rest,
+                    edge_base: 0,
+                }),
+            }),
+            Links::Rods => {
+                let (pairs, lengths): (Vec<[u32; 2]>, Vec<f64>) = pairs
+                    .into_iter()
+                    .zip(rest)
+                    .filter(|&([a, b], _)| !(pinned[a as usize] && pinned[b as usize]))
+                    .unzip();
+                if pairs.is_empty() {
+                    return Err(c.err(
+                        format!("{f}.pinned"),
+                        "every rod joins two pinned particles",
+                    ));
+                }
+                constraints.push(NamedConstraint {
+                    name: self.id.to_string(),
+                    constraint: Constraint::Rods(Rods { pairs, lengths }),
+                    alpha: self.alpha,
+                });
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The stiffness (springs) or compliance (rods) of a chain's or grid's links, checked: springs

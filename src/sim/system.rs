@@ -150,26 +150,19 @@ impl ParticleSystem {
     /// derivEval at the system's own state.
     #[inline(always)]
     pub fn derive_current(&mut self, a: &mut [Vec3]) {
-        self.counters.derive += 1;
-        let p = &mut self.particles;
-        let s = Eval {
-            t: self.t,
-            x: &p.x,
-            v: &p.v,
-            mass: &p.mass,
-        };
-        accumulate(&self.forces, &self.user, &s, &mut p.f);
-        if !self.constraints.is_empty() {
-            let c = &mut self.constraints;
-            c.apply(self.t, &p.x, &p.v, &p.inv_mass, &mut p.f);
-        }
-        gather(&p.f, &p.inv_mass, a);
+        self.derive_own(true, a);
     }
 
     /// derivEval of the applied forces alone at the system's own state, without the
     /// constraint pass: what position-based integrators (XPBD) predict with.
     #[inline]
     pub fn derive_applied(&mut self, a: &mut [Vec3]) {
+        self.derive_own(false, a);
+    }
+
+    /// derivEval at the system's own state, with or without the constraint force.
+    #[inline(always)]
+    fn derive_own(&mut self, constrained: bool, a: &mut [Vec3]) {
         self.counters.derive += 1;
         let p = &mut self.particles;
         let s = Eval {
@@ -179,6 +172,10 @@ impl ParticleSystem {
             mass: &p.mass,
         };
         accumulate(&self.forces, &self.user, &s, &mut p.f);
+        if constrained && !self.constraints.is_empty() {
+            let c = &mut self.constraints;
+            c.apply(self.t, &p.x, &p.v, &p.inv_mass, &mut p.f);
+        }
         gather(&p.f, &p.inv_mass, a);
     }
 

@@ -209,19 +209,6 @@ pub enum Curvature {
 impl Curvature {
     pub const NAMES: [&'static str; 2] = ["clamped", "exact"];
 
-    /// Every method, the ODE integrators of [`Method::ALL`] and then XPBD.
-    pub const EVERY: [Method; 9] = [
-        Method::Euler,
-        Method::SymplecticEuler,
-        Method::Midpoint,
-        Method::Rk4,
-        Method::Dopri5,
-        Method::Dop853,
-        Method::ImplicitEuler,
-        Method::Bdf2,
-        Method::Xpbd,
-    ];
-
     pub fn name(self) -> &'static str {
         match self {
             Curvature::Clamped => "clamped",

@@ -32,11 +32,6 @@ pub(super) fn decode_param(p: &[u8], limit: usize) -> Result<Command, Error> {
     )?))
 }
 
-/// `P/snapshot` takes no payload: whatever comes is ignored.
-pub(super) fn decode_snapshot(_: &[u8], _: usize) -> Result<Command, Error> {
-    Ok(Command::Snapshot)
-}
-
 pub(super) fn decode_control(p: &[u8], limit: usize) -> Result<Command, Error> {
     Ok(Command::Control(protocol::decode_bounded::<ControlCmd>(
         p, limit,
@@ -82,7 +77,10 @@ impl Inlet {
             return Err((Error::incorrect_state(message), request.reply));
         }
         let refused = match self.requests.try_send(request) {
-            Ok(()) => return Ok(()),
+            Ok(()) => {
+                self.admission.count_sent(lane);
+                return Ok(());
+            }
             Err(TrySendError::Full(r)) => (
                 Error::incorrect_state("the command queue is full; try again"),
                 r.reply,
@@ -206,6 +204,27 @@ impl Inlet {
                 }),
                 Err(e) => Err(e),
             };
+            send_reply(&key, query, result).await;
+        });
+    }
+
+    /// Answers `P/snapshot` (whatever payload comes is ignored) from the snapshot desk: the
+    /// ticket is taken here, in the bus's callback, so that the answer comes after every
+    /// command that arrived before the query; the wait and the encoding are off the callback.
+    pub(super) fn on_snapshot(&self, key: String, query: Query) {
+        let desk = &self.shared.snapshots;
+        let ticket = desk.ask(&self.admission, || {
+            let wake = Request {
+                command: Command::Wake,
+                key: key.clone(),
+                reply: None,
+            };
+            // A full channel wakes the loop by itself.
+            let _ = self.requests.try_send(wake);
+        });
+        let shared = self.shared.clone();
+        self.runtime.spawn(async move {
+            let result = shared.snapshots.answer(ticket).await;
             send_reply(&key, query, result).await;
         });
     }

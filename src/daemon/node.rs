@@ -22,9 +22,7 @@ use zenoh::Session;
 use super::bus::msgpack;
 use super::config::Settings;
 use super::drags::Scope;
-use super::inlet::{
-    decode_control, decode_force, decode_param, decode_snapshot, send_reply, Decoder, Inlet,
-};
+use super::inlet::{decode_control, decode_force, decode_param, send_reply, Decoder, Inlet};
 use super::priority;
 use super::protocol::{self, Event, EventKind, KeySpace, ProtocolError};
 use super::rate::RateLimits;
@@ -273,7 +271,8 @@ impl Daemon {
                     .map_err(zenoh_error)?,
             );
         }
-        // `info` is answered from the stepping thread's cache, never through the queue.
+        // `info` and `snapshot` are answered from what the stepping thread keeps for them,
+        // never through the queue.
         let (info_shared, info_key, runtime) = (
             shared.clone(),
             keys.info().to_string(),
@@ -294,9 +293,7 @@ impl Daemon {
         queryables.push(
             session
                 .declare_queryable(keys.snapshot())
-                .callback(move |query| {
-                    query_inlet.on_query(query_key.clone(), decode_snapshot, query)
-                })
+                .callback(move |query| query_inlet.on_snapshot(query_key.clone(), query))
                 .await
                 .map_err(zenoh_error)?,
         );

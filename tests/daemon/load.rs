@@ -94,8 +94,7 @@ async fn info_and_pause_get_through_a_full_command_lane_and_no_outcome_is_lost()
     let info = rig.info().await;
     assert_eq!(info.name, "particle_on_line");
     assert!(info.session.is_some(), "{info:?}");
-    // A snapshot waits in the control lane: answered at the next boundary, after what the
-    // flood queued ahead of it.
+    // A snapshot is answered at the next boundary, after what the flood queued ahead of it.
     let during = rig.snapshot().await;
     assert!(!during.forces.is_empty(), "{:?}", during.forces);
     let paused = rig
@@ -152,6 +151,57 @@ async fn info_and_pause_get_through_a_full_command_lane_and_no_outcome_is_lost()
         .additions
         .iter()
         .any(|a| a == "stats.queue"));
+    rig.shutdown().await;
+}
+
+/// A snapshot never takes a place in the queue: with the control lane full (two places,
+/// and a step every 0.2 s), it is still answered, after the `pause` queued ahead of it and at
+/// the tick that pause stopped on; and while the run is paused, more snapshots are answered
+/// at once from the same copy.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_snapshot_is_answered_through_a_full_control_lane_after_what_came_before_it() {
+    let mut settings = Settings::default();
+    settings.commands.control_capacity = 2;
+    settings.commands.rejection_burst = 1000;
+    let mut scene = particle_on_line();
+    scene.rtf = 0.005; // dt = 1 ms: one step every 0.2 s of wall time
+    let rig = Rig::start_scene(settings, scene, false).await;
+    let events = rig.events().await;
+    const N: usize = 10;
+    for _ in 0..N {
+        rig.put_raw(rig.keys.control(), protocol::encode(&ControlCmd::Pause {}))
+            .await;
+    }
+    let snap = rig.snapshot().await;
+    let (mut paused_at, mut refused) = (None, 0);
+    while paused_at.is_none() || refused < N - 2 {
+        let event = events.next().await;
+        match event.kind {
+            EventKind::Paused => paused_at = Some(event.tick),
+            EventKind::Rejected if event.reason.as_deref().unwrap_or("").contains("full") => {
+                refused += 1
+            }
+            // A second pause while paused is refused for the state, not for room.
+            EventKind::Rejected => {}
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert!(
+        refused >= N - 2,
+        "{refused} refused for a full control lane"
+    );
+    assert_eq!(
+        Some(snap.tick),
+        paused_at,
+        "the snapshot came after the pause"
+    );
+    for _ in 0..3 {
+        let again = rig.snapshot().await;
+        assert_eq!(
+            (again.tick, again.t.to_bits()),
+            (snap.tick, snap.t.to_bits())
+        );
+    }
     rig.shutdown().await;
 }
 

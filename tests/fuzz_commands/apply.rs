@@ -12,7 +12,9 @@ use crate::commands::{payload, Kind, KINDS};
 use crate::count;
 use particled::daemon::config::Settings;
 use particled::daemon::protocol::{self, Code, ControlCmd, Event, EventKind, KeySpace, Snapshot};
-use particled::daemon::stepper::{Admission, Command, Lane, Request, Stepper, StepperOptions};
+use particled::daemon::stepper::{
+    Admission, Command, Lane, Request, Shared, Stepper, StepperOptions,
+};
 use particled::sim::Scene;
 use proptest::prelude::*;
 use proptest::test_runner::{Config as ProptestConfig, TestCaseError, TestRunner};
@@ -32,6 +34,7 @@ fn scene(file: &str) -> Scene {
 struct Loop {
     requests: SyncSender<Request>,
     admission: Arc<Admission>,
+    shared: Arc<Shared>,
     events: mpsc::UnboundedReceiver<Event>,
     thread: Option<std::thread::JoinHandle<()>>,
     rt: tokio::runtime::Runtime,
@@ -55,7 +58,7 @@ impl Loop {
         ));
         let (requests, rx) = sync_channel(admission.channel_capacity());
         let (events_tx, events) = mpsc::unbounded_channel();
-        let (stepper, _shared) = Stepper::new(
+        let (stepper, shared) = Stepper::new(
             scene.build(),
             StepperOptions {
                 name: scene.name.clone(),
@@ -82,6 +85,7 @@ impl Loop {
         Loop {
             requests,
             admission,
+            shared,
             events,
             thread: Some(thread),
             rt,
@@ -99,8 +103,10 @@ impl Loop {
 
     fn send(&self, command: Command, key: &str, wait: Duration) -> Result<Outcome, TestCaseError> {
         let (tx, mut rx) = oneshot::channel();
-        // A place in the command's lane first, as the bus side takes one.
-        if !self.admission.admit(Lane::of(&command)) {
+        // A place in the command's lane first, as the bus side takes one, and counted once
+        // sent, as the bus side counts it.
+        let lane = Lane::of(&command);
+        if !self.admission.admit(lane) {
             return Err(TestCaseError::fail("a lane of the queue was full"));
         }
         self.requests
@@ -110,6 +116,7 @@ impl Loop {
                 reply: Some(tx),
             })
             .map_err(|e| TestCaseError::fail(format!("the queue refused a request: {e}")))?;
+        self.admission.count_sent(lane);
         let outcome = self.rt.block_on(async {
             match tokio::time::timeout(wait, &mut rx).await {
                 Ok(Ok(result)) => Ok(Some(result)),
@@ -156,10 +163,21 @@ impl Loop {
         })
     }
 
+    /// A snapshot from the desk, as the bus side asks for one.
     fn snapshot(&self) -> Result<Snapshot, TestCaseError> {
-        let bytes = self
-            .ask(Command::Snapshot, "snapshot")?
-            .map_err(|e| TestCaseError::fail(format!("snapshot refused: {e}")))?;
+        let desk = &self.shared.snapshots;
+        let ticket = desk.ask(&self.admission, || {
+            let _ = self.requests.try_send(Request {
+                command: Command::Wake,
+                key: self.keys.snapshot().to_string(),
+                reply: None,
+            });
+        });
+        let answer = self
+            .rt
+            .block_on(async { tokio::time::timeout(STUCK, desk.answer(ticket)).await })
+            .map_err(|_| TestCaseError::fail(format!("no snapshot in {STUCK:?}")))?;
+        let bytes = answer.map_err(|e| TestCaseError::fail(format!("snapshot refused: {e}")))?;
         let snap: Snapshot =
             protocol::decode(&bytes).map_err(|e| TestCaseError::fail(e.to_string()))?;
         let finite = snap
@@ -320,8 +338,9 @@ fn apply_one(lp: &mut Loop, kind: Kind, bytes: &[u8]) -> Result<(), TestCaseErro
             );
         }
     }
-    let info = lp.ask(Command::Info, "info")?;
-    prop_assert!(info.is_ok());
+    let info = particled::daemon::sync::lock(&lp.shared.info).clone();
+    let info: Result<protocol::Info, _> = protocol::decode(&info);
+    prop_assert!(info.is_ok(), "{:?}", info.err());
     Ok(())
 }
 

@@ -23,6 +23,10 @@ impl Stepper {
             key,
             reply: to,
         } = request;
+        let lane = super::Lane::of(&command);
+        if !matches!(command, Command::Wake) {
+            self.snapshots.touch(&self.shared.snapshots);
+        }
         match command {
             Command::Force(cmd) => self.force(cmd, &key, to),
             Command::Drag { id, ticket } => {
@@ -77,11 +81,11 @@ impl Stepper {
                     self.emit(event);
                 }
             }
-            Command::Info => reply(to, Ok(protocol::encode(&self.info()))),
-            Command::Snapshot => reply(to, Ok(protocol::encode(&self.snapshot()))),
+            Command::Wake => {}
             Command::Shutdown => self.stop = true,
             Command::Panic(message) => panic!("{message}"),
         }
+        self.opts.admission.count_handled(lane);
     }
 
     /// Publishes the outcome of a command and answers its query, if it came as one.
@@ -139,6 +143,7 @@ impl Stepper {
                 .with_reason(format!("drag '{id}' was not renewed within its ttl_ms"))
                 .with_detail("ids", vec![id]);
             self.emit(event);
+            self.snapshots.touch(&self.shared.snapshots);
         }
     }
 

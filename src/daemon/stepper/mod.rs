@@ -4,11 +4,13 @@
 //! only between steps, at most `max_per_step` at a boundary; each outcome goes out as an
 //! [`Event`] and, for a command sent as a query, as the reply. After every step the newest
 //! finite state is kept, and handed to the state publisher when a publish is due (a
-//! triple buffer, `handover`): the thread never waits on the bus or on an encoder.
+//! triple buffer, `handover`): the thread never waits on the bus or on an encoder. A
+//! snapshot is copied at a boundary when a query waits for one (`snapshots`), and `info` is
+//! kept encoded; neither goes through the queue.
 //!
 //! The loop is here; beside it: the run state (`state`), the application of commands
 //! (`commands`), failed and blown-up steps (`failure`), the hand-off to the publishers
-//! (`shared`, `handover`) and what the daemon says of itself (`describe`).
+//! (`shared`, `handover`, `snapshots`) and what the daemon says of itself (`describe`).
 
 mod commands;
 mod deadman;
@@ -17,6 +19,7 @@ mod failure;
 mod handover;
 mod queue;
 mod shared;
+mod snapshots;
 mod state;
 
 use std::sync::atomic::{AtomicBool, AtomicU64};
@@ -42,6 +45,8 @@ pub use handover::{Frame, Handover, Inbox, Outbox, StateView};
 pub use queue::{Admission, Lane};
 use shared::energy;
 pub use shared::{Board, Latest, Shared};
+use snapshots::SnapshotWriter;
+pub use snapshots::{SnapshotDesk, Ticket};
 use state::RunState;
 
 /// Where a query's answer goes: the encoded reply, or the error for `reply_err`.
@@ -63,8 +68,8 @@ pub enum Command {
         id: String,
         ticket: u64,
     },
-    Info,
-    Snapshot,
+    /// Nothing to apply: wakes a paused loop so that it serves a waiting snapshot.
+    Wake,
     Shutdown,
     /// Fault injection, for the supervision test: the stepping thread panics with this
     /// message. Only [`crate::daemon::DaemonHandle::inject_panic`] sends it; no payload
@@ -143,6 +148,8 @@ pub struct Stepper {
     /// at the end of the boundary (or before the reply to an acknowledged change), so that a
     /// flood of parameter puts costs one encoding a step, not one a command.
     info_stale: bool,
+    /// The stepping thread's side of the snapshot desk ([`Shared::snapshots`]).
+    snapshots: SnapshotWriter,
 }
 
 impl Stepper {
@@ -179,6 +186,7 @@ impl Stepper {
             energy: energy(&sim),
             particles: n as u32,
         };
+        let (desk, snapshots) = SnapshotDesk::new();
         let shared = Arc::new(Shared {
             frame: Mutex::new(frame),
             states: Handover::new(n),
@@ -189,6 +197,7 @@ impl Stepper {
             clients: Mutex::new(Default::default()),
             states_published: AtomicU64::new(0),
             states_skipped: AtomicU64::new(0),
+            snapshots: desk,
         });
         let guard = Guard::new(&sim, opts.guard.energy_factor);
         let mut stepper = Stepper {
@@ -215,6 +224,7 @@ impl Stepper {
             outbox: Outbox::new(n),
             deadlines: deadman::Deadlines::default(),
             info_stale: false,
+            snapshots,
         };
         stepper.publish_frame();
         stepper.refresh_info();
@@ -239,6 +249,7 @@ impl Stepper {
         while !self.stop {
             if matches!(self.state, RunState::Paused) {
                 self.offer_paused();
+                self.serve_snapshot();
                 if self.carry.is_some() {
                     self.drain();
                 }
@@ -268,6 +279,7 @@ impl Stepper {
                 continue;
             }
             self.step_once(start.map(|s| s.late));
+            self.serve_snapshot();
         }
         // Anything still waiting learns that the daemon stopped.
         let stopped = || Error::new(Code::Internal, "the daemon is shutting down");
@@ -291,14 +303,19 @@ impl Stepper {
     /// (by then it carries the newest target), so a mouse stream costs one application and one
     /// `applied` event per step however fast it arrives.
     ///
-    /// While a control command waits in the queue, everything ahead of it is applied at this
+    /// While a control command or a snapshot waits, everything ahead of it is applied at this
     /// boundary, past `max_per_step` and the one-drag-per-id rule, so that run control takes
-    /// effect at the next boundary and still in arrival order.
+    /// effect, and a snapshot is answered, at the next boundary and still in arrival order.
     fn drain(&mut self) {
         self.n_dragged = 0;
         let mut applied = 0;
         loop {
-            let urgent = self.opts.admission.control_waiting();
+            let admission = &self.opts.admission;
+            let urgent = admission.control_waiting()
+                || self
+                    .shared
+                    .snapshots
+                    .waits_for_commands(admission.handled());
             if applied >= self.opts.max_per_step && !urgent {
                 break;
             }
@@ -336,6 +353,17 @@ impl Stepper {
         self.flush_info();
     }
 
+    /// Copies the run for the snapshot desk if a query waits for it.
+    fn serve_snapshot(&mut self) {
+        let paused = matches!(self.state, RunState::Paused);
+        if self.snapshots.wanted(&self.shared.snapshots, paused) {
+            // Copied here, encoded by the query it answers, off this thread.
+            let snapshot = self.snapshot();
+            let handled = self.opts.admission.handled();
+            self.snapshots.publish(handled, snapshot);
+        }
+    }
+
     /// Encodes `info` again if what it shows changed.
     pub(super) fn flush_info(&mut self) {
         if std::mem::take(&mut self.info_stale) {
@@ -351,6 +379,7 @@ impl Stepper {
     }
 
     fn step_once(&mut self, late: Option<Duration>) {
+        self.snapshots.touch(&self.shared.snapshots);
         if std::mem::take(&mut self.rebase) {
             self.guard.rebase(&self.sim);
         }

@@ -4,9 +4,10 @@
 //!
 //! Force, parameter and drag commands share the `commands` lane (`commands.queue_capacity`
 //! places); run control (pause, resume, reset, step, run_until) has a lane of its own
-//! (`commands.control_capacity`), which snapshots share. The channel holds both budgets and a little more for what
+//! (`commands.control_capacity`). The channel holds both budgets and a little more for what
 //! the daemon sends itself (a client's release, shutdown), which waits for room rather than
-//! being refused. While a control command waits, the stepping thread applies everything
+//! being refused. What the two lanes have sent and what the stepping thread has applied are
+//! counted, so that a snapshot can wait for the commands that arrived before it. While a control command waits, the stepping thread applies everything
 //! ahead of it at the next boundary, past `commands.max_per_step`: a pause is reached at the
 //! next boundary however deep a flood has filled the queue ahead of it.
 
@@ -23,7 +24,7 @@ const INTERNAL: usize = 64;
 pub enum Lane {
     /// Forces, drags and parameters.
     Commands,
-    /// Run control, and snapshots.
+    /// Run control.
     Control,
     /// The daemon's own requests (a client's release, shutdown): no budget, only the
     /// channel's room.
@@ -34,10 +35,8 @@ impl Lane {
     pub fn of(command: &Command) -> Lane {
         match command {
             Command::Force(_) | Command::Param(_) | Command::Drag { .. } => Lane::Commands,
-            // A snapshot is read at a boundary: it waits in the control lane, so that a
-            // flood neither refuses it nor holds it back past the next boundary.
-            Command::Control(_) | Command::Snapshot => Lane::Control,
-            Command::Release { .. } | Command::Info | Command::Shutdown | Command::Panic(_) => {
+            Command::Control(_) => Lane::Control,
+            Command::Release { .. } | Command::Wake | Command::Shutdown | Command::Panic(_) => {
                 Lane::Internal
             }
         }
@@ -62,6 +61,9 @@ pub struct Admission {
     refused: [AtomicU64; 2],
     /// Shed for a rate limit, since the start.
     shed: AtomicU64,
+    /// Requests of the two lanes sent into the channel, and applied by the stepping thread.
+    sent: AtomicU64,
+    handled: AtomicU64,
 }
 
 impl Admission {
@@ -71,7 +73,33 @@ impl Admission {
             queued: Default::default(),
             refused: Default::default(),
             shed: AtomicU64::new(0),
+            sent: AtomicU64::new(0),
+            handled: AtomicU64::new(0),
         }
+    }
+
+    /// Counts a request of `lane` sent into the channel (after the send, not before).
+    pub fn count_sent(&self, lane: Lane) {
+        if lane != Lane::Internal {
+            self.sent.fetch_add(1, Ordering::SeqCst);
+        }
+    }
+
+    /// Counts a request of `lane` applied (or answered) by the stepping thread.
+    pub fn count_handled(&self, lane: Lane) {
+        if lane != Lane::Internal {
+            self.handled.fetch_add(1, Ordering::SeqCst);
+        }
+    }
+
+    /// Requests of the two lanes sent into the channel since the start.
+    pub fn sent(&self) -> u64 {
+        self.sent.load(Ordering::SeqCst)
+    }
+
+    /// Requests of the two lanes the stepping thread has applied since the start.
+    pub fn handled(&self) -> u64 {
+        self.handled.load(Ordering::SeqCst)
     }
 
     /// Counts a command shed for a rate limit.

@@ -1,5 +1,6 @@
 //! The hand-off to the publishers: the newest tick and time, the states on their way to the
-//! state publisher (`handover`), and the board of figures the stats publisher reads.
+//! state publisher (`handover`), the snapshot desk, and the board of figures the stats
+//! publisher reads.
 
 use std::collections::HashSet;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -98,6 +99,8 @@ pub struct Shared {
     /// States that were due and never went out: the publisher fell more than a period
     /// behind its schedule (encoding, a slow link) and started it again from now.
     pub states_skipped: AtomicU64,
+    /// Where `P/snapshot` is answered from.
+    pub snapshots: super::SnapshotDesk,
 }
 
 impl Stepper {

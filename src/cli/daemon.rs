@@ -69,7 +69,7 @@ pub fn replay(args: ReplayArgs) -> Result<()> {
 pub fn run(args: RunArgs) -> Result<()> {
     use particled::daemon::bus::{zenoh_config, BusOptions};
     use particled::daemon::config::{Settings, DEFAULT_PATH};
-    use particled::daemon::{Daemon, DaemonConfig};
+    use particled::daemon::{Daemon, DaemonConfig, Ended};
     let settings = match &args.config {
         Some(path) => Settings::load(path)?,
         None if std::path::Path::new(DEFAULT_PATH).exists() => {
@@ -116,7 +116,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         .build()
         .context("cannot start the async runtime")?;
     runtime.block_on(async move {
-        let daemon = Daemon::spawn_recording(
+        let mut daemon = Daemon::spawn_recording(
             DaemonConfig {
                 settings,
                 scene,
@@ -132,9 +132,20 @@ pub fn run(args: RunArgs) -> Result<()> {
             daemon.name(),
             daemon.keys().root()
         );
-        shutdown_signal().await;
+        let ended = tokio::select! {
+            _ = shutdown_signal() => None,
+            ended = daemon.ended() => Some(ended),
+        };
         tracing::info!("stopping");
-        daemon.shutdown().await?;
-        Ok(())
+        let stopped = daemon.shutdown().await;
+        match ended {
+            None => stopped.map_err(Into::into),
+            Some(Ended::GaveWay { holder }) => Err(anyhow::anyhow!(
+                "another daemon (session {holder}) simulates under this name; this one gave way"
+            )),
+            Some(Ended::Died(reason)) => {
+                Err(anyhow::anyhow!("the stepping thread panicked: {reason}"))
+            }
+        }
     })
 }

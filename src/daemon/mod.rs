@@ -6,6 +6,7 @@ pub mod clock;
 pub mod config;
 pub mod drags;
 mod inlet;
+pub mod name;
 pub mod node;
 pub mod priority;
 pub mod protocol;
@@ -16,4 +17,5 @@ mod states;
 pub mod stepper;
 pub mod sync;
 
+pub use name::Ended;
 pub use node::{Daemon, DaemonConfig, DaemonError, DaemonHandle};

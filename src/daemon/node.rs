@@ -5,7 +5,7 @@
 //! it. Messages become [`Request`]s on the stepping thread's bounded queue (the callbacks
 //! that decode and queue them are in `inlet`); nothing here looks inside the simulation.
 
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{sync_channel, SyncSender};
 use std::sync::Arc;
 use std::time::Duration;
@@ -23,6 +23,7 @@ use super::bus::msgpack;
 use super::config::Settings;
 use super::drags::Scope;
 use super::inlet::{decode_control, decode_force, decode_param, send_reply, Decoder, Inlet};
+use super::name::{self, Claim, Ended};
 use super::priority;
 use super::protocol::{self, Event, EventKind, KeySpace, ProtocolError};
 use super::rate::RateLimits;
@@ -67,39 +68,7 @@ pub enum DaemonError {
     },
 }
 
-/// How long a starting daemon asks the network whether its `<sim>/alive` is already held.
-const ALIVE_QUERY: Duration = Duration::from_millis(500);
-
-/// Whether another daemon already holds `<sim>/alive`, and if so who: its `info.session`
-/// when its `info` answers in time, else what it is known by.
-async fn alive_holder(session: &Session, keys: &KeySpace) -> Result<Option<String>, DaemonError> {
-    let replies = session
-        .liveliness()
-        .get(keys.alive())
-        .timeout(ALIVE_QUERY)
-        .await
-        .map_err(zenoh_error)?;
-    let mut held = false;
-    while let Ok(reply) = replies.recv_async().await {
-        held |= reply.result().is_ok();
-    }
-    if !held {
-        return Ok(None);
-    }
-    let unknown = || "(its info did not answer)".to_string();
-    let Ok(replies) = session.get(keys.info()).timeout(ALIVE_QUERY).await else {
-        return Ok(Some(unknown()));
-    };
-    while let Ok(reply) = replies.recv_async().await {
-        let Ok(sample) = reply.result() else { continue };
-        if let Ok(info) = protocol::decode::<protocol::Info>(&sample.payload().to_bytes()) {
-            return Ok(Some(info.session.unwrap_or_else(unknown)));
-        }
-    }
-    Ok(Some(unknown()))
-}
-
-fn zenoh_error(e: impl std::fmt::Display) -> DaemonError {
+pub(super) fn zenoh_error(e: impl std::fmt::Display) -> DaemonError {
     DaemonError::Zenoh(e.to_string())
 }
 
@@ -119,6 +88,8 @@ pub struct DaemonHandle {
     queryables: Vec<Queryable<()>>,
     /// `P/alive`, until shutdown or until the stepping thread dies.
     alive: Arc<tokio::sync::Mutex<Option<LivelinessToken>>>,
+    /// Set when the daemon stops by itself.
+    ended: tokio::sync::watch::Receiver<Option<Ended>>,
 }
 
 /// What a panic carried, as text.
@@ -138,10 +109,12 @@ async fn supervise(
     alive: Arc<tokio::sync::Mutex<Option<LivelinessToken>>>,
     events: mpsc::UnboundedSender<Event>,
     shared: Arc<Shared>,
+    ended: tokio::sync::watch::Sender<Option<Ended>>,
 ) {
     let Ok(reason) = death.await else {
         return;
     };
+    let _ = ended.send(Some(Ended::Died(reason.clone())));
     tracing::error!("the stepping thread died: {reason}");
     let (tick, t) = {
         let board = lock(&shared.board);
@@ -182,7 +155,7 @@ impl Daemon {
         sim.system.user.set_limit(settings.commands.max_forces);
 
         let session = zenoh::open(zconfig).await.map_err(zenoh_error)?;
-        if let Some(holder) = alive_holder(&session, &keys).await? {
+        if let Some(holder) = name::holder(&session, &keys).await? {
             return Err(DaemonError::NameTaken {
                 name,
                 key: keys.alive().to_string(),
@@ -209,7 +182,7 @@ impl Daemon {
                 paused,
                 guard: settings.guard.clone(),
                 admission: admission.clone(),
-                session: Some(session_id),
+                session: Some(session_id.clone()),
                 check_clients: true,
             },
             rx,
@@ -273,18 +246,27 @@ impl Daemon {
         }
         // `info` and `snapshot` are answered from what the stepping thread keeps for them,
         // never through the queue.
-        let (info_shared, info_key, runtime) = (
+        // A daemon that gave way to another under its name stops answering as that name.
+        let withdrawn = Arc::new(AtomicBool::new(false));
+        let (info_shared, info_key, info_withdrawn, runtime) = (
             shared.clone(),
             keys.info().to_string(),
+            withdrawn.clone(),
             tokio::runtime::Handle::current(),
         );
         queryables.push(
             session
                 .declare_queryable(keys.info())
                 .callback(move |query| {
-                    let bytes = lock(&info_shared.info).clone();
+                    let answer = if info_withdrawn.load(Ordering::SeqCst) {
+                        Err(protocol::Error::incorrect_state(
+                            "this daemon gave way to another under its name",
+                        ))
+                    } else {
+                        Ok(lock(&info_shared.info).clone())
+                    };
                     let key = info_key.clone();
-                    runtime.spawn(async move { send_reply(&key, query, Ok(bytes)).await });
+                    runtime.spawn(async move { send_reply(&key, query, answer).await });
                 })
                 .await
                 .map_err(zenoh_error)?,
@@ -382,30 +364,58 @@ impl Daemon {
             .await
             .map_err(zenoh_error)?;
         let alive = Arc::new(tokio::sync::Mutex::new(Some(token)));
+        let (ended_tx, ended) = tokio::sync::watch::channel(None);
         let mut tasks = tasks;
         tasks.push(tokio::spawn(supervise(
             death,
             alive.clone(),
-            supervisor_events,
+            supervisor_events.clone(),
             shared.clone(),
+            ended_tx.clone(),
         )));
+        let claim = Claim {
+            session: session.clone(),
+            keys: keys.clone(),
+            name: name.clone(),
+            own: session_id,
+            alive: alive.clone(),
+            withdrawn,
+            events: supervisor_events,
+            shared: shared.clone(),
+            requests: requests.clone(),
+            ended: ended_tx,
+        };
+        // Another daemon that started in the same instant: one of the two gives way now.
+        let rivals = name::rivals(&session, &keys, &claim.own).await;
+        let handle = |tasks| DaemonHandle {
+            name: name.clone(),
+            keys: keys.clone(),
+            session: session.clone(),
+            requests: requests.clone(),
+            thread: Some(thread),
+            tasks,
+            subscribers,
+            queryables,
+            alive,
+            ended,
+        };
+        if let Some(holder) = name::gives_way_to(&claim.own, &rivals).cloned() {
+            claim.give_way(&holder).await;
+            handle(tasks).shutdown().await?;
+            return Err(DaemonError::NameTaken {
+                key: keys.alive().to_string(),
+                name,
+                holder,
+            });
+        }
+        tasks.push(tokio::spawn(name::watch(claim, !rivals.is_empty())));
         tracing::info!(
             "simulating '{}' on {}/** ({} particles)",
             name,
             keys.root(),
             scene.system().len()
         );
-        Ok(DaemonHandle {
-            name,
-            keys,
-            session,
-            requests,
-            thread: Some(thread),
-            tasks,
-            subscribers,
-            queryables,
-            alive,
-        })
+        Ok(handle(tasks))
     }
 }
 
@@ -523,6 +533,20 @@ impl DaemonHandle {
             key: String::new(),
             reply: None,
         });
+    }
+
+    /// Resolves when the daemon stops by itself: it gave way to another daemon under its
+    /// name, or its stepping thread died. Then only [`DaemonHandle::shutdown`] is left.
+    pub async fn ended(&mut self) -> Ended {
+        loop {
+            if let Some(ended) = self.ended.borrow_and_update().clone() {
+                return ended;
+            }
+            if self.ended.changed().await.is_err() {
+                // Nobody can say any more: the daemon runs until shut down.
+                std::future::pending::<()>().await;
+            }
+        }
     }
 
     /// The `<sim>` key segment.

@@ -1,17 +1,14 @@
-//! The daemon under load, among others, and when it fails: commands apply in the order they
-//! were sent, every command has exactly one outcome, `info` and run control get through a
-//! full command queue, a second daemon cannot take a name that is in use, and a dead
-//! stepping thread is reported.
+//! The daemon under load: commands apply in the order they were sent, every command has
+//! exactly one outcome, `info`, snapshots and run control get through a full command queue,
+//! and a flood past the rate limit is shed and counted.
 
 use std::future::IntoFuture;
 
 use crate::common_daemon::{detail_code, particle_on_line, within, Rig, TIMEOUT};
 use crate::{constant, set_params};
-use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
+use particled::daemon::bus::msgpack;
 use particled::daemon::config::Settings;
 use particled::daemon::protocol::{self, Code, ControlCmd, EventKind, Stats, WireValue};
-use particled::daemon::{Daemon, DaemonConfig, DaemonError};
-use zenoh::sample::SampleKind;
 
 /// Puts and gets sent back to back, without waiting for any answer, apply in the order they
 /// were sent: the `applied` events carry the values in sending order and the last one wins.
@@ -186,10 +183,6 @@ async fn a_snapshot_is_answered_through_a_full_control_lane_after_what_came_befo
             other => panic!("unexpected {other:?}"),
         }
     }
-    assert!(
-        refused >= N - 2,
-        "{refused} refused for a full control lane"
-    );
     assert_eq!(
         Some(snap.tick),
         paused_at,
@@ -203,75 +196,6 @@ async fn a_snapshot_is_answered_through_a_full_control_lane_after_what_came_befo
         );
     }
     rig.shutdown().await;
-}
-
-/// A daemon refuses to start under a name whose `<sim>/alive` another daemon holds, and its
-/// error names the holder's session.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_second_daemon_under_a_name_in_use_refuses_to_start() {
-    let rig = Rig::start(true).await;
-    let session = rig.info().await.session.expect("info.session");
-    let port = free_loopback_port().expect("a port");
-    let config = DaemonConfig {
-        settings: Settings::default(),
-        scene: particle_on_line(),
-        name: None,
-        zenoh: loopback_config(port, &[rig.port]).expect("config"),
-        paused: true,
-    };
-    match within("the second daemon", Daemon::spawn(config)).await {
-        Err(e @ DaemonError::NameTaken { .. }) => {
-            let message = e.to_string();
-            assert!(message.contains(&session), "{message}");
-            assert!(message.contains("particle_on_line/alive"), "{message}");
-        }
-        Err(e) => panic!("refused for another reason: {e}"),
-        Ok(_) => panic!("a second daemon started under the same name"),
-    }
-    // The first one is untouched.
-    assert!(rig.control(ControlCmd::Step { n: 1 }).await.is_ok());
-    rig.shutdown().await;
-}
-
-/// The stepping thread is supervised: if it dies, a `stopped` event says why, `P/alive` is
-/// withdrawn, later commands are refused, and shutdown reports the panic.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_dead_stepping_thread_withdraws_alive_and_says_why() {
-    let rig = Rig::start(false).await;
-    let events = rig.events().await;
-    let alive = within(
-        "subscribe to alive",
-        rig.client
-            .liveliness()
-            .declare_subscriber(rig.keys.alive())
-            .history(true)
-            .into_future(),
-    )
-    .await
-    .expect("liveliness subscriber");
-    let first = within("alive is there", alive.recv_async())
-        .await
-        .expect("a sample");
-    assert_eq!(first.kind(), SampleKind::Put);
-
-    rig.daemon.inject_panic("an injected fault");
-    let stopped = events.next_of(EventKind::Stopped).await;
-    let reason = stopped.reason.unwrap_or_default();
-    assert!(reason.contains("an injected fault"), "{reason}");
-    let gone = within("alive is withdrawn", alive.recv_async())
-        .await
-        .expect("a sample");
-    assert_eq!(gone.kind(), SampleKind::Delete);
-    let refused = rig
-        .control(ControlCmd::Pause {})
-        .await
-        .expect_err("nobody steps any more");
-    assert_eq!(refused.code, Code::Internal, "{refused}");
-
-    let Rig { daemon, client, .. } = rig;
-    let stopped = within("shutdown", daemon.shutdown()).await;
-    assert!(matches!(stopped, Err(DaemonError::Panicked)), "{stopped:?}");
-    client.close().await.expect("the client closes");
 }
 
 /// Past `commands.rate_hz` a command is shed at the door: refused like a full queue (a

@@ -9,6 +9,7 @@ mod blowups;
 mod constraints;
 mod control;
 mod forces;
+mod identity;
 mod load;
 mod packed;
 mod publishing;

@@ -1,0 +1,182 @@
+//! The daemon's identity: one daemon to a name (a second one refuses to start, and of two
+//! that find each other only once running, one gives way), and a dead stepping thread is
+//! reported.
+
+use std::future::IntoFuture;
+use std::time::Duration;
+
+use crate::common_daemon::{connect, particle_on_line, within, Rig, TIMEOUT};
+use particled::daemon::bus::{free_loopback_port, loopback_config};
+use particled::daemon::config::Settings;
+use particled::daemon::protocol::{self, Code, ControlCmd, EventKind, Info};
+use particled::daemon::{Daemon, DaemonConfig, DaemonError, Ended};
+use zenoh::query::ConsolidationMode;
+use zenoh::sample::SampleKind;
+
+/// A daemon refuses to start under a name whose `<sim>/alive` another daemon holds, and its
+/// error names the holder's session.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_daemon_under_a_name_in_use_refuses_to_start() {
+    let rig = Rig::start(true).await;
+    let session = rig.info().await.session.expect("info.session");
+    let port = free_loopback_port().expect("a port");
+    let config = DaemonConfig {
+        settings: Settings::default(),
+        scene: particle_on_line(),
+        name: None,
+        zenoh: loopback_config(port, &[rig.port]).expect("config"),
+        paused: true,
+    };
+    match within("the second daemon", Daemon::spawn(config)).await {
+        Err(e @ DaemonError::NameTaken { .. }) => {
+            let message = e.to_string();
+            assert!(message.contains(&session), "{message}");
+            assert!(message.contains("particle_on_line/alive"), "{message}");
+        }
+        Err(e) => panic!("refused for another reason: {e}"),
+        Ok(_) => panic!("a second daemon started under the same name"),
+    }
+    // The first one is untouched.
+    assert!(rig.control(ControlCmd::Step { n: 1 }).await.is_ok());
+    rig.shutdown().await;
+}
+
+/// The stepping thread is supervised: if it dies, a `stopped` event says why, `P/alive` is
+/// withdrawn, later commands are refused, the handle's `ended` says so (`particled run`
+/// exits on it), and shutdown reports the panic.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dead_stepping_thread_withdraws_alive_and_says_why() {
+    let rig = Rig::start(false).await;
+    let events = rig.events().await;
+    let alive = within(
+        "subscribe to alive",
+        rig.client
+            .liveliness()
+            .declare_subscriber(rig.keys.alive())
+            .history(true)
+            .into_future(),
+    )
+    .await
+    .expect("liveliness subscriber");
+    let first = within("alive is there", alive.recv_async())
+        .await
+        .expect("a sample");
+    assert_eq!(first.kind(), SampleKind::Put);
+
+    rig.daemon.inject_panic("an injected fault");
+    let mut rig = rig;
+    let ended = within("the handle hears of it", rig.daemon.ended()).await;
+    assert!(
+        matches!(&ended, Ended::Died(m) if m.contains("an injected fault")),
+        "{ended:?}"
+    );
+    let stopped = events.next_of(EventKind::Stopped).await;
+    let reason = stopped.reason.unwrap_or_default();
+    assert!(reason.contains("an injected fault"), "{reason}");
+    let gone = within("alive is withdrawn", alive.recv_async())
+        .await
+        .expect("a sample");
+    assert_eq!(gone.kind(), SampleKind::Delete);
+    let refused = rig
+        .control(ControlCmd::Pause {})
+        .await
+        .expect_err("nobody steps any more");
+    assert_eq!(refused.code, Code::Internal, "{refused}");
+
+    let Rig { daemon, client, .. } = rig;
+    let stopped = within("shutdown", daemon.shutdown()).await;
+    assert!(matches!(stopped, Err(DaemonError::Panicked)), "{stopped:?}");
+    client.close().await.expect("the client closes");
+}
+
+/// Two daemons under one name that find each other only after both have started: `b`
+/// starts first, alone, trying every 2 s to reach a port where `a` then starts. Neither
+/// sees the other's `<sim>/alive` before declaring its own (and Zenoh shows one token for
+/// the two of them), so it is the look every second for another daemon's `info` that finds
+/// them: within a few seconds exactly one of them runs, the other's handle `ended` names
+/// the survivor's session, and only the survivor answers `info` under the name. (Which of
+/// the two gives way is `name::gives_way_to`'s rule, tested on its own. Should `a` reach `b`
+/// before its own start is done, its start fails with `NameTaken` instead; that is counted
+/// as the same outcome.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn of_two_daemons_under_one_name_that_meet_late_one_gives_way() {
+    let (port_a, port_b) = (
+        free_loopback_port().expect("a port"),
+        free_loopback_port().expect("a port"),
+    );
+    let config = |listen: u16, connect: &[u16]| {
+        let mut zenoh = loopback_config(listen, connect).expect("config");
+        zenoh
+            .insert_json5("connect/retry", r#"{ "period_init_ms": 2000 }"#)
+            .expect("a retry period");
+        DaemonConfig {
+            settings: Settings::default(),
+            scene: particle_on_line(),
+            name: None,
+            zenoh,
+            paused: true,
+        }
+    };
+    let b = within("b starts alone", Daemon::spawn(config(port_b, &[port_a])))
+        .await
+        .expect("b starts");
+    let mut running = vec![(port_b, b)];
+    let mut gave_way = Vec::new();
+    match within("a starts", Daemon::spawn(config(port_a, &[]))).await {
+        Ok(a) => running.push((port_a, a)),
+        Err(DaemonError::NameTaken { holder, .. }) => gave_way.push(holder),
+        Err(e) => panic!("a refused for another reason: {e}"),
+    }
+    let survivor = if running.len() == 2 {
+        let (mut a, mut b) = (running.pop().expect("a"), running.pop().expect("b"));
+        let (which, ended) = tokio::time::timeout(Duration::from_secs(15), async {
+            tokio::select! {
+                ended = a.1.ended() => ('a', ended),
+                ended = b.1.ended() => ('b', ended),
+            }
+        })
+        .await
+        .expect("one of the two gives way");
+        let Ended::GaveWay { holder } = ended else {
+            panic!("{which}: {ended:?}")
+        };
+        gave_way.push(holder);
+        let (stays, goes) = if which == 'a' { (b, a) } else { (a, b) };
+        goes.1
+            .shutdown()
+            .await
+            .expect("the one that gave way shuts down");
+        stays
+    } else {
+        running.pop().expect("b")
+    };
+    let client = connect(survivor.0).await;
+    let answers = within(
+        "info of every daemon under the name",
+        client
+            .get(survivor.1.keys().info())
+            .consolidation(ConsolidationMode::None)
+            .timeout(TIMEOUT)
+            .into_future(),
+    )
+    .await
+    .expect("asked");
+    let mut sessions = Vec::new();
+    while let Ok(reply) = answers.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            let info: Info = protocol::decode(&sample.payload().to_bytes()).expect("Info");
+            sessions.push(info.session.expect("info.session"));
+        }
+    }
+    assert_eq!(sessions.len(), 1, "{sessions:?}");
+    assert_eq!(
+        gave_way, sessions,
+        "the one that gave way names the survivor"
+    );
+    client.close().await.expect("the client closes");
+    survivor
+        .1
+        .shutdown()
+        .await
+        .expect("the survivor shuts down");
+}

@@ -4,7 +4,7 @@
 //! subscriber, for 60 s.
 //!
 //! Run: `cargo bench --bench daemon_cloth` (`-- --seconds N` to change the length, `--plain`
-//! to subscribe to `P/state` instead of `P/state/packed`).
+//! to subscribe to `P/state` instead of `P/state/packed`, `--f32` to `P/state/packed/f32`).
 //!
 //! Prints the real-time factor over the run (simulated time over wall time, from the first
 //! and last `stats`), the loop's own figure (median and lowest of the `stats`), the states
@@ -31,7 +31,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 
 fn main() {
     let mut seconds = 60.0;
-    let mut plain = false;
+    let mut key = Key::Packed;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
@@ -41,7 +41,8 @@ fn main() {
                     .and_then(|s| s.parse().ok())
                     .expect("--seconds takes a number");
             }
-            "--plain" => plain = true,
+            "--plain" => key = Key::Plain,
+            "--f32" => key = Key::F32,
             _ => {}
         }
     }
@@ -51,10 +52,18 @@ fn main() {
         .enable_all()
         .build()
         .expect("runtime");
-    runtime.block_on(run(seconds, plain));
+    runtime.block_on(run(seconds, key));
 }
 
-async fn run(seconds: f64, plain: bool) {
+/// Which encoding of the states the subscriber takes.
+#[derive(Clone, Copy)]
+enum Key {
+    Plain,
+    Packed,
+    F32,
+}
+
+async fn run(seconds: f64, which: Key) {
     const SIDE: usize = 100;
     let scene = particled::bench::scale::cloth_xpbd(SIDE);
     let dt = scene.dt;
@@ -88,10 +97,10 @@ async fn run(seconds: f64, plain: bool) {
         .expect("stats subscriber");
     let (states, bytes) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
     let (states_in, bytes_in) = (states.clone(), bytes.clone());
-    let key = if plain {
-        keys.state()
-    } else {
-        keys.state_packed()
+    let key = match which {
+        Key::Plain => keys.state(),
+        Key::Packed => keys.state_packed(),
+        Key::F32 => keys.state_packed_f32(),
     };
     let _state_sub = client
         .declare_subscriber(key)
@@ -124,10 +133,10 @@ async fn run(seconds: f64, plain: bool) {
     step_p50.sort_by(f64::total_cmp);
     step_p99.sort_by(f64::total_cmp);
     println!(
-        "{SIDE} x {SIDE} cloth, xpbd ({} particles), dt = {dt:.6} s at rtf 1, publishing {} \
+        "{SIDE} x {SIDE} cloth, xpbd ({} particles), dt = {dt:.6} s at rtf 1, publishing P/{} \
          every step to one subscriber, {seconds} s",
         last.particles,
-        if plain { "P/state" } else { "P/state/packed" },
+        &key[keys.root().len() + 1..],
     );
     println!(
         "rtf over the run (sim time / wall time between the first and last stats): {:.4}",

@@ -6,6 +6,7 @@ scripts/test, or any environment where `pip install "clients/python[plot]"` ran)
     python scripts/watch.py                          # state lines until Ctrl-C
     python scripts/watch.py --stats                  # stats lines (10 Hz)
     python scripts/watch.py --packed                 # the same states from P/state/packed
+    python scripts/watch.py --packed f32             # ... rounded to float32, half the bytes
     python scripts/watch.py --particles 0,3 --seconds 5
     python scripts/watch.py --seconds 2 --png y.png  # record 2 s headless, plot y(t)
     python scripts/watch.py --seconds 2 --png x.png --coord x --quiet
@@ -17,8 +18,9 @@ in microseconds, missed steps and the total energy.
 
 With --packed the script subscribes to P/state/packed instead of P/state (the protocol
 addition state.packed: the same states with x and v as little-endian float64 binaries) and
-reads the arrays with numpy, without decoding 3n numbers one by one; it fails (status 1) if
-the daemon does not list state.packed in info.additions.
+reads the arrays with numpy, without decoding 3n numbers one by one; --packed f32 subscribes
+to P/state/packed/f32 (state.packed.f32: float32, half the bytes). It fails (status 1) if
+the daemon does not list the addition in info.additions.
 
 The daemon publishes a State only when the simulation moved: a paused daemon sends none
 (stats keep coming). With --png the script records for --seconds (or until Ctrl-C) with
@@ -55,9 +57,9 @@ def parse_args():
     pc.add_connection_args(p)
     p.add_argument("--stats", action="store_true",
                    help="print the Stats messages instead of the State messages")
-    p.add_argument("--packed", action="store_true",
-                   help="subscribe to the packed states (P/state/packed) and decode their "
-                   "arrays with numpy")
+    p.add_argument("--packed", nargs="?", const="f64", choices=["f64", "f32"], default=None,
+                   help="subscribe to the packed states (P/state/packed, or "
+                   "P/state/packed/f32 with f32) and decode their arrays with numpy")
     p.add_argument("--particles", type=pc.int_list, default=None, metavar="I,J,...",
                    help="particle indices to show and plot (default: all, at most 4 "
                    "printed per line unless listed)")
@@ -149,12 +151,15 @@ def main():
     def run():
         with pc.connect(args) as c:
             info = c.info()  # fail early (and clearly) if the simulation does not answer
-            if args.packed and pc.states.ADDITION not in info.get("additions", []):
+            addition = {"f64": pc.states.ADDITION, "f32": pc.states.ADDITION_F32}.get(args.packed)
+            if addition and addition not in info.get("additions", []):
                 raise pc.ClientError(
-                    "unsupported", f"{c.root} does not publish packed states (its "
+                    "unsupported", f"{c.root} does not publish {addition} (its "
                     f"info.additions: {info.get('additions', [])})")
             if args.stats:
                 key = c.keys.stats
+            elif args.packed == "f32":
+                key = c.keys.state_packed_f32
             else:
                 key = c.keys.state_packed if args.packed else c.keys.state
             inbox = queue.Queue()

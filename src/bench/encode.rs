@@ -1,11 +1,11 @@
 //! `particled bench --encode`: what the two state encodings cost the state publisher. Bytes per
 //! message and encode time per message of the plain State (`P/state`, arrays of `[x, y, z]`)
-//! and the packed one (`P/state/packed`, little-endian binaries), with velocities, at 1e3, 1e4
-//! and 1e5 particles, each encoded as the publisher does: into a buffer reused from one message
+//! and the packed ones (`P/state/packed`, little-endian `f64` binaries, and
+//! `P/state/packed/f32`), with velocities, at 1e3, 1e4 and 1e5 particles, each encoded as the publisher does: into a buffer reused from one message
 //! to the next.
 
 use super::metrics::{spread, Spread};
-use crate::daemon::protocol::{encode_into, Packer};
+use crate::daemon::protocol::{encode_into, Dtype, Packer};
 use crate::daemon::stepper::Frame;
 use anyhow::Result;
 use std::fmt::Write as _;
@@ -25,8 +25,10 @@ pub struct Row {
     pub particles: usize,
     pub plain_bytes: usize,
     pub packed_bytes: usize,
+    pub f32_bytes: usize,
     pub plain: Spread,
     pub packed: Spread,
+    pub f32: Spread,
 }
 
 /// A state of `n` particles with full-precision positions and velocities (no short floats
@@ -80,19 +82,23 @@ pub fn measure(sizes: &[usize], repeats: usize) -> Result<Vec<Row>> {
         };
         let plain_bytes = plain()?;
         let plain_time = time_per_call(repeats, || plain().unwrap_or(0));
-        let mut packed = || -> Result<usize> {
+        let mut packed = |dtype| -> Result<usize> {
             Ok(packer
-                .encode(frame.tick, frame.t, &frame.x, Some(&frame.v[..]))?
+                .encode(dtype, frame.tick, frame.t, &frame.x, Some(&frame.v[..]))?
                 .len())
         };
-        let packed_bytes = packed()?;
-        let packed_time = time_per_call(repeats, || packed().unwrap_or(0));
+        let packed_bytes = packed(Dtype::F64)?;
+        let packed_time = time_per_call(repeats, || packed(Dtype::F64).unwrap_or(0));
+        let f32_bytes = packed(Dtype::F32)?;
+        let f32_time = time_per_call(repeats, || packed(Dtype::F32).unwrap_or(0));
         rows.push(Row {
             particles: n,
             plain_bytes,
             packed_bytes,
+            f32_bytes,
             plain: plain_time,
             packed: packed_time,
+            f32: f32_time,
         });
     }
     Ok(rows)
@@ -115,22 +121,21 @@ pub fn markdown(rows: &[Row], repeats: usize) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "| particles | plain bytes | packed bytes | plain encode (us) | packed encode (us) | plain / packed time |"
+        "| particles | plain bytes | packed bytes | f32 bytes | plain encode (us) | packed encode (us) | f32 encode (us) | plain / packed time |"
     );
-    let _ = writeln!(out, "|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(out, "|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let time = |s: &Spread| format!("{} ({}..{})", us(s.median), us(s.min), us(s.max));
     for r in rows {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} ({}..{}) | {} ({}..{}) | {:.0} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {:.0} |",
             r.particles,
             r.plain_bytes,
             r.packed_bytes,
-            us(r.plain.median),
-            us(r.plain.min),
-            us(r.plain.max),
-            us(r.packed.median),
-            us(r.packed.min),
-            us(r.packed.max),
+            r.f32_bytes,
+            time(&r.plain),
+            time(&r.packed),
+            time(&r.f32),
             r.plain.median / r.packed.median,
         );
     }
@@ -160,14 +165,16 @@ mod tests {
             r.packed_bytes,
             1 + 5 + 5 + 2 + 9 + 2 + 1 + 6 + 4 + 2 + 2 + 240 + 2 + 2 + 240
         );
-        assert!(r.plain.median > 0.0 && r.packed.median > 0.0);
+        // f32: the same with "f32" and bin 8 of 120 bytes.
+        assert_eq!(r.f32_bytes, r.packed_bytes - 2 * 120);
+        assert!(r.plain.median > 0.0 && r.packed.median > 0.0 && r.f32.median > 0.0);
 
         let frame = frame(10);
         let plain: State = decode(&crate::daemon::protocol::encode(&frame.view(true))).unwrap();
         let mut packer = Packer::default();
         let packed: PackedState = decode(
             packer
-                .encode(frame.tick, frame.t, &frame.x, Some(&frame.v))
+                .encode(Dtype::F64, frame.tick, frame.t, &frame.x, Some(&frame.v))
                 .unwrap(),
         )
         .unwrap();

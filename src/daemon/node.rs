@@ -216,6 +216,8 @@ impl Daemon {
         // and go ahead of states.
         let state = declare_publisher(&session, keys.state(), Qos::Latest).await?;
         let state_packed = declare_publisher(&session, keys.state_packed(), Qos::Latest).await?;
+        let state_packed_f32 =
+            declare_publisher(&session, keys.state_packed_f32(), Qos::Latest).await?;
         let stats = declare_publisher(&session, keys.stats(), Qos::Latest).await?;
         let events = declare_publisher(&session, keys.events(), Qos::Outcome).await?;
 
@@ -338,6 +340,7 @@ impl Daemon {
                 StatePublishers {
                     plain: state,
                     packed: state_packed,
+                    packed_f32: state_packed_f32,
                 },
                 shared.clone(),
                 settings.state_period(),

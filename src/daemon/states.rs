@@ -1,6 +1,7 @@
 //! The state publisher: takes the newest good state from the stepping thread's hand-over
-//! when one is due and somebody listens, and sends it on `P/state` (arrays of `[x, y, z]`)
-//! and `P/state/packed` (little-endian binaries), in whichever encodings have subscribers.
+//! when one is due and somebody listens, and sends it on `P/state` (arrays of `[x, y, z]`),
+//! `P/state/packed` (little-endian `f64` binaries) and `P/state/packed/f32`, in whichever
+//! encodings have subscribers.
 
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -9,14 +10,16 @@ use std::time::Duration;
 use zenoh::pubsub::Publisher;
 
 use super::node::matching;
-use super::protocol;
+use super::protocol::{self, Dtype};
 use super::stepper::{Inbox, Shared};
 
-/// The two encodings of the states: `P/state` (arrays of `[x, y, z]`) and `P/state/packed`
-/// (little-endian binaries, the addition `state.packed`).
+/// The encodings of the states: `P/state` (arrays of `[x, y, z]`), `P/state/packed`
+/// (little-endian `f64` binaries, the addition `state.packed`) and `P/state/packed/f32`
+/// (the addition `state.packed.f32`).
 pub(super) struct StatePublishers {
     pub plain: Publisher<'static>,
     pub packed: Publisher<'static>,
+    pub packed_f32: Publisher<'static>,
 }
 
 /// Publishes a state at most once per `period`, in each encoding somebody listens to, and
@@ -38,10 +41,18 @@ pub(super) async fn publish_state(
     // later due time back, past the step that should have answered it, and skip a state.
     let mut due = tokio::time::Instant::now();
     let (mut plain, mut packer) = (Vec::new(), protocol::Packer::default());
+    let packed_publishers = [
+        (Dtype::F64, &publishers.packed),
+        (Dtype::F32, &publishers.packed_f32),
+    ];
+    let mut packed: [Option<Vec<u8>>; 2] = [None, None];
     loop {
         let to_plain = matching(&publishers.plain).await;
-        let to_packed = matching(&publishers.packed).await;
-        if !to_plain && !to_packed {
+        let mut to_packed = [false; 2];
+        for (to, (_, publisher)) in to_packed.iter_mut().zip(&packed_publishers) {
+            *to = matching(publisher).await;
+        }
+        if !to_plain && !to_packed.contains(&true) {
             tokio::time::sleep(period).await;
             due = tokio::time::Instant::now();
             continue;
@@ -61,7 +72,7 @@ pub(super) async fn publish_state(
             due = now;
         }
         plain.clear();
-        let packed = {
+        {
             let frame = inbox.next(&shared.states, asked).await;
             if frame.version == sent {
                 continue;
@@ -74,16 +85,20 @@ pub(super) async fn publish_state(
                 }
             }
             let v = velocities.then_some(&frame.v[..]);
-            match to_packed.then(|| packer.encode(frame.tick, frame.t, &frame.x, v)) {
-                Some(Ok(bytes)) => Some(bytes.to_vec()),
-                Some(Err(e)) => {
-                    tracing::error!("packed state not encoded: {e}");
-                    None
-                }
-                None => None,
+            for (i, (dtype, _)) in packed_publishers.iter().enumerate() {
+                packed[i] = match to_packed[i]
+                    .then(|| packer.encode(*dtype, frame.tick, frame.t, &frame.x, v))
+                {
+                    Some(Ok(bytes)) => Some(bytes.to_vec()),
+                    Some(Err(e)) => {
+                        tracing::error!("packed state not encoded: {e}");
+                        None
+                    }
+                    None => None,
+                };
             }
-        };
-        if !plain.is_empty() || packed.is_some() {
+        }
+        if !plain.is_empty() || packed.iter().any(Option::is_some) {
             shared.states_published.fetch_add(1, Ordering::Relaxed);
         }
         if !plain.is_empty() {
@@ -91,9 +106,11 @@ pub(super) async fn publish_state(
                 tracing::warn!("state not published: {e}");
             }
         }
-        if let Some(packed) = packed {
-            if let Err(e) = publishers.packed.put(packed).await {
-                tracing::warn!("packed state not published: {e}");
+        for (bytes, (_, publisher)) in packed.iter_mut().zip(&packed_publishers) {
+            if let Some(bytes) = bytes.take() {
+                if let Err(e) = publisher.put(bytes).await {
+                    tracing::warn!("packed state not published: {e}");
+                }
             }
         }
     }

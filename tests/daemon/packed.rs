@@ -1,5 +1,6 @@
 //! `P/state/packed` (the addition `state.packed`): announced in `info`, and carrying the very
-//! bits of the state a snapshot reports at the same tick, in the same order as `P/state`.
+//! bits of the state a snapshot reports at the same tick, in the same order as `P/state`; and
+//! `P/state/packed/f32` (`state.packed.f32`), carrying those values rounded to `f32`.
 
 use std::sync::{Arc, Mutex};
 
@@ -51,9 +52,15 @@ async fn packed_states_carry_the_snapshot_s_bits_at_its_tick() {
         Some(rig.keys.state_packed())
     );
     assert_eq!(rig.keys.state_packed(), "particled/chain/state/packed");
+    assert!(info.additions.iter().any(|a| a == "state.packed.f32"));
+    assert_eq!(
+        info.keys.state_packed_f32.as_deref(),
+        Some("particled/chain/state/packed/f32")
+    );
 
     let (_packed_sub, packed) = collect::<PackedState>(&rig, rig.keys.state_packed()).await;
     let (_plain_sub, plain) = collect::<State>(&rig, rig.keys.state()).await;
+    let (_f32_sub, f32s) = collect::<PackedState>(&rig, rig.keys.state_packed_f32()).await;
 
     for n in [7, 1, 25] {
         rig.control(ControlCmd::Step { n }).await.expect("steps");
@@ -94,6 +101,27 @@ async fn packed_states_carry_the_snapshot_s_bits_at_its_tick() {
         assert_eq!(same.t.to_bits(), snapshot.t.to_bits());
         assert_eq!(bits(&same.x), bits(&snapshot.x));
         assert_eq!(same.v.as_deref().map(bits), Some(bits(&snapshot.v)));
+
+        // The f32 state of the same tick: each value rounded to nearest, in 12 bytes a
+        // particle.
+        let single = eventually("an f32 state at the snapshot's tick", TIMEOUT, || {
+            f32s.lock().unwrap().iter().find(|p| at(p)).cloned()
+        })
+        .await;
+        assert_eq!((single.dtype.as_str(), single.x.0.len()), ("f32", 20 * 12));
+        let rounded = |a: &[[f64; 3]]| -> Vec<u64> {
+            a.iter()
+                .flatten()
+                .map(|&c| f64::from(c as f32).to_bits())
+                .collect()
+        };
+        let widened = single.unpack().expect("unpacks");
+        assert_eq!(
+            bits(&widened.x),
+            rounded(&snapshot.x),
+            "f32 x at tick {tick}"
+        );
+        assert_eq!(widened.v.as_deref().map(bits), Some(rounded(&snapshot.v)));
     }
 
     // Only finite, ordered states: ticks never go back.

@@ -276,6 +276,32 @@ fn python_scripts_drive_the_daemon() {
         text(&output.stderr)
     );
 
+    // watch.py --packed f32: the same, from P/state/packed/f32.
+    let output = script(
+        "watch.py",
+        &[
+            "--connect",
+            &endpoint,
+            "--seconds",
+            "0.5",
+            "--packed",
+            "f32",
+        ],
+        Duration::from_secs(30),
+    );
+    expect_success(&output, "watch.py --packed f32");
+    let shown = text(&output.stdout);
+    let line = shown
+        .lines()
+        .find(|l| l.starts_with("tick "))
+        .unwrap_or_else(|| panic!("watch.py --packed f32 printed no state lines:\n{shown}"));
+    assert!(line.contains(" p0 x=(") && line.contains(") v=("), "{line}");
+    assert!(
+        !text(&output.stderr).contains("undecodable"),
+        "{}",
+        text(&output.stderr)
+    );
+
     assert!(
         daemon.child.try_wait().expect("poll").is_none(),
         "the daemon died:\n{}",

@@ -4,7 +4,7 @@ A client knows only the prefix (`particled` by default) before it finds a simula
 discovery get `<prefix>/*/info` (or `<prefix>/<sim>/info` with --sim) is the one key built
 from it. Every other key comes from that reply: `info.keys` names the keys of state, stats,
 events, cmd/force, cmd/param, cmd/control and snapshot (and, where the daemon lists them,
-state_packed, info, alive and clients); a key the reply does not list is taken under the key the reply came
+state_packed, state_packed_f32, info, alive and clients); a key the reply does not list is taken under the key the reply came
 on (`P/info` gives `P`), as PROTOCOL.md's key space places it.
 """
 
@@ -12,6 +12,7 @@ on (`P/info` gives `P`), as PROTOCOL.md's key space places it.
 SUFFIXES = {
     "state": "state",
     "state_packed": "state/packed",
+    "state_packed_f32": "state/packed/f32",
     "stats": "stats",
     "events": "events",
     "force": "cmd/force",

@@ -1,19 +1,26 @@
-"""Decoding State messages: the plain ones of P/state and the packed ones of P/state/packed.
+"""Decoding State messages: the plain ones of P/state and the packed ones of P/state/packed
+(and P/state/packed/f32).
 
 A packed State (the protocol addition `state.packed`, announced in `info.additions`) is the
-dict {tick, t, n, dtype, x, v?} whose `x` and `v` are bytes: 3n little-endian float64 each,
-particle by particle. `packed_arrays` views them as numpy arrays of shape (n, 3) without
-copying (numpy is needed only there); `unpack_state` turns one into the plain State dict
-{tick, t, x: [[x, y, z], ...], v?} with the same floats, bit for bit, without numpy.
+dict {tick, t, n, dtype, x, v?} whose `x` and `v` are bytes: 3n little-endian float64 each
+(dtype "f64"), particle by particle; on P/state/packed/f32 (the addition `state.packed.f32`)
+they are float32 (dtype "f32"), each value rounded to nearest, in half the bytes.
+`packed_arrays` views them as numpy arrays of shape (n, 3) without copying (numpy is needed
+only there); `unpack_state` turns one into the plain State dict {tick, t, x: [[x, y, z], ...],
+v?} with the same floats (float32 ones widened), bit for bit, without numpy.
 """
 
 import struct
 
-#: The one dtype a packed State has today, and numpy's name for it.
-DTYPES = {"f64": "<f8"}
+#: The dtypes a packed State has: numpy's name for each, and struct's for one particle.
+DTYPES = {"f64": "<f8", "f32": "<f4"}
+_LAYOUTS = {"f64": "<3d", "f32": "<3f"}
 
 #: What `info.additions` lists when the daemon publishes P/state/packed.
 ADDITION = "state.packed"
+
+#: What `info.additions` lists when the daemon publishes P/state/packed/f32.
+ADDITION_F32 = "state.packed.f32"
 
 
 def _check(msg):
@@ -34,8 +41,10 @@ def _check(msg):
         data = msg[name]
         if not isinstance(data, (bytes, bytearray, memoryview)):
             raise ValueError(f"packed State: {name} must be a binary, got {type(data).__name__}")
-        if len(data) != 24 * n:
-            raise ValueError(f"packed State: {name} has {len(data)} bytes, expected 24 * {n}")
+        size = struct.calcsize(_LAYOUTS[dtype])
+        if len(data) != size * n:
+            raise ValueError(
+                f"packed State: {name} has {len(data)} bytes, expected {size} * {n}")
     return n, DTYPES[dtype]
 
 
@@ -45,8 +54,9 @@ def is_packed(msg):
 
 
 def packed_arrays(msg):
-    """(x, v) of a packed State as read-only numpy float64 arrays of shape (n, 3), views of
-    the message's bytes; v is None when the daemon publishes no velocities."""
+    """(x, v) of a packed State as read-only numpy arrays of shape (n, 3) (float64, or
+    float32 for dtype "f32"), views of the message's bytes; v is None when the daemon
+    publishes no velocities."""
     import numpy as np
 
     n, dtype = _check(msg)
@@ -62,7 +72,7 @@ def unpack_state(msg):
     if not is_packed(msg):
         return msg
     n, _ = _check(msg)
-    layout = struct.Struct("<3d")
+    layout = struct.Struct(_LAYOUTS[msg["dtype"]])
 
     def lists(data):
         return [list(p) for p in layout.iter_unpack(data)] if n else []

@@ -45,6 +45,7 @@ class KeysFromInfo(unittest.TestCase):
         self.assertEqual(keys.as_dict(), {
             "state": "a/b/s/state",
             "state_packed": "a/b/s/state/packed",
+            "state_packed_f32": "a/b/s/state/packed/f32",
             "stats": "a/b/s/stats",
             "events": "a/b/s/events",
             "force": "a/b/s/cmd/force",

@@ -20,13 +20,19 @@ def vectors(n, shift=0):
     return [flat[3 * i:3 * i + 3] for i in range(n)]
 
 
-def packed(tick, t, x, v=None):
-    """A packed State as the daemon writes it: little-endian float64 binaries."""
-    msg = {"tick": tick, "t": t, "n": len(x), "dtype": "f64",
-           "x": b"".join(struct.pack("<3d", *p) for p in x)}
+def packed(tick, t, x, v=None, dtype="f64"):
+    """A packed State as the daemon writes it: little-endian float64 (or float32) binaries."""
+    layout = {"f64": "<3d", "f32": "<3f"}[dtype]
+    msg = {"tick": tick, "t": t, "n": len(x), "dtype": dtype,
+           "x": b"".join(struct.pack(layout, *p) for p in x)}
     if v is not None:
-        msg["v"] = b"".join(struct.pack("<3d", *p) for p in v)
+        msg["v"] = b"".join(struct.pack(layout, *p) for p in v)
     return pc.unpack(pc.pack(msg))
+
+
+def single(rows):
+    """rows rounded to float32 (to nearest, as struct and the daemon round) and widened."""
+    return [[struct.unpack("<f", struct.pack("<f", c))[0] for c in row] for row in rows]
 
 
 def bits(rows):
@@ -68,9 +74,25 @@ class PackedStates(unittest.TestCase):
         empty, _ = pc.packed_arrays(packed(0, 0.0, []))
         self.assertEqual(empty.shape, (0, 3))
 
+    def test_f32_states_decode_to_the_values_rounded_to_float32(self):
+        import numpy as np
+
+        x = [[0.1, -2.5e-3, 1 / 3], [1e20, -0.0, 7.0]]
+        v = [[3.3, 0.0, -1.0], [2.0 ** -20, 5.5, 1e-3]]
+        msg = packed(5, 0.25, x, v, dtype="f32")
+        self.assertEqual(len(msg["x"]), 12 * 2)
+        state = pc.unpack_state(msg)
+        self.assertEqual(bits(state["x"]), bits(single(x)))
+        self.assertEqual(bits(state["v"]), bits(single(v)))
+        self.assertNotEqual(state["x"][0][0], 0.1, "0.1 has no float32 of its own")
+        ax, av = pc.packed_arrays(msg)
+        self.assertEqual((ax.shape, ax.dtype), ((2, 3), np.dtype("<f4")))
+        self.assertEqual(ax.astype("<f8").tolist(), single(x))
+        self.assertEqual(av.astype("<f8").tolist(), single(v))
+
     def test_malformed_packed_states_are_refused(self):
         good = packed(1, 0.1, vectors(2), vectors(2))
-        for change in [{"dtype": "f32"}, {"dtype": None}, {"n": 3}, {"n": -1}, {"n": 2.0},
+        for change in [{"dtype": "f32"}, {"dtype": "f16"}, {"dtype": None}, {"n": 3}, {"n": -1}, {"n": 2.0},
                        {"x": good["x"][:-1]}, {"v": b""}, {"x": [0.0] * 6}]:
             bad = dict(good, **change)
             with self.subTest(change=str(change)[:40]):

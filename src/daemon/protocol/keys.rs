@@ -10,6 +10,7 @@ pub struct KeySpace {
     root: String,
     state: String,
     state_packed: String,
+    state_packed_f32: String,
     stats: String,
     events: String,
     force: String,
@@ -32,6 +33,7 @@ impl KeySpace {
         Ok(KeySpace {
             state: key("state"),
             state_packed: key("state/packed"),
+            state_packed_f32: key("state/packed/f32"),
             stats: key("stats"),
             events: key("events"),
             force: key("cmd/force"),
@@ -57,6 +59,11 @@ impl KeySpace {
     /// `P/state/packed`: the states with binary arrays (the addition `state.packed`).
     pub fn state_packed(&self) -> &str {
         &self.state_packed
+    }
+
+    /// `P/state/packed/f32`: the same with `f32` arrays (the addition `state.packed.f32`).
+    pub fn state_packed_f32(&self) -> &str {
+        &self.state_packed_f32
     }
 
     pub fn stats(&self) -> &str {
@@ -121,6 +128,7 @@ impl KeySpace {
             control: self.control.clone(),
             snapshot: self.snapshot.clone(),
             state_packed: Some(self.state_packed.clone()),
+            state_packed_f32: Some(self.state_packed_f32.clone()),
         }
     }
 }
@@ -161,6 +169,7 @@ mod tests {
         assert_eq!(keys.root(), "particled/line");
         assert_eq!(keys.state(), "particled/line/state");
         assert_eq!(keys.state_packed(), "particled/line/state/packed");
+        assert_eq!(keys.state_packed_f32(), "particled/line/state/packed/f32");
         assert_eq!(
             keys.keys().state_packed.as_deref(),
             Some("particled/line/state/packed")

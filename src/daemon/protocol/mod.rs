@@ -27,7 +27,7 @@ pub use error::{Code, Error};
 pub use event::{Event, EventKind};
 pub use force::ForceCmd;
 pub use keys::{check_key_prefix, check_key_segment, KeySpace};
-pub use packed::{Bin, PackedState, Packer, DTYPE_F64};
+pub use packed::{Bin, Dtype, PackedState, Packer, DTYPE_F32, DTYPE_F64};
 pub use param::{ParamCmd, WireValue};
 pub use queries::{Info, Keys, ParamInfo, ParamKind, Snapshot};
 pub use state::{
@@ -42,9 +42,10 @@ pub const MSGPACK_ENCODING: &str = "application/msgpack";
 
 /// The protocol additions beyond the core contract that this daemon speaks, as
 /// `info.additions` lists them.
-pub const ADDITIONS: [&str; 9] = [
+pub const ADDITIONS: [&str; 10] = [
     "stats.newton",
     packed::ADDITION,
+    packed::ADDITION_F32,
     "info.session",
     "events.stopped",
     "force.ttl_ms",

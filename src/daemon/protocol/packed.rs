@@ -1,7 +1,9 @@
 //! `P/state/packed`, the protocol addition `state.packed`: the State of `P/state` with its
 //! arrays as little-endian `f64` bytes in MessagePack binaries instead of arrays of arrays, so
 //! the daemon writes 3n numbers with one copy and a client reads them with one
-//! (`numpy.frombuffer(x, "<f8").reshape(-1, 3)`).
+//! (`numpy.frombuffer(x, "<f8").reshape(-1, 3)`). `P/state/packed/f32` (the addition
+//! `state.packed.f32`) is the same with the values rounded to `f32`, at half the bytes, for
+//! drawing large scenes (`"<f4"`).
 //!
 //! The daemon writes it from a [`Packer`] (a reused buffer, no per-message allocation once
 //! the buffer has grown); a client decodes [`PackedState`] with [`decode`](super::decode) and
@@ -17,11 +19,46 @@ use super::{encode_into, Error, ProtocolError, State, Vec3};
 /// The name `info.additions` lists when the daemon publishes `P/state/packed`.
 pub const ADDITION: &str = "state.packed";
 
+/// The name `info.additions` lists when the daemon publishes `P/state/packed/f32`.
+pub const ADDITION_F32: &str = "state.packed.f32";
+
 /// The `dtype` of the arrays: little-endian IEEE 754 binary64.
 pub const DTYPE_F64: &str = "f64";
 
-/// Bytes of one particle's vector in an `f64` array.
-const VEC3_BYTES: usize = 3 * std::mem::size_of::<f64>();
+/// The `dtype` of the arrays: little-endian IEEE 754 binary32, each value rounded to nearest.
+pub const DTYPE_F32: &str = "f32";
+
+/// The element type of a packed state's arrays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dtype {
+    F64,
+    F32,
+}
+
+impl Dtype {
+    /// Its name in the `dtype` field.
+    pub fn name(self) -> &'static str {
+        match self {
+            Dtype::F64 => DTYPE_F64,
+            Dtype::F32 => DTYPE_F32,
+        }
+    }
+
+    /// The dtype named `name`, if this code knows it.
+    pub fn from_name(name: &str) -> Option<Dtype> {
+        [Dtype::F64, Dtype::F32]
+            .into_iter()
+            .find(|d| d.name() == name)
+    }
+
+    /// Bytes of one particle's vector.
+    fn vec3_bytes(self) -> usize {
+        match self {
+            Dtype::F64 => 24,
+            Dtype::F32 => 12,
+        }
+    }
+}
 
 /// `P/state/packed` as a client decodes it.
 ///
@@ -34,7 +71,8 @@ pub struct PackedState {
     pub t: f64,
     /// Particles.
     pub n: u32,
-    /// The element type of `x` and `v`: always [`DTYPE_F64`] today.
+    /// The element type of `x` and `v`: [`DTYPE_F64`] on `P/state/packed`, [`DTYPE_F32`] on
+    /// `P/state/packed/f32`.
     pub dtype: String,
     pub x: Bin,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -42,19 +80,20 @@ pub struct PackedState {
 }
 
 impl PackedState {
-    /// The plain [`State`] this message packs, bit for bit; `bad_request` if `dtype` is not
-    /// one this code knows or an array's length is not `24 n` bytes.
+    /// The plain [`State`] this message packs, bit for bit (`f32` values widened, which is
+    /// exact); `bad_request` if `dtype` is not one this code knows or an array's length is
+    /// not `24 n` (`12 n` for `f32`) bytes.
     pub fn unpack(&self) -> Result<State, Error> {
-        if self.dtype != DTYPE_F64 {
+        let Some(dtype) = Dtype::from_name(&self.dtype) else {
             return Err(Error::bad_request(format!(
-                "packed state: unknown dtype {:?} (expected {DTYPE_F64:?})",
+                "packed state: unknown dtype {:?} (expected {DTYPE_F64:?} or {DTYPE_F32:?})",
                 self.dtype
             )));
-        }
+        };
         let n = self.n as usize;
-        let x = unpack_array("x", &self.x.0, n)?;
+        let x = unpack_array("x", &self.x.0, n, dtype)?;
         let v = match &self.v {
-            Some(v) => Some(unpack_array("v", &v.0, n)?),
+            Some(v) => Some(unpack_array("v", &v.0, n, dtype)?),
             None => None,
         };
         Ok(State {
@@ -66,21 +105,22 @@ impl PackedState {
     }
 }
 
-fn unpack_array(name: &str, bytes: &[u8], n: usize) -> Result<Vec<Vec3>, Error> {
-    if n.checked_mul(VEC3_BYTES) != Some(bytes.len()) {
+fn unpack_array(name: &str, bytes: &[u8], n: usize, dtype: Dtype) -> Result<Vec<Vec3>, Error> {
+    let size = dtype.vec3_bytes();
+    if n.checked_mul(size) != Some(bytes.len()) {
         return Err(Error::bad_request(format!(
-            "packed state: `{name}` has {} bytes, expected {n} particles x {VEC3_BYTES}",
+            "packed state: `{name}` has {} bytes, expected {n} particles x {size}",
             bytes.len()
         )));
     }
-    let float = |b: &[u8]| {
-        let mut le = [0u8; 8];
-        le.copy_from_slice(b);
-        f64::from_le_bytes(le)
+    let float = |b: &[u8]| match dtype {
+        Dtype::F64 => f64::from_le_bytes(b.try_into().unwrap_or_default()),
+        Dtype::F32 => f64::from(f32::from_le_bytes(b.try_into().unwrap_or_default())),
     };
+    let w = size / 3;
     Ok(bytes
-        .chunks_exact(VEC3_BYTES)
-        .map(|p| [float(&p[0..8]), float(&p[8..16]), float(&p[16..24])])
+        .chunks_exact(size)
+        .map(|p| [float(&p[..w]), float(&p[w..2 * w]), float(&p[2 * w..])])
         .collect())
 }
 
@@ -137,20 +177,25 @@ struct PackedView<'a> {
 
 /// Encodes packed states into a buffer it keeps from one message to the next.
 ///
-/// On a little-endian host the arrays go from the caller's `[[f64; 3]]` to the buffer in one
-/// `memcpy` each (a byte view, `bytemuck::cast_slice`); a big-endian host swaps the bytes
-/// through two scratch buffers the packer also keeps.
+/// On a little-endian host the `f64` arrays go from the caller's `[[f64; 3]]` to the buffer in
+/// one `memcpy` each (a byte view, `bytemuck::cast_slice`); a big-endian host swaps the bytes
+/// through two scratch buffers the packer also keeps, and `f32` arrays are rounded into two
+/// more.
 #[derive(Debug, Default)]
 pub struct Packer {
     buf: Vec<u8>,
     scratch_x: Vec<u8>,
     scratch_v: Vec<u8>,
+    single_x: Vec<f32>,
+    single_v: Vec<f32>,
 }
 
 impl Packer {
-    /// The packed state of `x` (and `v`) at `tick`, `t`: valid until the next call.
+    /// The packed state of `x` (and `v`) at `tick`, `t`, its arrays of `dtype`: valid until
+    /// the next call.
     pub fn encode(
         &mut self,
+        dtype: Dtype,
         tick: u64,
         t: f64,
         x: &[Vec3],
@@ -167,9 +212,9 @@ impl Packer {
             tick,
             t,
             n,
-            dtype: DTYPE_F64,
-            x: BinRef(le_bytes(x, &mut self.scratch_x)),
-            v: v.map(|v| BinRef(le_bytes(v, &mut self.scratch_v))),
+            dtype: dtype.name(),
+            x: BinRef(le_bytes(x, dtype, &mut self.scratch_x, &mut self.single_x)),
+            v: v.map(|v| BinRef(le_bytes(v, dtype, &mut self.scratch_v, &mut self.single_v))),
         };
         self.buf.clear();
         encode_into(&view, &mut self.buf)?;
@@ -177,17 +222,29 @@ impl Packer {
     }
 }
 
-/// `values` as little-endian bytes: a view of them where that is the host's order, else
-/// written into `scratch`.
-fn le_bytes<'a>(values: &'a [Vec3], scratch: &'a mut Vec<u8>) -> &'a [u8] {
-    if cfg!(target_endian = "little") {
-        bytemuck::cast_slice(values)
-    } else {
-        scratch.clear();
-        for c in values.iter().flatten() {
-            scratch.extend_from_slice(&c.to_le_bytes());
+/// `values` as little-endian bytes of `dtype`: for `f64` a view of them where that is the
+/// host's order, else written into `scratch`; for `f32`, rounded to nearest into `single`.
+fn le_bytes<'a>(
+    values: &'a [Vec3],
+    dtype: Dtype,
+    scratch: &'a mut Vec<u8>,
+    single: &'a mut Vec<f32>,
+) -> &'a [u8] {
+    let flat = values.iter().flatten();
+    match dtype {
+        Dtype::F64 if cfg!(target_endian = "little") => bytemuck::cast_slice(values),
+        Dtype::F64 => {
+            scratch.clear();
+            flat.for_each(|c| scratch.extend_from_slice(&c.to_le_bytes()));
+            scratch
         }
-        scratch
+        Dtype::F32 => {
+            // Rounded into `f32`s whose bits are little-endian, then viewed as bytes: a loop
+            // the compiler vectorizes.
+            single.clear();
+            single.extend(flat.map(|&c| f32::from_bits((c as f32).to_bits().to_le())));
+            bytemuck::cast_slice(single)
+        }
     }
 }
 
@@ -239,7 +296,13 @@ mod tests {
                 v: velocities.then(|| v.clone()),
             };
             let packed = packer
-                .encode(plain.tick, plain.t, &x, velocities.then_some(&v[..]))
+                .encode(
+                    Dtype::F64,
+                    plain.tick,
+                    plain.t,
+                    &x,
+                    velocities.then_some(&v[..]),
+                )
                 .expect("encodes")
                 .to_vec();
             let decoded: PackedState = decode(&packed).expect("a PackedState decodes");
@@ -266,10 +329,48 @@ mod tests {
     }
 
     #[test]
+    fn f32_states_hold_each_value_rounded_to_nearest_in_half_the_bytes() {
+        let mut packer = Packer::default();
+        let x = awkward(40);
+        let v: Vec<Vec3> = awkward(41)[1..].to_vec();
+        let packed = packer
+            .encode(Dtype::F32, 9, 0.25, &x, Some(&v))
+            .expect("encodes")
+            .to_vec();
+        let decoded: PackedState = decode(&packed).expect("a PackedState decodes");
+        assert_eq!(
+            (decoded.dtype.as_str(), decoded.x.0.len()),
+            ("f32", 12 * 40)
+        );
+        let le: Vec<u8> = x
+            .iter()
+            .flatten()
+            .flat_map(|&c| (c as f32).to_le_bytes())
+            .collect();
+        assert_eq!(decoded.x.0, le);
+        let back = decoded.unpack().expect("unpacks");
+        let rounded = |a: &[Vec3]| -> Vec<u64> {
+            a.iter()
+                .flatten()
+                .map(|&c| f64::from(c as f32).to_bits())
+                .collect()
+        };
+        assert_eq!(bits(&back.x), rounded(&x));
+        assert_eq!(back.v.as_deref().map(bits), Some(rounded(&v)));
+        // Rounded to nearest: within half an f32 ulp of every finite value in range.
+        for (&got, &want) in back.x.iter().flatten().zip(x.iter().flatten()) {
+            if want.abs() < f64::from(f32::MAX) && want.abs() > 1e-30 {
+                assert!((got - want).abs() <= want.abs() * f64::from(f32::EPSILON) / 2.0);
+            }
+        }
+        assert_eq!(encode(&decoded), packed);
+    }
+
+    #[test]
     fn the_payload_is_a_map_with_binaries() {
         let mut packer = Packer::default();
         let payload = packer
-            .encode(7, 0.5, &[[1.0, 2.0, 3.0]], None)
+            .encode(Dtype::F64, 7, 0.5, &[[1.0, 2.0, 3.0]], None)
             .expect("encodes")
             .to_vec();
         // fixmap of 5 (tick, t, n, dtype, x; no v), then "tick".
@@ -313,6 +414,12 @@ mod tests {
             },
             PackedState {
                 dtype: "f32".into(),
+                ..good.clone()
+            },
+            PackedState {
+                dtype: "f16".into(),
+                x: Bin(vec![0; 12]),
+                v: None,
                 ..good.clone()
             },
         ];

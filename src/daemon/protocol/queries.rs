@@ -71,6 +71,9 @@ pub struct Keys {
     /// ignore it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub state_packed: Option<String>,
+    /// `P/state/packed/f32`, where the daemon speaks the addition `state.packed.f32`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state_packed_f32: Option<String>,
 }
 
 /// `P/snapshot`: everything needed to look at (or restore) the run at one tick.

@@ -56,15 +56,30 @@ fn main() {
                 .expect("--seconds takes a number");
         }
     }
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .expect("runtime");
-    runtime.block_on(run(seconds, jitter, spin_margin_us));
+    // The daemon has a runtime of its own, as `particled run` does in its own process: the
+    // probe's spinning and its subscribers' tasks do not hold up the daemon's workers.
+    let runtime = || {
+        tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .expect("runtime")
+    };
+    let (daemon_runtime, client_runtime) = (runtime(), runtime());
+    client_runtime.block_on(run(
+        daemon_runtime.handle().clone(),
+        seconds,
+        jitter,
+        spin_margin_us,
+    ));
 }
 
-async fn run(seconds: f64, jitter: bool, spin_margin_us: Option<u64>) {
+async fn run(
+    daemon_runtime: tokio::runtime::Handle,
+    seconds: f64,
+    jitter: bool,
+    spin_margin_us: Option<u64>,
+) {
     let scene = load_scene(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/particle_on_line.toml"),
     )
@@ -77,15 +92,17 @@ async fn run(seconds: f64, jitter: bool, spin_margin_us: Option<u64>) {
         settings.pacing.spin_margin_us = us;
     }
     let port = free_loopback_port().expect("port");
-    let daemon = Daemon::spawn(DaemonConfig {
-        settings,
-        scene,
-        name: None,
-        zenoh: loopback_config(port, &[]).expect("config"),
-        paused: false,
-    })
-    .await
-    .expect("daemon");
+    let daemon = daemon_runtime
+        .spawn(Daemon::spawn(DaemonConfig {
+            settings,
+            scene,
+            name: None,
+            zenoh: loopback_config(port, &[]).expect("config"),
+            paused: false,
+        }))
+        .await
+        .expect("the daemon's task")
+        .expect("daemon");
     let keys = daemon.keys().clone();
     let client = zenoh::open(loopback_config(0, &[port]).expect("config"))
         .await
@@ -260,7 +277,11 @@ async fn run(seconds: f64, jitter: bool, spin_margin_us: Option<u64>) {
         dt * 1e6 + 2.0 * quantile(&loopback, 0.99)
     );
     drop(client);
-    daemon.shutdown().await.expect("shutdown");
+    daemon_runtime
+        .spawn(daemon.shutdown())
+        .await
+        .expect("the daemon's task")
+        .expect("shutdown");
 }
 
 /// Zenoh's own latency on the same path shape as a command and its state (client to the

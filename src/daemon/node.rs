@@ -426,7 +426,8 @@ impl Daemon {
 #[derive(Clone, Copy)]
 enum Qos {
     /// A value the next one replaces (state, stats): dropped under congestion, at the
-    /// data priority.
+    /// data priority, and sent at once (express) rather than held for a batch: a state
+    /// carries a command's effect, and one a step is far below what batching is for.
     Latest,
     /// An outcome (events): never dropped (blocking congestion control), at a priority
     /// above the states'.
@@ -444,7 +445,8 @@ async fn declare_publisher(
     let publisher = match qos {
         Qos::Latest => publisher
             .congestion_control(CongestionControl::Drop)
-            .priority(Priority::Data),
+            .priority(Priority::Data)
+            .express(true),
         Qos::Outcome => publisher
             .congestion_control(CongestionControl::Block)
             .priority(Priority::InteractiveLow),

@@ -144,7 +144,7 @@ mod tests {
                 control: "particled/bus_test/cmd/control".into(),
                 snapshot: "particled/bus_test/snapshot".into(),
                 state_packed: Some("particled/bus_test/state/packed".into()),
-                state_packed_f32: None,
+                state_packed_f32: Some("particled/bus_test/state/packed/f32".into()),
             }
         );
         assert!(

@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use super::describe::rtf_param;
 use super::state::{until_reached, Run, RunState};
-use super::{reply, Command, Reply, Request, Stepper};
+use super::{Command, Reply, Request, Stepper};
 use crate::daemon::apply::{self, param_error, to_value, RecordedCommand};
 use crate::daemon::clock::Pacer;
 use crate::daemon::protocol::{
@@ -51,7 +51,7 @@ impl Stepper {
                     }
                 };
                 match outcome {
-                    Ok(Some(values)) => reply(to, Ok(protocol::encode(&values))),
+                    Ok(Some(values)) => self.reply(to, Ok(protocol::encode(&values))),
                     Ok(None) => {
                         self.energy_moved();
                         if to.is_some() {
@@ -100,7 +100,7 @@ impl Stepper {
             Ok(()) => {
                 let event = self.event(EventKind::Applied, key, cmd);
                 self.emit(event.clone());
-                reply(to, Ok(protocol::encode(&event)));
+                self.reply(to, Ok(protocol::encode(&event)));
             }
             Err(e) => self.reject(e, key, cmd, to),
         }
@@ -112,7 +112,7 @@ impl Stepper {
             .with_reason(e.message.clone())
             .with_detail("code", e.code.as_str());
         self.emit(event);
-        reply(to, Err(e));
+        self.reply(to, Err(e));
     }
 
     /// An applied `param set` or a reset moved the energy at once: the guard takes a new
@@ -239,7 +239,7 @@ impl Stepper {
                     RunState::Running | RunState::Paused => None,
                 };
                 if let Some((what, run)) = interrupted {
-                    reply(
+                    self.reply(
                         run.reply,
                         Err(Error::incorrect_state(format!(
                             "{what} interrupted by pause at tick {}",
@@ -269,7 +269,7 @@ impl Stepper {
             }
             ControlCmd::Reset {} => {
                 if let Some(run) = self.state.interrupt() {
-                    reply(
+                    self.reply(
                         run.reply,
                         Err(Error::incorrect_state("interrupted by reset")),
                     );
@@ -314,12 +314,14 @@ impl Stepper {
                         to,
                     );
                 }
-                if let RunState::Until { run, .. } = &mut self.state {
-                    reply(
-                        run.reply.take(),
-                        Err(Error::incorrect_state("replaced by a later run_until")),
-                    );
-                }
+                let replaced = match &mut self.state {
+                    RunState::Until { run, .. } => run.reply.take(),
+                    _ => None,
+                };
+                self.reply(
+                    replaced,
+                    Err(Error::incorrect_state("replaced by a later run_until")),
+                );
                 let event = self.event(EventKind::Applied, &key, &cmd);
                 self.emit(event);
                 let run = Run {
@@ -339,6 +341,6 @@ impl Stepper {
     fn control_event(&mut self, kind: EventKind, key: &str, cmd: &ControlCmd, to: Option<Reply>) {
         let event = self.event(kind, key, cmd);
         self.emit(event.clone());
-        reply(to, Ok(protocol::encode(&event)));
+        self.reply(to, Ok(protocol::encode(&event)));
     }
 }

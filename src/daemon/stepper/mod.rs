@@ -150,6 +150,9 @@ pub struct Stepper {
     info_stale: bool,
     /// The stepping thread's side of the snapshot desk ([`Shared::snapshots`]).
     snapshots: SnapshotWriter,
+    /// Events and replies of the current boundary, sent once its state is handed over.
+    held_events: Vec<Event>,
+    held_replies: Vec<(Reply, Result<Vec<u8>, Error>)>,
 }
 
 impl Stepper {
@@ -225,6 +228,8 @@ impl Stepper {
             deadlines: deadman::Deadlines::default(),
             info_stale: false,
             snapshots,
+            held_events: Vec::new(),
+            held_replies: Vec::new(),
         };
         stepper.publish_frame();
         stepper.refresh_info();
@@ -247,6 +252,7 @@ impl Stepper {
     /// Runs until a `Shutdown` command arrives or every sender is gone.
     pub fn run(mut self) {
         while !self.stop {
+            self.send_events();
             if matches!(self.state, RunState::Paused) {
                 self.offer_paused();
                 self.serve_snapshot();
@@ -279,8 +285,10 @@ impl Stepper {
                 continue;
             }
             self.step_once(start.map(|s| s.late));
+            self.send_events();
             self.serve_snapshot();
         }
+        self.send_events();
         // Anything still waiting learns that the daemon stopped.
         let stopped = || Error::new(Code::Internal, "the daemon is shutting down");
         if let Some(run) = std::mem::replace(&mut self.state, RunState::Paused).into_run() {
@@ -452,13 +460,34 @@ impl Stepper {
             .with_cmd(cmd)
     }
 
-    /// Publishes an event. The events queue has no bound, so the stepping thread neither
-    /// waits on the bus nor drops an outcome: what it holds is bounded by the commands
-    /// applied (at most the queue's capacity at a boundary), and its publisher sends with
-    /// blocking congestion control. It refuses only once the daemon is shutting down.
-    fn emit(&self, event: Event) {
-        if self.events.send(event).is_err() {
-            tracing::debug!("an event after the events publisher stopped");
+    /// Publishes an event, once the boundary's state is handed over ([`Stepper::send_events`]):
+    /// waking the events publisher before would put its thread in the way of the step whose
+    /// state carries the command's effect. The events queue has no bound, so the stepping
+    /// thread neither waits on the bus nor drops an outcome: what it holds is bounded by the
+    /// commands applied (at most the queue's capacity at a boundary), and its publisher sends
+    /// with blocking congestion control.
+    fn emit(&mut self, event: Event) {
+        self.held_events.push(event);
+    }
+
+    /// Answers a query, with its event ([`Stepper::emit`]): after the boundary's state is
+    /// handed over, and after the events, so that whoever has the reply can find the event.
+    fn reply(&mut self, to: Option<Reply>, result: Result<Vec<u8>, Error>) {
+        if let Some(to) = to {
+            self.held_replies.push((to, result));
+        }
+    }
+
+    /// Sends the events of this boundary to their publisher (it refuses only once the
+    /// daemon is shutting down), then the replies.
+    fn send_events(&mut self) {
+        for event in self.held_events.drain(..) {
+            if self.events.send(event).is_err() {
+                tracing::debug!("an event after the events publisher stopped");
+            }
+        }
+        for (to, result) in self.held_replies.drain(..) {
+            reply(Some(to), result);
         }
     }
 }

@@ -1,7 +1,7 @@
 //! The run state: running, paused, a `step n` or a `run_until` in progress, as one value, and
 //! the loop's moves between them.
 
-use super::{reply, Reply, Stepper};
+use super::{Reply, Stepper};
 use crate::daemon::protocol::{self, Code, ControlCmd, Error, EventKind};
 use crate::daemon::sync::lock;
 use crate::sim::Simulation;
@@ -76,7 +76,7 @@ impl Stepper {
                     .with_reason("step finished");
                 self.emit(done);
                 let event = self.event(EventKind::Applied, &run.key, &run.cmd);
-                reply(run.reply, Ok(protocol::encode(&event)));
+                self.reply(run.reply, Ok(protocol::encode(&event)));
             }
             RunState::Until { run, .. } => self.finish_until(run),
             RunState::Running | RunState::Paused => {}
@@ -90,7 +90,7 @@ impl Stepper {
             .event(EventKind::Paused, &run.key, &run.cmd)
             .with_reason("run_until reached its time");
         self.emit(event.clone());
-        reply(run.reply, Ok(protocol::encode(&event)));
+        self.reply(run.reply, Ok(protocol::encode(&event)));
     }
 
     /// Pauses, and answers a `step` or `run_until` in progress with the failure.
@@ -98,7 +98,7 @@ impl Stepper {
         let previous = std::mem::replace(&mut self.state, RunState::Paused);
         self.enter(RunState::Paused);
         if let Some(run) = previous.into_run() {
-            reply(
+            self.reply(
                 run.reply,
                 Err(Error::new(Code::Internal, format!("step failed: {reason}"))),
             );

@@ -43,6 +43,10 @@ pub(super) fn decode_control(p: &[u8], limit: usize) -> Result<Command, Error> {
 #[derive(Clone)]
 pub(super) struct Inlet {
     pub(super) requests: SyncSender<Request>,
+    /// Held across a send and its count, so that the queue's order and `Admission::sent`
+    /// agree when callbacks of several clients run at once (a snapshot's ticket relies on
+    /// it). Never held across a wait: the send does not block.
+    pub(super) send_order: Arc<std::sync::Mutex<()>>,
     pub(super) admission: Arc<Admission>,
     pub(super) events: mpsc::UnboundedSender<Event>,
     pub(super) shared: Arc<Shared>,
@@ -76,6 +80,7 @@ impl Inlet {
             let message = format!("the {} queue is full; try again", lane.name());
             return Err((Error::incorrect_state(message), request.reply));
         }
+        let order = lock(&self.send_order);
         let refused = match self.requests.try_send(request) {
             Ok(()) => {
                 self.admission.count_sent(lane);
@@ -89,6 +94,7 @@ impl Inlet {
                 (Error::internal("the daemon is shutting down"), r.reply)
             }
         };
+        drop(order);
         self.admission.release(lane);
         Err(refused)
     }

@@ -10,7 +10,8 @@
 //! apply the same rule): its start fails with `NameTaken`, or, once running, it stops
 //! answering `info`, withdraws `<sim>/alive`, says why in a `stopped` event and stops
 //! stepping ([`watch`]). The one that stays declares its token again once the other is
-//! gone, so that clients that took the other's withdrawal for the name's see it alive.
+//! gone, or whenever it sees a delete of `<sim>/alive` it did not cause, so that clients
+//! that took the other's withdrawal for the name's see it alive.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::SyncSender;
@@ -118,13 +119,46 @@ pub(super) struct Claim {
     pub shared: Arc<Shared>,
     pub requests: SyncSender<Request>,
     pub ended: signal::Sender<Option<Ended>>,
+    /// What this daemon's own liveliness subscriber on `<sim>/alive` saw ([`Deletes`]).
+    pub deletes: Arc<Deletes>,
+}
+
+/// The deletes of `<sim>/alive` this daemon did not cause: Zenoh shows one token for every
+/// holder of the key, so another's withdrawal reads as this one's.
+#[derive(Debug)]
+pub struct Deletes {
+    seen: AtomicBool,
+    /// When this daemon last withdrew its own token (declaring it again), since [`Deletes::new`].
+    own: std::sync::Mutex<std::time::Instant>,
+}
+
+/// A delete this soon after the daemon's own withdrawal is taken for that one.
+const OWN_DELETE: Duration = Duration::from_millis(250);
+
+impl Deletes {
+    pub fn new() -> Deletes {
+        Deletes {
+            seen: AtomicBool::new(false),
+            own: std::sync::Mutex::new(std::time::Instant::now() - OWN_DELETE * 2),
+        }
+    }
+
+    /// From the liveliness subscriber: a delete of `<sim>/alive`.
+    pub fn saw_delete(&self) {
+        if lock(&self.own).elapsed() > OWN_DELETE {
+            self.seen.store(true, Ordering::SeqCst);
+        }
+    }
+
+    fn withdrawing(&self) {
+        *lock(&self.own) = std::time::Instant::now();
+    }
 }
 
 impl Claim {
     /// Gives way to `holder`: no more `info`, `<sim>/alive` withdrawn, a `stopped` event,
     /// and the stepping thread stopped.
     pub(super) async fn give_way(&self, holder: &str) {
-        self.withdrawn.store(true, Ordering::SeqCst);
         let (tick, t) = {
             let board = lock(&self.shared.board);
             (board.tick, board.t)
@@ -138,11 +172,14 @@ impl Claim {
         let _ = self
             .events
             .send(Event::new(tick, t, EventKind::Stopped).with_reason(reason));
+        // The token first, then `info`: a survivor that no longer sees this daemon must not
+        // declare its own token again before this one's withdrawal has reached its clients.
         if let Some(token) = self.alive.lock().await.take() {
             if let Err(e) = token.undeclare().await {
                 tracing::warn!("P/alive not withdrawn: {e}");
             }
         }
+        self.withdrawn.store(true, Ordering::SeqCst);
         let requests = self.requests.clone();
         let _ = tokio::task::spawn_blocking(move || {
             // A send error means the thread has already stopped.
@@ -178,7 +215,8 @@ pub(super) async fn watch(claim: Claim, mut rival_seen: bool) {
             rival_seen = true;
             continue;
         }
-        if std::mem::take(&mut rival_seen) {
+        let deleted = claim.deletes.seen.swap(false, Ordering::SeqCst);
+        if std::mem::take(&mut rival_seen) || deleted {
             redeclare(&claim).await;
         }
     }
@@ -189,6 +227,7 @@ pub(super) async fn watch(claim: Claim, mut rival_seen: bool) {
 async fn redeclare(claim: &Claim) {
     let mut alive = claim.alive.lock().await;
     let Some(token) = alive.take() else { return };
+    claim.deletes.withdrawing();
     if let Err(e) = token.undeclare().await {
         tracing::warn!("P/alive not withdrawn: {e}");
     }

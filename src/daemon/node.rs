@@ -72,6 +72,9 @@ pub(super) fn zenoh_error(e: impl std::fmt::Display) -> DaemonError {
     DaemonError::Zenoh(e.to_string())
 }
 
+/// The longest shutdown waits for the events publisher to send what is queued.
+const EVENTS_DRAIN: Duration = Duration::from_millis(500);
+
 /// The entry point: `Daemon::spawn(config).await` starts one.
 pub struct Daemon;
 
@@ -90,6 +93,8 @@ pub struct DaemonHandle {
     alive: Arc<tokio::sync::Mutex<Option<LivelinessToken>>>,
     /// Set when the daemon stops by itself.
     ended: tokio::sync::watch::Receiver<Option<Ended>>,
+    /// The events publisher: at shutdown it sends what is queued before it ends.
+    events_task: Option<JoinHandle<()>>,
 }
 
 /// What a panic carried, as text.
@@ -114,7 +119,6 @@ async fn supervise(
     let Ok(reason) = death.await else {
         return;
     };
-    let _ = ended.send(Some(Ended::Died(reason.clone())));
     tracing::error!("the stepping thread died: {reason}");
     let (tick, t) = {
         let board = lock(&shared.board);
@@ -128,6 +132,8 @@ async fn supervise(
             tracing::warn!("P/alive not withdrawn: {e}");
         }
     }
+    // Last: whoever waits on `ended` shuts down, and the event must be on its way by then.
+    let _ = ended.send(Some(Ended::Died(reason)));
 }
 
 impl Daemon {
@@ -199,6 +205,7 @@ impl Daemon {
         ));
         let inlet = Inlet {
             requests: requests.clone(),
+            send_order: Arc::default(),
             admission,
             events: events_tx,
             shared: shared.clone(),
@@ -352,13 +359,13 @@ impl Daemon {
                 inlet.admission.clone(),
                 settings.stats_period(),
             )),
-            tokio::spawn(publish_events(
-                events,
-                events_rx,
-                rejections,
-                shared.clone(),
-            )),
         ];
+        let events_task = tokio::spawn(publish_events(
+            events,
+            events_rx,
+            rejections,
+            shared.clone(),
+        ));
 
         // Declared last, so that whoever sees it can use every other key at once.
         let token = session
@@ -376,7 +383,23 @@ impl Daemon {
             shared.clone(),
             ended_tx.clone(),
         )));
+        // Deletes of `P/alive` this daemon did not cause: another holder's withdrawal.
+        let deletes = Arc::new(name::Deletes::new());
+        let seen = deletes.clone();
+        subscribers.push(
+            session
+                .liveliness()
+                .declare_subscriber(keys.alive())
+                .callback(move |sample| {
+                    if sample.kind() == SampleKind::Delete {
+                        seen.saw_delete();
+                    }
+                })
+                .await
+                .map_err(zenoh_error)?,
+        );
         let claim = Claim {
+            deletes,
             session: session.clone(),
             keys: keys.clone(),
             name: name.clone(),
@@ -401,6 +424,7 @@ impl Daemon {
             queryables,
             alive,
             ended,
+            events_task: Some(events_task),
         };
         if let Some(holder) = name::gives_way_to(&claim.own, &rivals).cloned() {
             claim.give_way(&holder).await;
@@ -597,6 +621,16 @@ impl DaemonHandle {
         }
         for subscriber in self.subscribers.drain(..) {
             subscriber.undeclare().await.map_err(zenoh_error)?;
+        }
+        // Every sender of events is gone with the thread, the tasks and the callbacks: the
+        // publisher sends what is queued (the last outcomes, a `stopped` event) and ends.
+        if let Some(mut events) = self.events_task.take() {
+            if tokio::time::timeout(EVENTS_DRAIN, &mut events)
+                .await
+                .is_err()
+            {
+                events.abort();
+            }
         }
         self.session.close().await.map_err(zenoh_error)?;
         Ok(())

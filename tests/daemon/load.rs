@@ -198,6 +198,28 @@ async fn a_snapshot_is_answered_through_a_full_control_lane_after_what_came_befo
     rig.shutdown().await;
 }
 
+/// A snapshot asked right after a put, without waiting for the put's outcome, shows it:
+/// its ticket counts the put as queued ahead of it, so the copy a paused loop already has
+/// (made for the previous snapshot, with nothing changed since) does not answer it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_snapshot_right_after_a_put_shows_it_even_from_a_paused_loop_s_copy() {
+    let rig = Rig::start(true).await;
+    let first = rig.snapshot().await;
+    assert_eq!(
+        rig.snapshot().await.tick,
+        first.tick,
+        "paused: nothing moves"
+    );
+    for i in 0..20 {
+        let k = 2000.0 + f64::from(i);
+        let cmd = set_params(&[("penalty.k", WireValue::Float(k))]);
+        rig.put_raw(rig.keys.param(), protocol::encode(&cmd)).await;
+        let snap = rig.snapshot().await;
+        assert_eq!(snap.params["penalty.k"], WireValue::Float(k), "put {i}");
+    }
+    rig.shutdown().await;
+}
+
 /// Past `commands.rate_hz` a command is shed at the door: refused like a full queue (a
 /// `rejected` event for a put, an error reply for a get) and counted in `stats.queue.shed`,
 /// while a drag's stream of targets (which coalesces) and run control still get through.

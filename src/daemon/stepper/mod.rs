@@ -252,9 +252,9 @@ impl Stepper {
     /// Runs until a `Shutdown` command arrives or every sender is gone.
     pub fn run(mut self) {
         while !self.stop {
-            self.send_events();
             if matches!(self.state, RunState::Paused) {
                 self.offer_paused();
+                self.send_events();
                 self.serve_snapshot();
                 if self.carry.is_some() {
                     self.drain();
@@ -282,6 +282,7 @@ impl Stepper {
             self.drain();
             self.expire_drags();
             if self.stop || matches!(self.state, RunState::Paused) {
+                self.send_events();
                 continue;
             }
             self.step_once(start.map(|s| s.late));
@@ -488,6 +489,16 @@ impl Stepper {
         }
         for (to, result) in self.held_replies.drain(..) {
             reply(Some(to), result);
+        }
+    }
+}
+
+/// A stepping thread that ends mid-boundary (a panic) still publishes the events of the
+/// commands it applied; their replies learn that it stopped.
+impl Drop for Stepper {
+    fn drop(&mut self) {
+        for event in self.held_events.drain(..) {
+            let _ = self.events.send(event);
         }
     }
 }

@@ -45,6 +45,19 @@ impl Copy {
             })
             .clone()
     }
+
+    /// [`Copy::encoded`], on a blocking thread when it is not encoded yet: a large state
+    /// takes milliseconds, which the runtime's workers (the publishers') must not wait for.
+    async fn encoded_off_runtime(self: Arc<Self>) -> Vec<u8> {
+        if let Some(bytes) = self.encoded.get() {
+            return bytes.clone();
+        }
+        let copy = self.clone();
+        match tokio::task::spawn_blocking(move || copy.encoded()).await {
+            Ok(bytes) => bytes,
+            Err(_) => self.encoded(),
+        }
+    }
 }
 
 /// Where a query stands: what had changed, and what had been queued, when it arrived.
@@ -67,6 +80,8 @@ pub struct SnapshotDesk {
     through: AtomicU64,
     /// The stepping thread is paused: it makes a copy only when woken.
     paused: AtomicBool,
+    /// A wake is on its way to the paused loop: no second one is sent until it has looked.
+    rung: AtomicBool,
 }
 
 /// The stepping thread's side. Dropped with the thread (a panic too), which tells every
@@ -87,6 +102,7 @@ impl SnapshotDesk {
             wanted: AtomicBool::new(false),
             through: AtomicU64::new(0),
             paused: AtomicBool::new(false),
+            rung: AtomicBool::new(false),
         };
         (desk, SnapshotWriter { tx, epoch: 0 })
     }
@@ -101,7 +117,7 @@ impl SnapshotDesk {
         };
         if !self.latest.borrow().answers(ticket) {
             self.want(ticket);
-            if self.paused.load(Ordering::SeqCst) {
+            if self.paused.load(Ordering::SeqCst) && !self.rung.swap(true, Ordering::SeqCst) {
                 wake();
             }
         }
@@ -120,7 +136,7 @@ impl SnapshotDesk {
         loop {
             let copy = latest.borrow_and_update().clone();
             if copy.answers(ticket) {
-                return Ok(copy.encoded());
+                return Ok(copy.encoded_off_runtime().await);
             }
             self.want(ticket);
             if latest.changed().await.is_err() {
@@ -146,6 +162,7 @@ impl SnapshotWriter {
     /// caller makes one and hands it to [`SnapshotWriter::publish`]).
     pub fn wanted(&self, desk: &SnapshotDesk, paused: bool) -> bool {
         desk.paused.store(paused, Ordering::SeqCst);
+        desk.rung.store(false, Ordering::SeqCst);
         desk.wanted.swap(false, Ordering::SeqCst)
     }
 

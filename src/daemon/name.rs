@@ -135,6 +135,12 @@ pub struct Deletes {
 /// A delete this soon after the daemon's own withdrawal is taken for that one.
 const OWN_DELETE: Duration = Duration::from_millis(250);
 
+impl Default for Deletes {
+    fn default() -> Deletes {
+        Deletes::new()
+    }
+}
+
 impl Deletes {
     pub fn new() -> Deletes {
         Deletes {

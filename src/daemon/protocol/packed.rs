@@ -416,16 +416,23 @@ mod tests {
                 dtype: "f32".into(),
                 ..good.clone()
             },
-            PackedState {
-                dtype: "f16".into(),
-                x: Bin(vec![0; 12]),
-                v: None,
-                ..good.clone()
-            },
         ];
         for bad in cases {
             let err = bad.unpack().expect_err("refused");
             assert_eq!(err.code, super::super::Code::BadRequest, "{err}");
+        }
+        // An unknown dtype, with lengths that would do for f64 (48) and for f32 (24): refused
+        // for the dtype alone.
+        for bytes in [48, 24] {
+            let bad = PackedState {
+                dtype: "f16".into(),
+                x: Bin(vec![0; bytes]),
+                v: Some(Bin(vec![0; bytes])),
+                ..good.clone()
+            };
+            let err = bad.unpack().expect_err("an unknown dtype is refused");
+            assert_eq!(err.code, super::super::Code::BadRequest, "{err}");
+            assert!(err.to_string().contains("f16"), "names the dtype: {err}");
         }
         // An array of integers is not a binary.
         let doc = serde_json::json!({"tick": 1, "t": 0.1, "n": 0, "dtype": "f64", "x": []});

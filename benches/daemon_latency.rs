@@ -10,7 +10,9 @@
 //! measures from the put to the arrival of the first state of a later tick (the first state
 //! computed with the force). States are published as each step ends (publish.state_hz = 1000).
 //! Beside it, in the same run: Zenoh's own latency from a put to a subscriber in a second
-//! client session of the daemon's port, and the goal (one period plus twice its p99).
+//! client session (one hop, as a command's way in and a state's way out each are), and the
+//! goal (one period plus twice its p99). Also counted: probes whose first state after the
+//! apply was not the very next tick (a state the publisher skipped).
 //!
 //! The probes are 20 ms apart plus a pseudo-random 0 to 1000 us, spun rather than slept: the
 //! runtime's timer has millisecond ticks, so probes on it alone would all arrive at one phase
@@ -19,6 +21,7 @@
 //! `-- --spin-margin-us N` sets the daemon's `pacing.spin_margin_us`.
 
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -122,8 +125,12 @@ async fn run(
     // When each state tick arrived, and the tick each probe force was applied at.
     let arrivals: Arc<Mutex<Vec<(u64, Instant)>>> = Arc::default();
     let applied: Arc<Mutex<Vec<(f64, u64)>>> = Arc::default();
-    // Woken by every state and event, so a probe sees its answer without polling a timer.
+    // Woken by the probe's `applied` event and by the first state after it, so a probe sees
+    // its answer without polling a timer, and is not woken by the states before it (a wake a
+    // millisecond on the client would compete for the cores with the path being measured).
     let wake = Arc::new(tokio::sync::Notify::new());
+    let awaited = Arc::new(AtomicU64::new(u64::MAX));
+    let awaited_state = awaited.clone();
     let arrivals_in = arrivals.clone();
     let wake_state = wake.clone();
     let _state_sub = client
@@ -132,13 +139,16 @@ async fn run(
             let at = Instant::now();
             if let Ok(state) = protocol::decode::<State>(&s.payload().to_bytes()) {
                 arrivals_in.lock().unwrap().push((state.tick, at));
+                if state.tick > awaited_state.load(Ordering::SeqCst) {
+                    wake_state.notify_one();
+                }
             }
-            wake_state.notify_one();
         })
         .await
         .expect("state subscriber");
     let applied_in = applied.clone();
     let wake_event = wake.clone();
+    let awaited_event = awaited.clone();
     let _events_sub = client
         .declare_subscriber(keys.events())
         .callback(move |s| {
@@ -153,8 +163,9 @@ async fn run(
                 .and_then(|y| y.as_f64());
             if let (protocol::EventKind::Applied, Some(fy)) = (event.kind, fy) {
                 applied_in.lock().unwrap().push((fy, event.tick));
+                awaited_event.store(event.tick, Ordering::SeqCst);
+                wake_event.notify_one();
             }
-            wake_event.notify_one();
         })
         .await
         .expect("events subscriber");
@@ -168,6 +179,7 @@ async fn run(
 
     let started = Instant::now();
     let mut latencies = Vec::new();
+    let mut gaps = Vec::new();
     let mut timeouts = 0;
     let mut probe = 0u64;
     while started.elapsed().as_secs_f64() < seconds {
@@ -186,6 +198,7 @@ async fn run(
             }
         }
         arrivals.lock().unwrap().clear();
+        awaited.store(u64::MAX, Ordering::SeqCst);
         let sent = Instant::now();
         force
             .put(protocol::encode(&ForceCmd::Set {
@@ -210,9 +223,10 @@ async fn run(
                     .unwrap()
                     .iter()
                     .find(|(t, _)| *t > tick)
-                    .map(|&(_, at)| at)
+                    .map(|&(t, at)| (t - tick, at))
             });
-            if let Some(at) = first {
+            if let Some((gap, at)) = first {
+                gaps.push(gap);
                 latencies.push((at - sent).as_secs_f64() * 1e6);
                 break;
             }
@@ -266,7 +280,11 @@ async fn run(
         dt * 1e6
     );
     println!(
-        "zenoh's own put -> subscriber in another session, through the daemon's peer, same run: {} probes, p50 {:.0} us, p99 {:.0} us, max {:.0} us",
+        "probes whose first state after the apply was a later tick than the next: {}",
+        gaps.iter().filter(|&&g| g > 1).count()
+    );
+    println!(
+        "zenoh's own put -> subscriber in another session (one hop), same run: {} probes, p50 {:.0} us, p99 {:.0} us, max {:.0} us",
         loopback.len(),
         quantile(&loopback, 0.5),
         quantile(&loopback, 0.99),
@@ -284,10 +302,11 @@ async fn run(
         .expect("shutdown");
 }
 
-/// Zenoh's own latency on the same path shape as a command and its state (client to the
-/// daemon's peer, and on to a client): `n` puts from `client` to a subscriber in a second
-/// client session of the daemon's port, each timed from the put to the callback. Sorted, in
-/// microseconds.
+/// Zenoh's own latency for one hop on loopback, as a command takes to the daemon and a state
+/// back: `n` puts from `client` to a subscriber in a second session. It connects to the
+/// daemon's port and, the sessions being peers, learns of `client` from it and connects to it
+/// directly, so the puts go client to subscriber. Each is timed from the put to the
+/// callback. Sorted, in microseconds.
 async fn zenoh_loopback(client: &zenoh::Session, port: u16, n: u64) -> Vec<f64> {
     let echo = zenoh::open(loopback_config(0, &[port]).expect("config"))
         .await

@@ -73,6 +73,12 @@ pub struct Publish {
     pub velocities: bool,
     /// Rate of `P/stats`, in Hz of wall time.
     pub stats_hz: f64,
+    /// Whether the daemon's Zenoh session lets messages wait to be batched with later ones
+    /// (Zenoh's `transport/link/tx/queue/batching/enabled`, set from this). Off, each state,
+    /// event and reply is written as it comes: Zenoh's batching holds a message back for up
+    /// to `batching/time_limit` on its millisecond timer, which at a 1 kHz step adds a
+    /// period to a state now and then.
+    pub batching: bool,
 }
 
 /// Limits on incoming commands.
@@ -156,6 +162,7 @@ impl Default for Publish {
             state_hz: 60.0,
             velocities: true,
             stats_hz: 10.0,
+            batching: false,
         }
     }
 }

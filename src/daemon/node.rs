@@ -152,7 +152,7 @@ impl Daemon {
             settings,
             scene,
             name,
-            zenoh: zconfig,
+            zenoh: mut zconfig,
             paused,
         } = config;
         let name = name.unwrap_or_else(|| scene.name.clone());
@@ -160,6 +160,14 @@ impl Daemon {
         let mut sim = scene.build();
         sim.system.user.set_limit(settings.commands.max_forces);
 
+        let batching = if settings.publish.batching {
+            "true"
+        } else {
+            "false"
+        };
+        zconfig
+            .insert_json5("transport/link/tx/queue/batching/enabled", batching)
+            .map_err(zenoh_error)?;
         let session = zenoh::open(zconfig).await.map_err(zenoh_error)?;
         if let Some(holder) = name::holder(&session, &keys).await? {
             return Err(DaemonError::NameTaken {

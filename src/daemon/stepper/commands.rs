@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use super::describe::rtf_param;
 use super::state::{until_reached, Run, RunState};
-use super::{Command, Reply, Request, Stepper};
+use super::{Command, Held, Reply, Request, Stepper};
 use crate::daemon::apply::{self, param_error, to_value, RecordedCommand};
 use crate::daemon::clock::Pacer;
 use crate::daemon::protocol::{
@@ -154,6 +154,13 @@ impl Stepper {
         if outcome.is_ok() {
             self.deadlines.note(&cmd, Instant::now());
             self.record(RecordedCommand::Force(cmd.clone()));
+            if to.is_none() {
+                let (tick, t) = (self.sim.tick(), self.sim.time());
+                let key = key.to_string();
+                self.held_events
+                    .push(Held::AppliedForce { tick, t, key, cmd });
+                return;
+            }
         }
         self.answer(outcome, key, &cmd, to);
     }

@@ -151,7 +151,7 @@ pub struct Stepper {
     /// The stepping thread's side of the snapshot desk ([`Shared::snapshots`]).
     snapshots: SnapshotWriter,
     /// Events and replies of the current boundary, sent once its state is handed over.
-    held_events: Vec<Event>,
+    held_events: Vec<Held>,
     held_replies: Vec<(Reply, Result<Vec<u8>, Error>)>,
 }
 
@@ -468,7 +468,7 @@ impl Stepper {
     /// commands applied (at most the queue's capacity at a boundary), and its publisher sends
     /// with blocking congestion control.
     fn emit(&mut self, event: Event) {
-        self.held_events.push(event);
+        self.held_events.push(Held::Event(event));
     }
 
     /// Answers a query, with its event ([`Stepper::emit`]): after the boundary's state is
@@ -482,8 +482,8 @@ impl Stepper {
     /// Sends the events of this boundary to their publisher (it refuses only once the
     /// daemon is shutting down), then the replies.
     fn send_events(&mut self) {
-        for event in self.held_events.drain(..) {
-            if self.events.send(event).is_err() {
+        for held in self.held_events.drain(..) {
+            if self.events.send(held.into_event()).is_err() {
                 tracing::debug!("an event after the events publisher stopped");
             }
         }
@@ -497,8 +497,32 @@ impl Stepper {
 /// commands it applied; their replies learn that it stopped.
 impl Drop for Stepper {
     fn drop(&mut self) {
-        for event in self.held_events.drain(..) {
-            let _ = self.events.send(event);
+        for held in self.held_events.drain(..) {
+            let _ = self.events.send(held.into_event());
+        }
+    }
+}
+
+/// An event of the current boundary, held until its state is handed over. The `applied`
+/// event of a force put is built only then: turning its command into the event's document
+/// is most of what a force costs the boundary, and none of it need come before the step.
+enum Held {
+    Event(Event),
+    AppliedForce {
+        tick: u64,
+        t: f64,
+        key: String,
+        cmd: ForceCmd,
+    },
+}
+
+impl Held {
+    fn into_event(self) -> Event {
+        match self {
+            Held::Event(event) => event,
+            Held::AppliedForce { tick, t, key, cmd } => Event::new(tick, t, EventKind::Applied)
+                .with_key(key)
+                .with_cmd(&cmd),
         }
     }
 }

@@ -3,6 +3,7 @@
 //! reported.
 
 use std::future::IntoFuture;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use crate::common_daemon::{connect, particle_on_line, within, Rig, TIMEOUT};
@@ -127,6 +128,27 @@ async fn of_two_daemons_under_one_name_that_meet_late_one_gives_way() {
         Err(DaemonError::NameTaken { holder, .. }) => gave_way.push(holder),
         Err(e) => panic!("a refused for another reason: {e}"),
     }
+    // A client of both daemons, watching the name's liveliness from before they meet (or
+    // from just after one refused): Zenoh shows it one `P/alive`, whichever holds it.
+    let watcher = {
+        let config = loopback_config(0, &[port_a, port_b]).expect("watcher config");
+        within("the watcher's session", zenoh::open(config))
+            .await
+            .expect("the watcher opens")
+    };
+    let seen: Arc<Mutex<Vec<SampleKind>>> = Arc::default();
+    let sink = seen.clone();
+    let _alive = within(
+        "the watcher's liveliness subscriber",
+        watcher
+            .liveliness()
+            .declare_subscriber(running[0].1.keys().alive())
+            .history(true)
+            .callback(move |sample| sink.lock().unwrap().push(sample.kind()))
+            .into_future(),
+    )
+    .await
+    .expect("subscribed");
     let survivor = if running.len() == 2 {
         let (mut a, mut b) = (running.pop().expect("a"), running.pop().expect("b"));
         let (which, ended) = tokio::time::timeout(Duration::from_secs(15), async {
@@ -173,6 +195,37 @@ async fn of_two_daemons_under_one_name_that_meet_late_one_gives_way() {
         gave_way, sessions,
         "the one that gave way names the survivor"
     );
+    // Whatever the watcher saw while the two met (a daemon that gives way withdraws its
+    // token; the survivor declares its own again), the name ends alive to it.
+    let start = std::time::Instant::now();
+    loop {
+        let last = seen.lock().unwrap().last().copied();
+        if last == Some(SampleKind::Put) && start.elapsed() > Duration::from_secs(2) {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "the watcher's last sample of P/alive: {last:?} ({:?})",
+            seen.lock().unwrap()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let tokens = within(
+        "the watcher asks who is alive",
+        watcher
+            .liveliness()
+            .get(survivor.1.keys().alive())
+            .timeout(TIMEOUT)
+            .into_future(),
+    )
+    .await
+    .expect("asked");
+    let mut alive = 0;
+    while let Ok(reply) = tokens.recv_async().await {
+        alive += usize::from(reply.result().is_ok());
+    }
+    assert!(alive >= 1, "P/alive is held after the give-way");
+    watcher.close().await.expect("the watcher closes");
     client.close().await.expect("the client closes");
     survivor
         .1

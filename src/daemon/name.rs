@@ -128,8 +128,8 @@ pub(super) struct Claim {
 #[derive(Debug)]
 pub struct Deletes {
     seen: AtomicBool,
-    /// When this daemon last withdrew its own token (declaring it again), since [`Deletes::new`].
-    own: std::sync::Mutex<std::time::Instant>,
+    /// When this daemon last withdrew its own token (declaring it again), if it has.
+    own: std::sync::Mutex<Option<std::time::Instant>>,
 }
 
 /// A delete this soon after the daemon's own withdrawal is taken for that one.
@@ -145,19 +145,19 @@ impl Deletes {
     pub fn new() -> Deletes {
         Deletes {
             seen: AtomicBool::new(false),
-            own: std::sync::Mutex::new(std::time::Instant::now() - OWN_DELETE * 2),
+            own: std::sync::Mutex::new(None),
         }
     }
 
     /// From the liveliness subscriber: a delete of `<sim>/alive`.
     pub fn saw_delete(&self) {
-        if lock(&self.own).elapsed() > OWN_DELETE {
+        if lock(&self.own).is_none_or(|own| own.elapsed() > OWN_DELETE) {
             self.seen.store(true, Ordering::SeqCst);
         }
     }
 
     fn withdrawing(&self) {
-        *lock(&self.own) = std::time::Instant::now();
+        *lock(&self.own) = Some(std::time::Instant::now());
     }
 }
 

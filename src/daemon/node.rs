@@ -436,6 +436,8 @@ impl Daemon {
         };
         if let Some(holder) = name::gives_way_to(&claim.own, &rivals).cloned() {
             claim.give_way(&holder).await;
+            // Their senders of events go first, so that the events publisher can end.
+            drop((claim, inlet));
             handle(tasks).shutdown().await?;
             return Err(DaemonError::NameTaken {
                 key: keys.alive().to_string(),
@@ -458,8 +460,8 @@ impl Daemon {
 #[derive(Clone, Copy)]
 enum Qos {
     /// A value the next one replaces (state, stats): dropped under congestion, at the
-    /// data priority, and sent at once (express) rather than held for a batch: a state
-    /// carries a command's effect, and one a step is far below what batching is for.
+    /// data priority, and express (its batch goes out at once): a state carries a command's
+    /// effect. (The session's own batching is `publish.batching`.)
     Latest,
     /// An outcome (events): never dropped (blocking congestion control), at a priority
     /// above the states'.
@@ -596,7 +598,8 @@ impl DaemonHandle {
     }
 
     /// Stops cleanly: the stepping thread finishes its step, the keys are undeclared, the
-    /// session is closed.
+    /// session is closed. If the stepping thread had panicked, all of that is still done (its
+    /// last events and the `stopped` event go out) and the error says so.
     pub async fn shutdown(mut self) -> Result<(), DaemonError> {
         // Shutdown jumps the queue's limits: wait for room if it is full.
         let requests = self.requests.clone();
@@ -615,9 +618,7 @@ impl DaemonHandle {
         let joined = tokio::task::spawn_blocking(move || thread.map(|t| t.join()))
             .await
             .map_err(|_| DaemonError::Panicked)?;
-        if let Some(Err(_)) = joined {
-            return Err(DaemonError::Panicked);
-        }
+        let panicked = matches!(joined, Some(Err(_)));
         if let Some(token) = self.alive.lock().await.take() {
             token.undeclare().await.map_err(zenoh_error)?;
         }
@@ -631,7 +632,8 @@ impl DaemonHandle {
             subscriber.undeclare().await.map_err(zenoh_error)?;
         }
         // Every sender of events is gone with the thread, the tasks and the callbacks: the
-        // publisher sends what is queued (the last outcomes, a `stopped` event) and ends.
+        // publisher sends what is queued (the last outcomes; a `stopped` event if the daemon
+        // stopped by itself) and ends.
         if let Some(mut events) = self.events_task.take() {
             if tokio::time::timeout(EVENTS_DRAIN, &mut events)
                 .await
@@ -641,6 +643,9 @@ impl DaemonHandle {
             }
         }
         self.session.close().await.map_err(zenoh_error)?;
+        if panicked {
+            return Err(DaemonError::Panicked);
+        }
         Ok(())
     }
 }

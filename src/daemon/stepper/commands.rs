@@ -99,8 +99,10 @@ impl Stepper {
         match outcome {
             Ok(()) => {
                 let event = self.event(EventKind::Applied, key, cmd);
-                self.emit(event.clone());
-                self.reply(to, Ok(protocol::encode(&event)));
+                if to.is_some() {
+                    self.reply(to, Ok(protocol::encode(&event)));
+                }
+                self.emit(event);
             }
             Err(e) => self.reject(e, key, cmd, to),
         }

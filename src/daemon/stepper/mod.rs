@@ -271,6 +271,12 @@ impl Stepper {
                 self.expire_drags();
                 self.serve_energy();
                 self.pacer.restart();
+                if !matches!(self.state, RunState::Paused) {
+                    // Resumed or stepping: what this boundary did goes out now, not after
+                    // the first step.
+                    self.offer_paused();
+                    self.send_events();
+                }
                 continue;
             }
             // `step n` runs back to back; running follows the schedule.

@@ -233,3 +233,55 @@ async fn of_two_daemons_under_one_name_that_meet_late_one_gives_way() {
         .await
         .expect("the survivor shuts down");
 }
+
+/// Another session declares the name's token and withdraws it (as a daemon that gives way
+/// does): the daemon's own liveliness subscriber sees the delete and the daemon declares
+/// its token again (its clients may see the key deleted and put back), and the name ends
+/// alive to a client of the daemon.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_foreign_withdrawal_of_the_name_s_token_leaves_the_name_alive() {
+    let rig = Rig::start(true).await;
+    let seen: Arc<Mutex<Vec<SampleKind>>> = Arc::default();
+    let sink = seen.clone();
+    let _alive = within(
+        "a liveliness subscriber",
+        rig.client
+            .liveliness()
+            .declare_subscriber(rig.keys.alive())
+            .history(true)
+            .callback(move |sample| sink.lock().unwrap().push(sample.kind()))
+            .into_future(),
+    )
+    .await
+    .expect("subscribed");
+    let impostor = connect(rig.port).await;
+    let token = within(
+        "a foreign token",
+        impostor
+            .liveliness()
+            .declare_token(rig.keys.alive())
+            .into_future(),
+    )
+    .await
+    .expect("declared");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    within("its withdrawal", token.undeclare().into_future())
+        .await
+        .expect("withdrawn");
+    let start = std::time::Instant::now();
+    loop {
+        let last = seen.lock().unwrap().last().copied();
+        if last == Some(SampleKind::Put) && start.elapsed() > Duration::from_secs(2) {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "the client's last sample of P/alive: {last:?} ({:?})",
+            seen.lock().unwrap()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(rig.info().await.session.is_some(), "still answering");
+    impostor.close().await.expect("the impostor closes");
+    rig.shutdown().await;
+}

@@ -11,9 +11,9 @@
 //! changes (a paused loop), every query is answered from the copy there is.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, OnceLock};
+use std::sync::Arc;
 
-use tokio::sync::watch;
+use tokio::sync::{watch, OnceCell};
 
 use super::queue::Admission;
 use crate::daemon::protocol::{self, Error, Snapshot};
@@ -27,7 +27,7 @@ pub struct Copy {
     handled: u64,
     /// None only before the first copy.
     snapshot: Option<Snapshot>,
-    encoded: OnceLock<Vec<u8>>,
+    encoded: OnceCell<Vec<u8>>,
 }
 
 impl Copy {
@@ -35,28 +35,22 @@ impl Copy {
         self.snapshot.is_some() && self.epoch >= ticket.epoch && self.handled >= ticket.sent
     }
 
-    fn encoded(&self) -> Vec<u8> {
-        self.encoded
-            .get_or_init(|| {
-                self.snapshot
+    /// The copy encoded, once, on a blocking thread: a large state takes milliseconds, which
+    /// the runtime's workers (the publishers') must not wait for. Queries that find it being
+    /// encoded wait for that one encoding without holding a thread.
+    async fn encoded(self: Arc<Self>) -> Result<Vec<u8>, Error> {
+        let copy = self.clone();
+        let encode = || async move {
+            tokio::task::spawn_blocking(move || {
+                copy.snapshot
                     .as_ref()
                     .map(protocol::encode)
                     .unwrap_or_default()
             })
-            .clone()
-    }
-
-    /// [`Copy::encoded`], on a blocking thread when it is not encoded yet: a large state
-    /// takes milliseconds, which the runtime's workers (the publishers') must not wait for.
-    async fn encoded_off_runtime(self: Arc<Self>) -> Vec<u8> {
-        if let Some(bytes) = self.encoded.get() {
-            return bytes.clone();
-        }
-        let copy = self.clone();
-        match tokio::task::spawn_blocking(move || copy.encoded()).await {
-            Ok(bytes) => bytes,
-            Err(_) => self.encoded(),
-        }
+            .await
+            .map_err(|e| Error::internal(format!("the snapshot was not encoded: {e}")))
+        };
+        self.encoded.get_or_try_init(encode).await.cloned()
     }
 }
 
@@ -136,7 +130,7 @@ impl SnapshotDesk {
         loop {
             let copy = latest.borrow_and_update().clone();
             if copy.answers(ticket) {
-                return Ok(copy.encoded_off_runtime().await);
+                return copy.encoded().await;
             }
             self.want(ticket);
             if latest.changed().await.is_err() {
@@ -172,7 +166,7 @@ impl SnapshotWriter {
             epoch: self.epoch,
             handled,
             snapshot: Some(snapshot),
-            encoded: OnceLock::new(),
+            encoded: OnceCell::new(),
         };
         self.tx.send_replace(Arc::new(copy));
     }
@@ -264,8 +258,18 @@ mod tests {
         writer.touch(&desk);
         let behind = desk.ask(&admission, || woken += 1);
         assert_eq!(woken, 1);
+        // A second query before the loop has looked: one wake is on its way already.
+        let also = desk.ask(&admission, || woken += 1);
+        assert_eq!(woken, 1, "one wake a look");
         writer.serve(&desk, true, 0, || snapshot(8));
         assert_eq!(tick_of(&desk.answer(behind).await.expect("answered")), 8);
+        assert_eq!(tick_of(&desk.answer(also).await.expect("answered")), 8);
+        // Once it has looked, the next change and query wake it again.
+        writer.touch(&desk);
+        let later = desk.ask(&admission, || woken += 1);
+        assert_eq!(woken, 2);
+        writer.serve(&desk, true, 0, || snapshot(9));
+        assert_eq!(tick_of(&desk.answer(later).await.expect("answered")), 9);
     }
 
     #[tokio::test]

@@ -1,8 +1,9 @@
 //! `particled bench --encode`: what the two state encodings cost the state publisher. Bytes per
 //! message and encode time per message of the plain State (`P/state`, arrays of `[x, y, z]`)
 //! and the packed ones (`P/state/packed`, little-endian `f64` binaries, and
-//! `P/state/packed/f32`), with velocities, at 1e3, 1e4 and 1e5 particles, each encoded as the publisher does: into a buffer reused from one message
-//! to the next.
+//! `P/state/packed/f32`), with velocities, at 1e3, 1e4 and 1e5 particles, each encoded as
+//! the publisher does: into a buffer reused from one message to the next; and bytes a second,
+//! at the default state rate and at the most one core encodes.
 
 use super::metrics::{spread, Spread};
 use crate::daemon::protocol::{encode_into, Dtype, Packer};
@@ -145,6 +146,31 @@ pub fn markdown(rows: &[Row], repeats: usize) -> String {
          of {repeats} timed batches of about {} ms each, after a calibrating batch.",
         BATCH_SECONDS * 1e3
     );
+    // Bytes a second: what one subscriber receives at the default state rate, and the most
+    // one publisher thread can encode (bytes over the median encode time).
+    let rate_hz = crate::daemon::config::Publish::default().state_hz;
+    let _ = writeln!(
+        out,
+        "\n| particles | MB a second at {rate_hz:.0} Hz: plain / packed / f32 | most one core encodes, MB a second: plain / packed / f32 |"
+    );
+    let _ = writeln!(out, "|---:|---:|---:|");
+    let mb = |bytes: usize, hz: f64| match bytes as f64 * hz / 1e6 {
+        mb if mb >= 100.0 => format!("{mb:.0}"),
+        mb => format!("{mb:.1}"),
+    };
+    for r in rows {
+        let _ = writeln!(
+            out,
+            "| {} | {} / {} / {} | {} / {} / {} |",
+            r.particles,
+            mb(r.plain_bytes, rate_hz),
+            mb(r.packed_bytes, rate_hz),
+            mb(r.f32_bytes, rate_hz),
+            mb(r.plain_bytes, 1.0 / r.plain.median),
+            mb(r.packed_bytes, 1.0 / r.packed.median),
+            mb(r.f32_bytes, 1.0 / r.f32.median),
+        );
+    }
     out
 }
 
@@ -181,6 +207,23 @@ mod tests {
         assert_eq!(packed.unpack().unwrap(), plain);
         let table = markdown(&rows, 1);
         assert!(table.starts_with("| particles |"), "{table}");
-        assert_eq!(table.lines().filter(|l| l.starts_with("| 10 |")).count(), 1);
+        assert_eq!(table.lines().filter(|l| l.starts_with("| 10 |")).count(), 2);
+        let rate = table
+            .lines()
+            .filter(|l| l.starts_with("| 10 |"))
+            .nth(1)
+            .expect("the bytes a second");
+        let at_60 = |bytes: usize| format!("{:.1}", bytes as f64 * 60.0 / 1e6);
+        assert!(
+            rows[0].plain_bytes * 60 < 100_000_000,
+            "ten particles: under 100 MB a second"
+        );
+        let want = format!(
+            "| 10 | {} / {} / {} |",
+            at_60(rows[0].plain_bytes),
+            at_60(rows[0].packed_bytes),
+            at_60(rows[0].f32_bytes)
+        );
+        assert!(rate.starts_with(&want), "{rate} against {want}");
     }
 }

@@ -136,19 +136,7 @@ async fn of_two_daemons_under_one_name_that_meet_late_one_gives_way() {
             .await
             .expect("the watcher opens")
     };
-    let seen: Arc<Mutex<Vec<SampleKind>>> = Arc::default();
-    let sink = seen.clone();
-    let _alive = within(
-        "the watcher's liveliness subscriber",
-        watcher
-            .liveliness()
-            .declare_subscriber(running[0].1.keys().alive())
-            .history(true)
-            .callback(move |sample| sink.lock().unwrap().push(sample.kind()))
-            .into_future(),
-    )
-    .await
-    .expect("subscribed");
+    let (_alive, seen) = watch_alive(&watcher, running[0].1.keys().alive()).await;
     let survivor = if running.len() == 2 {
         let (mut a, mut b) = (running.pop().expect("a"), running.pop().expect("b"));
         let (which, ended) = tokio::time::timeout(Duration::from_secs(15), async {
@@ -197,19 +185,7 @@ async fn of_two_daemons_under_one_name_that_meet_late_one_gives_way() {
     );
     // Whatever the watcher saw while the two met (a daemon that gives way withdraws its
     // token; the survivor declares its own again), the name ends alive to it.
-    let start = std::time::Instant::now();
-    loop {
-        let last = seen.lock().unwrap().last().copied();
-        if last == Some(SampleKind::Put) && start.elapsed() > Duration::from_secs(2) {
-            break;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(10),
-            "the watcher's last sample of P/alive: {last:?} ({:?})",
-            seen.lock().unwrap()
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    ends_alive(&seen).await;
     let tokens = within(
         "the watcher asks who is alive",
         watcher
@@ -241,19 +217,7 @@ async fn of_two_daemons_under_one_name_that_meet_late_one_gives_way() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_foreign_withdrawal_of_the_name_s_token_leaves_the_name_alive() {
     let rig = Rig::start(true).await;
-    let seen: Arc<Mutex<Vec<SampleKind>>> = Arc::default();
-    let sink = seen.clone();
-    let _alive = within(
-        "a liveliness subscriber",
-        rig.client
-            .liveliness()
-            .declare_subscriber(rig.keys.alive())
-            .history(true)
-            .callback(move |sample| sink.lock().unwrap().push(sample.kind()))
-            .into_future(),
-    )
-    .await
-    .expect("subscribed");
+    let (_alive, seen) = watch_alive(&rig.client, rig.keys.alive()).await;
     let impostor = connect(rig.port).await;
     let token = within(
         "a foreign token",
@@ -268,20 +232,48 @@ async fn a_foreign_withdrawal_of_the_name_s_token_leaves_the_name_alive() {
     within("its withdrawal", token.undeclare().into_future())
         .await
         .expect("withdrawn");
+    ends_alive(&seen).await;
+    assert!(rig.info().await.session.is_some(), "still answering");
+    impostor.close().await.expect("the impostor closes");
+    rig.shutdown().await;
+}
+
+/// A liveliness subscriber (with history) on `key` from `session`, and the kinds of the
+/// samples it has seen, in order.
+async fn watch_alive(
+    session: &zenoh::Session,
+    key: &str,
+) -> (zenoh::pubsub::Subscriber<()>, Arc<Mutex<Vec<SampleKind>>>) {
+    let seen: Arc<Mutex<Vec<SampleKind>>> = Arc::default();
+    let sink = seen.clone();
+    let subscriber = within(
+        "a liveliness subscriber",
+        session
+            .liveliness()
+            .declare_subscriber(key)
+            .history(true)
+            .callback(move |sample| sink.lock().unwrap().push(sample.kind()))
+            .into_future(),
+    )
+    .await
+    .expect("subscribed");
+    (subscriber, seen)
+}
+
+/// Waits at least 2 s (for whatever the daemons do in that time to arrive), then until the
+/// last sample seen is a put; fails after 10 s.
+async fn ends_alive(seen: &Mutex<Vec<SampleKind>>) {
     let start = std::time::Instant::now();
     loop {
         let last = seen.lock().unwrap().last().copied();
         if last == Some(SampleKind::Put) && start.elapsed() > Duration::from_secs(2) {
-            break;
+            return;
         }
         assert!(
             start.elapsed() < Duration::from_secs(10),
-            "the client's last sample of P/alive: {last:?} ({:?})",
+            "the last sample of P/alive: {last:?} ({:?})",
             seen.lock().unwrap()
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    assert!(rig.info().await.session.is_some(), "still answering");
-    impostor.close().await.expect("the impostor closes");
-    rig.shutdown().await;
 }

@@ -58,7 +58,7 @@ impl Stepper {
                             // Whoever waits for this reply may ask `info` next.
                             self.flush_info();
                         }
-                        self.record(RecordedCommand::Param(cmd.clone()));
+                        self.record(|| RecordedCommand::Param(cmd.clone()));
                         self.answer(Ok(()), &key, &cmd, to)
                     }
                     Err(e) => self.answer(Err(e), &key, &cmd, to),
@@ -66,7 +66,7 @@ impl Stepper {
             }
             Command::Control(cmd) => self.apply_control(cmd, key, to),
             Command::Release { client } => {
-                self.record(RecordedCommand::Release {
+                self.record(|| RecordedCommand::Release {
                     client: client.clone(),
                 });
                 let ids = self.sim.release_client(&client);
@@ -138,9 +138,11 @@ impl Stepper {
             if self.sim.clear_forces(Some(&id)).is_err() {
                 continue;
             }
-            self.record(RecordedCommand::Force(ForceCmd::Clear {
-                id: Some(id.clone()),
-            }));
+            self.record(|| {
+                RecordedCommand::Force(ForceCmd::Clear {
+                    id: Some(id.clone()),
+                })
+            });
             let event = Event::new(self.sim.tick(), self.sim.time(), EventKind::Released)
                 .with_reason(format!("drag '{id}' was not renewed within its ttl_ms"))
                 .with_detail("ids", vec![id]);
@@ -155,7 +157,7 @@ impl Stepper {
         let outcome = self.apply_force(&cmd);
         if outcome.is_ok() {
             self.deadlines.note(&cmd, Instant::now());
-            self.record(RecordedCommand::Force(cmd.clone()));
+            self.record(|| RecordedCommand::Force(cmd.clone()));
             if to.is_none() {
                 let (tick, t) = (self.sim.tick(), self.sim.time());
                 let key = key.to_string();
@@ -283,7 +285,7 @@ impl Stepper {
                         Err(Error::incorrect_state("interrupted by reset")),
                     );
                 }
-                self.record(RecordedCommand::Control(cmd.clone()));
+                self.record(|| RecordedCommand::Control(cmd.clone()));
                 self.sim.reset();
                 self.energy_moved();
                 self.publish_frame();

@@ -63,9 +63,11 @@ impl Stepper {
             let paced = Pacer::new(dt, self.rtf_target, self.opts.spin_margin).is_ok();
             if paced && self.sim.set_dt(dt).is_ok() {
                 self.halvings += 1;
-                self.record(RecordedCommand::Param(ParamCmd::Set {
-                    values: [("dt".to_string(), WireValue::Float(dt))].into(),
-                }));
+                self.record(|| {
+                    RecordedCommand::Param(ParamCmd::Set {
+                        values: [("dt".to_string(), WireValue::Float(dt))].into(),
+                    })
+                });
                 let _ = self.pacer.set_rate(dt, self.rtf_target);
                 self.refresh_board();
                 event = event

@@ -243,9 +243,10 @@ impl Stepper {
         self
     }
 
-    fn record(&mut self, command: RecordedCommand) {
+    /// Records a command if a recorder runs; the command is built only then.
+    fn record(&mut self, command: impl FnOnce() -> RecordedCommand) {
         if let Some(r) = &mut self.recorder {
-            r.command(self.sim.tick(), self.sim.time(), command);
+            r.command(self.sim.tick(), self.sim.time(), command());
         }
     }
 

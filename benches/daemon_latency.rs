@@ -3,21 +3,23 @@
 //! Reports the measured real-time factor, step lateness (p50/p99), missed deadlines, and the
 //! latency from a `put` on `cmd/force` to the first `state` that reflects it.
 //!
-//! Run: `cargo bench --bench daemon_latency` (add `-- --seconds 10` to change the length).
+//! Run: `cargo bench --bench daemon_latency` (add `-- --seconds 30` to change the length).
 //!
 //! Latency probe: the client puts a constant force with a value of its own (so its echo on
 //! `events` can be told apart), learns from that echo the tick the daemon applied it at, and
 //! measures from the put to the arrival of the first state of a later tick (the first state
 //! computed with the force). States are published as each step ends (publish.state_hz = 1000).
-//! Beside it, in the same run: Zenoh's own latency from a put to a subscriber in a second
-//! client session (one hop, as a command's way in and a state's way out each are), and the
-//! goal (one period plus twice its p99). Also counted: probes whose first state after the
-//! apply was not the very next tick (a state the publisher skipped).
+//! Beside it, in the same run and taking turns with it: Zenoh's own latency from a put to a
+//! subscriber in a second client session (one hop, as a command's way in and a state's way
+//! out each are), and the goal (one period plus twice its p99). Both are measured under the
+//! same load, so the goal moves with the machine's noise as the latency does. Also counted:
+//! probes whose first state after the apply was not the very next tick (a state the
+//! publisher skipped).
 //!
-//! The probes are 20 ms apart plus a pseudo-random 0 to 1000 us, spun rather than slept: the
-//! runtime's timer has millisecond ticks, so probes on it alone would all arrive at one phase
-//! of the 1 kHz step cycle (the same wait for the next boundary every time) instead of at
-//! every phase, as a client's commands do. `-- --no-jitter` leaves that out;
+//! Each probe is 5 ms after the last plus a pseudo-random 0 to 1000 us, spun rather than
+//! slept: the runtime's timer has millisecond ticks, so probes on it alone would all arrive at
+//! one phase of the 1 kHz step cycle (the same wait for the next boundary every time) instead
+//! of at every phase, as a client's commands do. `-- --no-jitter` leaves that out;
 //! `-- --spin-margin-us N` sets the daemon's `pacing.spin_margin_us`.
 
 use std::path::Path;
@@ -177,8 +179,10 @@ async fn run(
     tokio::time::sleep(Duration::from_millis(500)).await;
     stats.lock().unwrap().clear();
 
+    let mut echo = Loopback::new(&client, port).await;
     let started = Instant::now();
     let mut latencies = Vec::new();
+    let mut loopback = Vec::new();
     let mut gaps = Vec::new();
     let mut timeouts = 0;
     let mut probe = 0u64;
@@ -188,14 +192,7 @@ async fn run(
         let sign = if probe % 2 == 0 { 1.0 } else { -1.0 };
         let fy = sign * (1.0 + probe as f64 * 1e-6);
         if jitter {
-            // A 64-bit LCG (Knuth's MMIX constants): the same phases on every run.
-            let r = probe
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let until = Instant::now() + Duration::from_micros((r >> 33) % 1000);
-            while Instant::now() < until {
-                std::hint::spin_loop();
-            }
+            spin_phase(2 * probe);
         }
         arrivals.lock().unwrap().clear();
         awaited.store(u64::MAX, Ordering::SeqCst);
@@ -238,9 +235,18 @@ async fn run(
             let _ = tokio::time::timeout(deadline - now, wake.notified()).await;
         }
         applied.lock().unwrap().clear();
-        tokio::time::sleep(Duration::from_millis(20)).await;
+        tokio::time::sleep(PROBE_GAP).await;
+        // Zenoh's own hop, under the same load, at a phase of its own.
+        if jitter {
+            spin_phase(2 * probe + 1);
+        }
+        if let Some(us) = echo.probe(probe).await {
+            loopback.push(us);
+        }
+        tokio::time::sleep(PROBE_GAP).await;
     }
-    let loopback = zenoh_loopback(&client, port, 400).await;
+    drop(echo);
+    loopback.sort_by(f64::total_cmp);
     let stats = stats.lock().unwrap().clone();
     latencies.sort_by(f64::total_cmp);
     let mut rtf: Vec<f64> = stats.iter().filter(|s| !s.paused).map(|s| s.rtf).collect();
@@ -284,7 +290,7 @@ async fn run(
         gaps.iter().filter(|&&g| g > 1).count()
     );
     println!(
-        "zenoh's own put -> subscriber in another session (one hop), same run: {} probes, p50 {:.0} us, p99 {:.0} us, max {:.0} us",
+        "zenoh's own put -> subscriber in another session (one hop), taking turns with the probes: {} probes, p50 {:.0} us, p99 {:.0} us, max {:.0} us",
         loopback.len(),
         quantile(&loopback, 0.5),
         quantile(&loopback, 0.99),
@@ -302,47 +308,74 @@ async fn run(
         .expect("shutdown");
 }
 
+/// How long a probe waits after the last one's answer, before its phase.
+const PROBE_GAP: Duration = Duration::from_millis(5);
+
+/// Spins for a pseudo-random 0 to 1000 us, the `k`-th of one sequence: a 64-bit LCG
+/// (Knuth's MMIX constants), so every run probes the same phases.
+fn spin_phase(k: u64) {
+    let r = k
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    let until = Instant::now() + Duration::from_micros((r >> 33) % 1000);
+    while Instant::now() < until {
+        std::hint::spin_loop();
+    }
+}
+
 /// Zenoh's own latency for one hop on loopback, as a command takes to the daemon and a state
-/// back: `n` puts from `client` to a subscriber in a second session. It connects to the
-/// daemon's port and, the sessions being peers, learns of `client` from it and connects to it
-/// directly, so the puts go client to subscriber. Each is timed from the put to the
-/// callback. Sorted, in microseconds.
-async fn zenoh_loopback(client: &zenoh::Session, port: u16, n: u64) -> Vec<f64> {
-    let echo = zenoh::open(loopback_config(0, &[port]).expect("config"))
-        .await
-        .expect("echo session");
-    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
-    let key = "particled/bench/loopback";
-    let _sub = echo
-        .declare_subscriber(key)
-        .callback(move |s| {
-            let at = Instant::now();
-            let bytes = s.payload().to_bytes();
-            let seq = u64::from_le_bytes(bytes[..8].try_into().unwrap_or([0; 8]));
-            let _ = tx.send((seq, at));
-        })
-        .await
-        .expect("echo subscriber");
-    let publisher = client.declare_publisher(key).await.expect("publisher");
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let mut out = Vec::new();
-    for seq in 1..=n {
+/// back: puts from the client to a subscriber in a second session. It connects to the
+/// daemon's port and, the sessions being peers, learns of the client from it and connects to
+/// it directly, so the puts go client to subscriber. Each is timed from the put to the
+/// callback.
+struct Loopback {
+    _echo: zenoh::Session,
+    _sub: zenoh::pubsub::Subscriber<()>,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    rx: tokio::sync::mpsc::UnboundedReceiver<(u64, Instant)>,
+}
+
+impl Loopback {
+    async fn new(client: &zenoh::Session, port: u16) -> Loopback {
+        let echo = zenoh::open(loopback_config(0, &[port]).expect("config"))
+            .await
+            .expect("echo session");
+        let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+        let key = "particled/bench/loopback";
+        let sub = echo
+            .declare_subscriber(key)
+            .callback(move |s| {
+                let at = Instant::now();
+                let bytes = s.payload().to_bytes();
+                let seq = u64::from_le_bytes(bytes[..8].try_into().unwrap_or([0; 8]));
+                let _ = tx.send((seq, at));
+            })
+            .await
+            .expect("echo subscriber");
+        let publisher = client.declare_publisher(key).await.expect("publisher");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        Loopback {
+            _echo: echo,
+            _sub: sub,
+            publisher,
+            rx,
+        }
+    }
+
+    /// One put's way to the echo, in microseconds; `None` if it did not arrive in 500 ms.
+    async fn probe(&mut self, seq: u64) -> Option<f64> {
         let sent = Instant::now();
-        publisher
+        self.publisher
             .put(seq.to_le_bytes().to_vec())
             .await
             .expect("put");
         while let Ok(Some((got, at))) =
-            tokio::time::timeout(Duration::from_millis(500), rx.recv()).await
+            tokio::time::timeout(Duration::from_millis(500), self.rx.recv()).await
         {
             if got == seq {
-                out.push((at - sent).as_secs_f64() * 1e6);
-                break;
+                return Some((at - sent).as_secs_f64() * 1e6);
             }
         }
-        tokio::time::sleep(Duration::from_millis(5)).await;
+        None
     }
-    drop(echo);
-    out.sort_by(f64::total_cmp);
-    out
 }

@@ -193,7 +193,7 @@ fn keeping_and_handing_over_states_allocates_nothing() {
     for k in 0..50 {
         sim.step().unwrap();
         assert!(outbox.keep(sim.tick(), sim.time(), sim.x(), sim.v()));
-        if k % 2 == 0 && outbox.offer(&handover, true) {
+        if k % 2 == 0 && outbox.offer_unasked(&handover) {
             handed += 1;
             let frame = inbox.take(&handover).expect("the frame just handed over");
             assert_eq!(frame.tick, sim.tick());

@@ -24,10 +24,10 @@ pub(super) struct StatePublishers {
 
 /// Publishes a state at most once per `period`, in each encoding somebody listens to, and
 /// asks the stepping thread for nothing while nobody does. It tells the hand-over when the
-/// next state is due; the first step to end after that hands its state over, and the state
-/// is encoded from the publisher's own slot, which the stepping thread never waits for. A
-/// state goes out as soon as its step ends, and the steps in between are skipped, not
-/// queued.
+/// next state is due; the first step scheduled at or after that hands its state over as it
+/// ends, and the state is encoded from the publisher's own slot, which the stepping thread
+/// never waits for. A state goes out as soon as its step ends, and the steps in between are
+/// skipped, not queued.
 pub(super) async fn publish_state(
     publishers: StatePublishers,
     shared: Arc<Shared>,
@@ -57,9 +57,9 @@ pub(super) async fn publish_state(
             due = tokio::time::Instant::now();
             continue;
         }
-        // A step that ends within a quarter period before its due time counts: steps land
-        // where they land, and waiting for the one after the exact time would halve the
-        // rate when states are published about as often as steps are taken.
+        // A step scheduled within a quarter period before its due time counts: the two
+        // schedules have phases of their own, and waiting for the step after the exact time
+        // would halve the rate when states are published about as often as steps are taken.
         let asked = due - period / 4;
         due += period;
         // Far behind (a pause, a stall): the schedule starts again from now, without a burst.

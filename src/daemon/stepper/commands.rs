@@ -288,7 +288,7 @@ impl Stepper {
                 self.record(|| RecordedCommand::Control(cmd.clone()));
                 self.sim.reset();
                 self.energy_moved();
-                self.publish_frame();
+                self.publish_frame(Instant::now());
                 lock(&self.shared.board).rtf.clear();
                 self.refresh_board();
                 self.pacer.restart();

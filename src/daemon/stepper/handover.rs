@@ -10,9 +10,12 @@
 //!
 //! The stepping thread copies a state into a slot only when a publish is due: the publisher
 //! says when its next state is due ([`Inbox::next`]; nobody listening means nothing is due)
-//! and the first step to end after that hands its state over, so what goes out is at most
-//! one step old and the publisher's timer plays no part. A pausing loop also hands over,
-//! once, a state the publisher has not had. Every step the stepping thread keeps the last
+//! and the first step scheduled at or after that hands its state over as it ends, so what
+//! goes out is at most one step old and the publisher's timer plays no part. A step is
+//! placed by the instant the pacer scheduled it for, not by when it happened to end, so
+//! which step answers a round does not depend on a few microseconds of jitter: on a fixed
+//! schedule of steps and states, every round is answered by the same step of its period. A
+//! pausing loop also hands over, once, a state the publisher has not had. Every step the stepping thread keeps the last
 //! finite state in its own [`Outbox::good`] copy, which is what a roll-back restores and
 //! what is handed over, so no NaN is ever published.
 //!
@@ -131,10 +134,10 @@ impl Handover {
         nanos.min(u128::from(UNASKED - 1)) as u64
     }
 
-    /// The due time asked for, if it has come. Reads the clock only when a state is due.
-    fn due_now(&self) -> Option<u64> {
+    /// The due time asked for, if a step scheduled at `at` answers it.
+    fn due_by(&self, at: Instant) -> Option<u64> {
         let due = self.due.load(Ordering::Acquire);
-        (due != NEVER && self.nanos(Instant::now()) >= due).then_some(due)
+        (due != NEVER && self.nanos(at) >= due).then_some(due)
     }
 }
 
@@ -187,18 +190,26 @@ impl Outbox {
         true
     }
 
-    /// Hands the last good state over if the reader has not had it and its due time has
-    /// come (or `unasked`): copies it into the writer's slot and swaps that slot into the
-    /// middle. True if it did.
-    pub fn offer(&mut self, to: &Handover, unasked: bool) -> bool {
+    /// Hands the last good state, of a step scheduled at `at`, over if the reader has not
+    /// had it and asked for a state due at or before `at`: copies it into the writer's slot
+    /// and swaps that slot into the middle. True if it did.
+    pub fn offer(&mut self, to: &Handover, at: Instant) -> bool {
+        match to.due_by(at) {
+            Some(due) => self.hand(to, due),
+            None => false,
+        }
+    }
+
+    /// Hands the last good state over unasked (a pausing loop's), if the reader has not had
+    /// it. True if it did.
+    pub fn offer_unasked(&mut self, to: &Handover) -> bool {
+        self.hand(to, UNASKED)
+    }
+
+    fn hand(&mut self, to: &Handover, answers: u64) -> bool {
         if self.good.version == self.handed {
             return false;
         }
-        let answers = match (unasked, to.due_now()) {
-            (true, _) => UNASKED,
-            (false, Some(due)) => due,
-            (false, None) => return false,
-        };
         {
             let mut slot = lock(&to.slots[self.back]);
             slot.copy_from(&self.good);
@@ -301,24 +312,25 @@ mod tests {
     fn nothing_is_copied_until_a_state_is_due_and_the_newest_good_state_goes_over() {
         let handover = Handover::new(3);
         let (mut outbox, mut inbox) = (Outbox::new(3), Inbox::default());
+        let now = Instant::now();
         for k in 1..=3 {
             let (x, v) = state(k as f64, 3);
             assert!(outbox.keep(k, k as f64 * 0.1, &x, &v));
-            assert!(!outbox.offer(&handover, false), "nothing is due");
+            assert!(!outbox.offer(&handover, now), "nothing is due");
         }
         assert!(inbox.take(&handover).is_none());
-        // Due later: still nothing.
-        let later = handover.nanos(Instant::now() + std::time::Duration::from_secs(3600));
+        // Due later than the step was scheduled: still nothing.
+        let later = handover.nanos(now + std::time::Duration::from_secs(3600));
         handover.due.store(later, Ordering::Release);
-        assert!(!outbox.offer(&handover, false));
+        assert!(!outbox.offer(&handover, now));
 
-        // Due now: the next step's state goes over, tagged with the due time it answers.
+        // Due: the next step's state goes over, tagged with the due time it answers.
         handover.due.store(0, Ordering::Release);
         let (x, v) = state(4.0, 3);
         assert!(outbox.keep(4, 0.4, &x, &v));
-        assert!(outbox.offer(&handover, false));
+        assert!(outbox.offer(&handover, now));
         assert!(
-            !outbox.offer(&handover, true),
+            !outbox.offer_unasked(&handover),
             "the same state is not handed twice"
         );
         {
@@ -336,15 +348,48 @@ mod tests {
         x[1].y = f64::NAN;
         assert!(!outbox.keep(5, 0.5, &x, &v));
         assert_eq!(outbox.good().tick, 4);
-        assert!(!outbox.offer(&handover, true));
+        assert!(!outbox.offer_unasked(&handover));
 
         // Unasked (a pausing loop): tagged as such.
         handover.due.store(NEVER, Ordering::Release);
         let (x, v) = state(6.0, 3);
         assert!(outbox.keep(6, 0.6, &x, &v));
-        assert!(outbox.offer(&handover, true));
+        assert!(outbox.offer_unasked(&handover));
         let frame = inbox.take(&handover).expect("a frame");
         assert_eq!((frame.tick, frame.answers), (6, UNASKED));
+    }
+
+    /// Which step answers a round is decided by when the steps were scheduled, not by the
+    /// clock when one ends: a step scheduled a nanosecond before the due time never answers
+    /// it, however late it ends, and the one scheduled at it always does, however early.
+    #[test]
+    fn the_step_that_answers_a_round_is_the_first_scheduled_at_its_due_time() {
+        use std::time::Duration;
+        let handover = Handover::new(1);
+        let (mut outbox, mut inbox) = (Outbox::new(1), Inbox::default());
+        // A schedule an hour ahead of the clock: no step of it has "ended" yet by the clock.
+        let period = Duration::from_millis(1);
+        let grid = Instant::now() + Duration::from_secs(3600);
+        let due = grid + 7 * period;
+        handover.due.store(handover.nanos(due), Ordering::Release);
+        let mut answered = Vec::new();
+        for k in 0..12u64 {
+            let (x, v) = state(k as f64, 1);
+            assert!(outbox.keep(k + 1, 0.0, &x, &v));
+            // Step 7 is scheduled a nanosecond early: its period's step is the next one.
+            let mut at = grid + period * k as u32;
+            if k == 7 {
+                at -= Duration::from_nanos(1);
+            }
+            if outbox.offer(&handover, at) {
+                answered.push(k);
+                let frame = inbox.take(&handover).expect("a frame");
+                assert_eq!(frame.answers, handover.nanos(due));
+                // The reader clears the round it has served.
+                handover.due.store(NEVER, Ordering::Release);
+            }
+        }
+        assert_eq!(answered, [8]);
     }
 
     #[test]
@@ -358,7 +403,11 @@ mod tests {
             handover
                 .due
                 .store(if k % 3 == 0 { NEVER } else { 0 }, Ordering::Release);
-            outbox.offer(&handover, k % 5 == 0);
+            if k % 5 == 0 {
+                outbox.offer_unasked(&handover);
+            } else {
+                outbox.offer(&handover, Instant::now());
+            }
             let (writer, middle, reader) = (
                 outbox.back,
                 handover.middle.load(Ordering::Acquire) & INDEX,
@@ -389,7 +438,7 @@ mod tests {
         let (mut outbox, mut inbox) = (Outbox::new(1), Inbox::default());
         let (x, v) = state(1.0, 1);
         outbox.keep(1, 0.1, &x, &v);
-        assert!(outbox.offer(&handover, true));
+        assert!(outbox.offer_unasked(&handover));
         // With an hour to go it is not out 50 ms later (whatever the machine's load)...
         let hour = Tokio::now() + Duration::from_secs(3600);
         assert!(
@@ -421,10 +470,10 @@ mod tests {
                 for k in 1..=20_000u64 {
                     let (x, v) = state(k as f64, 2);
                     outbox.keep(k, k as f64, &x, &v);
-                    offered += u64::from(outbox.offer(&handover, false));
+                    offered += u64::from(outbox.offer(&handover, Instant::now()));
                 }
                 // As a pausing loop does: the last state goes over unasked.
-                outbox.offer(&handover, true);
+                outbox.offer_unasked(&handover);
                 offered
             })
         };

@@ -31,7 +31,7 @@ use serde::Serialize;
 use tokio::sync::{mpsc, oneshot};
 
 use super::apply::RecordedCommand;
-use super::clock::{Pacer, QuantileWindow, RtfMeter, SystemClock};
+use super::clock::{Pacer, QuantileWindow, RtfMeter, StepStart, SystemClock};
 use super::drags::Drags;
 use super::protocol::{
     Cg, Code, ConstraintStats, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace, Newton,
@@ -231,7 +231,7 @@ impl Stepper {
             held_events: Vec::new(),
             held_replies: Vec::new(),
         };
-        stepper.publish_frame();
+        stepper.publish_frame(Instant::now());
         stepper.refresh_info();
         Ok((stepper, shared))
     }
@@ -292,7 +292,7 @@ impl Stepper {
                 self.send_events();
                 continue;
             }
-            self.step_once(start.map(|s| s.late));
+            self.step_once(start);
             self.send_events();
             self.serve_snapshot();
         }
@@ -394,7 +394,8 @@ impl Stepper {
         Ok(request)
     }
 
-    fn step_once(&mut self, late: Option<Duration>) {
+    /// Takes one step: `start` is where the pacer put it, `None` when nothing paces it.
+    fn step_once(&mut self, start: Option<StepStart>) {
         self.snapshots.touch(&self.shared.snapshots);
         if std::mem::take(&mut self.rebase) {
             self.guard.rebase(&self.sim);
@@ -409,7 +410,9 @@ impl Stepper {
                     self.blow_up(blowup);
                     return;
                 }
-                if !self.publish_frame() {
+                // Placed on the pacer's schedule, not by the clock: see `handover`.
+                let scheduled = start.map_or_else(Instant::now, |s| s.at - s.late);
+                if !self.publish_frame(scheduled) {
                     self.blow_up(Blowup::NonFinite {
                         tick: self.sim.tick(),
                     });
@@ -417,8 +420,8 @@ impl Stepper {
                 }
                 let mut board = lock(&self.shared.board);
                 board.step_us.record_micros(took);
-                if let Some(late) = late {
-                    board.late_us.record_micros(late);
+                if let Some(start) = start {
+                    board.late_us.record_micros(start.late);
                 }
                 board.missed = self.pacer.missed();
                 board.reanchored = self.pacer.reanchored();

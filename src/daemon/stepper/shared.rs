@@ -5,6 +5,7 @@
 use std::collections::HashSet;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Mutex;
+use std::time::Instant;
 
 use super::handover::Handover;
 use super::Stepper;
@@ -111,9 +112,11 @@ impl Stepper {
     }
 
     /// Keeps the state as the last good one and hands it to the state publisher if a publish
-    /// is due; false (and nothing kept) if it is not finite, so no NaN is ever
-    /// published. No lock is held while anything is encoded, and nothing is allocated.
-    pub(super) fn publish_frame(&mut self) -> bool {
+    /// is due by `at`, when the step that made it was scheduled (the pacer's deadline, or
+    /// now where nothing paces it); false (and nothing kept) if it is not finite, so no NaN
+    /// is ever published. No lock is held while anything is encoded, and nothing is
+    /// allocated.
+    pub(super) fn publish_frame(&mut self, at: Instant) -> bool {
         let (tick, t) = (self.sim.tick(), self.sim.time());
         if !self.outbox.keep(tick, t, self.sim.x(), self.sim.v()) {
             return false;
@@ -122,14 +125,14 @@ impl Stepper {
         if let Some(r) = &mut self.recorder {
             r.state_of(&self.sim);
         }
-        self.outbox.offer(&self.shared.states, false);
+        self.outbox.offer(&self.shared.states, at);
         true
     }
 
     /// While paused: hands over the last good state if the publisher has not had it, asked
     /// or not, so that the state a `step` ended on goes out without waiting for another step.
     pub(super) fn offer_paused(&mut self) {
-        self.outbox.offer(&self.shared.states, true);
+        self.outbox.offer_unasked(&self.shared.states);
     }
 
     /// Computes the energy if the stats publisher asked for it.

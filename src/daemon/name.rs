@@ -128,11 +128,14 @@ pub(super) struct Claim {
 #[derive(Debug)]
 pub struct Deletes {
     seen: AtomicBool,
-    /// When this daemon last withdrew its own token (declaring it again), if it has.
+    /// When this daemon withdrew its own token (declaring it again), while the delete that
+    /// withdrawal causes has not been seen.
     own: std::sync::Mutex<Option<std::time::Instant>>,
 }
 
-/// A delete this soon after the daemon's own withdrawal is taken for that one.
+/// The first delete this soon after the daemon's own withdrawal is taken for that one; any
+/// other is another's. (A withdrawal whose delete never shows, because another session
+/// still holds the key, is forgotten after this long.)
 const OWN_DELETE: Duration = Duration::from_millis(250);
 
 impl Default for Deletes {
@@ -151,7 +154,8 @@ impl Deletes {
 
     /// From the liveliness subscriber: a delete of `<sim>/alive`.
     pub fn saw_delete(&self) {
-        if lock(&self.own).is_none_or(|own| own.elapsed() > OWN_DELETE) {
+        let own = lock(&self.own).take();
+        if own.is_none_or(|own| own.elapsed() > OWN_DELETE) {
             self.seen.store(true, Ordering::SeqCst);
         }
     }
@@ -251,6 +255,26 @@ async fn redeclare(claim: &Claim) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn one_delete_after_the_daemon_s_own_withdrawal_is_its_own_and_any_other_is_another_s() {
+        let deletes = Deletes::new();
+        deletes.saw_delete();
+        assert!(
+            deletes.seen.swap(false, Ordering::SeqCst),
+            "nothing withdrawn: another's"
+        );
+        deletes.withdrawing();
+        deletes.saw_delete();
+        assert!(!deletes.seen.load(Ordering::SeqCst), "the daemon's own");
+        // A second delete right after is another's, however soon it comes.
+        deletes.saw_delete();
+        assert!(deletes.seen.swap(false, Ordering::SeqCst), "another's");
+        // A withdrawal whose delete never showed is forgotten once its window has passed.
+        *lock(&deletes.own) = Some(std::time::Instant::now() - 2 * OWN_DELETE);
+        deletes.saw_delete();
+        assert!(deletes.seen.load(Ordering::SeqCst), "another's");
+    }
 
     #[test]
     fn of_two_daemons_under_one_name_the_greater_session_gives_way_on_both_sides() {

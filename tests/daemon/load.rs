@@ -306,3 +306,53 @@ async fn commands_past_the_rate_limit_are_shed_and_counted_and_drags_and_control
     assert_eq!((queue.refused_commands, queue.refused_control), (0, 0));
     rig.shutdown().await;
 }
+
+/// Clients that send at once, each a put and then a snapshot, each see their own put in the
+/// snapshot. Their puts reach the daemon on different links, whose callbacks run at the same
+/// time; a snapshot waits for the commands counted as queued ahead of it, and that count
+/// must not run ahead of the queue's order (a put counted before another client's that was
+/// queued first would let a snapshot through without the earlier one applied).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn clients_putting_at_once_each_see_their_own_put_in_the_snapshot_after_it() {
+    let rig = Rig::start(false).await;
+    const CLIENTS: usize = 4;
+    const ROUNDS: usize = 30;
+    let mut clients = Vec::new();
+    for c in 0..CLIENTS {
+        let (session, keys) = (rig.connect().await, rig.keys.clone());
+        clients.push(tokio::spawn(async move {
+            let id = format!("client-{c}");
+            for round in 0..ROUNDS {
+                let fy = (round + 1) as f64 * 1e-3;
+                let cmd = protocol::ForceCmd::Set {
+                    id: id.clone(),
+                    particles: vec![0],
+                    force: [0.0, fy, 0.0],
+                    client: None,
+                };
+                let put = session
+                    .put(keys.force(), protocol::encode(&cmd))
+                    .encoding(msgpack());
+                within("a put is sent", put.into_future())
+                    .await
+                    .expect("sent");
+                let snap: protocol::Snapshot =
+                    crate::common_daemon::ask(&session, keys.snapshot(), None)
+                        .await
+                        .expect("a snapshot");
+                let seen = snap.forces.iter().find_map(|f| match f {
+                    protocol::ForceCmd::Set { id: i, force, .. } if *i == id => Some(force[1]),
+                    _ => None,
+                });
+                assert_eq!(seen, Some(fy), "{id}, round {round}: {:?}", snap.forces);
+            }
+            within("close", session.close().into_future())
+                .await
+                .expect("closed");
+        }));
+    }
+    for client in clients {
+        client.await.expect("every client saw its puts");
+    }
+    rig.shutdown().await;
+}

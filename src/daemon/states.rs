@@ -53,6 +53,7 @@ pub(super) async fn publish_state(
             *to = matching(publisher).await;
         }
         if !to_plain && !to_packed.contains(&true) {
+            inbox.withdraw(&shared.states);
             tokio::time::sleep(period).await;
             due = tokio::time::Instant::now();
             continue;
@@ -73,7 +74,10 @@ pub(super) async fn publish_state(
         }
         plain.clear();
         {
-            let frame = inbox.next(&shared.states, asked).await;
+            // The next round is asked for as this one's state is taken, while it is encoded.
+            let frame = inbox
+                .next(&shared.states, asked, Some(due - period / 4))
+                .await;
             if frame.version == sent {
                 continue;
             }

@@ -19,9 +19,11 @@
 //! finite state in its own [`Outbox::good`] copy, which is what a roll-back restores and
 //! what is handed over, so no NaN is ever published.
 //!
-//! Only the reader clears what it asked for (when it takes a state that answers it), so no
-//! request is ever lost to a race; a state handed over for a round the reader has already
-//! served is recognised by its tag and skipped.
+//! Only the reader sets or clears what it asks for: as it takes the state that answers a
+//! round it asks for the next one, so no request is ever lost to a race and a publisher still
+//! encoding the last state does not make the next one miss its step. The writer answers each
+//! round once, with the first step scheduled at or after its due time; a state handed over
+//! for a round the reader has already served is recognised by its tag and skipped.
 
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Mutex, MutexGuard};
@@ -148,6 +150,9 @@ pub struct Outbox {
     back: usize,
     /// The version of the last frame handed over.
     handed: u64,
+    /// The due time the last asked-for frame answered: a round is answered once, by the
+    /// first step scheduled at or after its due time.
+    answered: u64,
 }
 
 impl Outbox {
@@ -156,6 +161,7 @@ impl Outbox {
             good: Frame::new(n),
             back: 0,
             handed: 0,
+            answered: NEVER,
         }
     }
 
@@ -190,13 +196,16 @@ impl Outbox {
         true
     }
 
-    /// Hands the last good state, of a step scheduled at `at`, over if the reader has not
-    /// had it and asked for a state due at or before `at`: copies it into the writer's slot
-    /// and swaps that slot into the middle. True if it did.
+    /// Hands the last good state, of a step scheduled at `at`, over if the reader asked for
+    /// a state due at or before `at` and no earlier step answered that round: copies it
+    /// into the writer's slot and swaps that slot into the middle. True if it did.
     pub fn offer(&mut self, to: &Handover, at: Instant) -> bool {
         match to.due_by(at) {
-            Some(due) => self.hand(to, due),
-            None => false,
+            Some(due) if due != self.answered && self.hand(to, due) => {
+                self.answered = due;
+                true
+            }
+            _ => false,
         }
     }
 
@@ -241,6 +250,11 @@ impl Default for Inbox {
 }
 
 impl Inbox {
+    /// Asks for nothing (nobody listens): the stepping thread copies no state.
+    pub fn withdraw(&mut self, from: &Handover) {
+        from.due.store(NEVER, Ordering::Release);
+    }
+
     /// The frame handed over since the last take, if there is one. The guard locks the
     /// reader's own slot, which the writer never touches.
     pub fn take<'h>(&mut self, from: &'h Handover) -> Option<MutexGuard<'h, Frame>> {
@@ -253,9 +267,11 @@ impl Inbox {
         Some(lock(&from.slots[self.front]))
     }
 
-    /// Asks the stepping thread for the first good state of a step that ends at or after
+    /// Asks the stepping thread for the first good state of a step scheduled at or after
     /// `due`, and waits until it is handed over. While the simulation does not move (a
-    /// paused loop), this waits until it does.
+    /// paused loop), this waits until it does. As soon as it has the state, it asks for the
+    /// round due at `then` (if any), so that the step that answers that round hands its
+    /// state over even if it ends while this one is still being encoded and sent.
     ///
     /// A state handed over unasked (the loop paused on it), or for the previous round while
     /// that round's was being taken, is kept back: it goes out at `due` if no step that
@@ -265,13 +281,15 @@ impl Inbox {
         &mut self,
         from: &'h Handover,
         due: tokio::time::Instant,
+        then: Option<tokio::time::Instant>,
     ) -> MutexGuard<'h, Frame> {
+        let then = then.map_or(NEVER, |then| from.nanos(then.into_std()));
         let asked = from.nanos(due.into_std());
         from.due.store(asked, Ordering::Release);
         loop {
             if let Some(frame) = self.take(from) {
                 if frame.answers == asked {
-                    from.due.store(NEVER, Ordering::Release);
+                    from.due.store(then, Ordering::Release);
                     self.held = false;
                     return frame;
                 }
@@ -288,7 +306,7 @@ impl Inbox {
             tokio::select! {
                 _ = from.ready.notified() => {}
                 _ = tokio::time::sleep_until(due) => {
-                    from.due.store(NEVER, Ordering::Release);
+                    from.due.store(then, Ordering::Release);
                     self.held = false;
                     return lock(&from.slots[self.front]);
                 }
@@ -385,11 +403,44 @@ mod tests {
                 answered.push(k);
                 let frame = inbox.take(&handover).expect("a frame");
                 assert_eq!(frame.answers, handover.nanos(due));
-                // The reader clears the round it has served.
-                handover.due.store(NEVER, Ordering::Release);
             }
         }
+        // Once: the later steps do not answer it again, though the round is still asked for.
         assert_eq!(answered, [8]);
+        assert_eq!(handover.due.load(Ordering::Acquire), handover.nanos(due));
+    }
+
+    /// As the reader takes the state that answers a round, it asks for the next: a step
+    /// that ends while the reader is still busy with the last state answers that round.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_reader_asks_for_the_next_round_as_it_takes_a_state() {
+        use std::time::Duration;
+        use tokio::time::Instant as Tokio;
+        let handover = Handover::new(1);
+        let (mut outbox, mut inbox) = (Outbox::new(1), Inbox::default());
+        let now = Tokio::now();
+        let then = now + Duration::from_millis(1);
+        let (x, v) = state(1.0, 1);
+        outbox.keep(1, 0.001, &x, &v);
+        handover
+            .due
+            .store(handover.nanos(now.into_std()), Ordering::Release);
+        assert!(outbox.offer(&handover, now.into_std()));
+        {
+            let frame = inbox.next(&handover, now, Some(then)).await;
+            assert_eq!(frame.tick, 1);
+            // Held by the reader (encoding, sending): the next round is already asked for.
+            assert_eq!(
+                handover.due.load(Ordering::Acquire),
+                handover.nanos(then.into_std())
+            );
+            let (x, v) = state(2.0, 1);
+            outbox.keep(2, 0.002, &x, &v);
+            assert!(outbox.offer(&handover, then.into_std()));
+        }
+        let frame = inbox.next(&handover, then, None).await;
+        assert_eq!((frame.tick, frame.x[0][0]), (2, 2.0));
+        assert_eq!(handover.due.load(Ordering::Acquire), NEVER);
     }
 
     #[test]
@@ -442,12 +493,12 @@ mod tests {
         // With an hour to go it is not out 50 ms later (whatever the machine's load)...
         let hour = Tokio::now() + Duration::from_secs(3600);
         assert!(
-            timeout(Duration::from_millis(50), inbox.next(&handover, hour))
+            timeout(Duration::from_millis(50), inbox.next(&handover, hour, None))
                 .await
                 .is_err()
         );
         // ...and once due, it goes out.
-        let frame = inbox.next(&handover, Tokio::now()).await;
+        let frame = inbox.next(&handover, Tokio::now(), None).await;
         assert_eq!((frame.tick, frame.answers), (1, UNASKED));
     }
 
@@ -480,7 +531,9 @@ mod tests {
         let mut inbox = Inbox::default();
         let mut last = 0;
         while last < 20_000 {
-            let frame = inbox.next(&handover, tokio::time::Instant::now()).await;
+            let frame = inbox
+                .next(&handover, tokio::time::Instant::now(), None)
+                .await;
             assert!(frame.tick > last, "{} after {last}", frame.tick);
             // The frame is whole: every value is of the same tick.
             let k = frame.tick as f64;

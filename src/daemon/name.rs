@@ -163,6 +163,10 @@ impl Deletes {
     fn withdrawing(&self) {
         *lock(&self.own) = Some(std::time::Instant::now());
     }
+
+    fn withdrawal_failed(&self) {
+        *lock(&self.own) = None;
+    }
 }
 
 impl Claim {
@@ -239,6 +243,8 @@ async fn redeclare(claim: &Claim) {
     let Some(token) = alive.take() else { return };
     claim.deletes.withdrawing();
     if let Err(e) = token.undeclare().await {
+        // No delete of its own comes: the next one is another's.
+        claim.deletes.withdrawal_failed();
         tracing::warn!("P/alive not withdrawn: {e}");
     }
     match claim

@@ -58,12 +58,8 @@ pub(super) async fn publish_state(
             due = tokio::time::Instant::now();
             continue;
         }
-        // A step scheduled within a quarter period before its due time counts: the two
-        // schedules have phases of their own, and waiting for the step after the exact time
-        // would halve the rate when states are published about as often as steps are taken.
-        let asked = due - period / 4;
-        due += period;
-        // Far behind (a pause, a stall): the schedule starts again from now, without a burst.
+        // Far behind (a pause, a stall): the schedule starts again from now, without a burst
+        // (a state asked for the old schedule is dropped by the hand-over).
         let now = tokio::time::Instant::now();
         if due + period < now {
             let behind = (now - due).as_nanos() / period.as_nanos().max(1);
@@ -72,6 +68,11 @@ pub(super) async fn publish_state(
                 .fetch_add(behind as u64, Ordering::Relaxed);
             due = now;
         }
+        // A step scheduled within a quarter period before its due time counts: the two
+        // schedules have phases of their own, and waiting for the step after the exact time
+        // would halve the rate when states are published about as often as steps are taken.
+        let asked = due - period / 4;
+        due += period;
         plain.clear();
         {
             // The next round is asked for as this one's state is taken, while it is encoded.

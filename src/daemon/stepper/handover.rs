@@ -273,10 +273,11 @@ impl Inbox {
     /// round due at `then` (if any), so that the step that answers that round hands its
     /// state over even if it ends while this one is still being encoded and sent.
     ///
-    /// A state handed over unasked (the loop paused on it), or for the previous round while
-    /// that round's was being taken, is kept back: it goes out at `due` if no step that
-    /// answers this round ends first, so states never go out faster than asked for, even
-    /// when a client steps a paused daemon one step at a time.
+    /// A state handed over unasked (the loop paused on it) is kept back: it goes out at
+    /// `due` if no step that answers this round ends first, so states never go out faster
+    /// than asked for, even when a client steps a paused daemon one step at a time. A state
+    /// that answers a round the reader no longer asks for (it withdrew, or started its
+    /// schedule again after falling behind) is dropped: it may be many steps old.
     pub async fn next<'h>(
         &mut self,
         from: &'h Handover,
@@ -293,9 +294,7 @@ impl Inbox {
                     self.held = false;
                     return frame;
                 }
-                // Unasked, or for a round already served: it goes out at `due` unless a
-                // step that answers this round ends first.
-                self.held = true;
+                self.held = frame.answers == UNASKED;
                 continue;
             }
             // A hand-over between the take and here leaves a permit: no wake-up is lost.
@@ -304,6 +303,8 @@ impl Inbox {
                 continue;
             }
             tokio::select! {
+                // A state that answers this round wins over the held one when both are ready.
+                biased;
                 _ = from.ready.notified() => {}
                 _ = tokio::time::sleep_until(due) => {
                     from.due.store(then, Ordering::Release);
@@ -358,8 +359,13 @@ mod tests {
             assert_eq!(frame.v[2], [-4.0, 8.0, 0.5]);
         }
         assert!(inbox.take(&handover).is_none(), "taken once");
-        // Only the reader clears the due time: the writer goes on offering until it does.
+        // Answered once: the round stays asked for, and the next step does not answer it.
         assert_eq!(handover.due.load(Ordering::Acquire), 0);
+        let (x, v) = state(4.5, 3);
+        assert!(outbox.keep(4, 0.45, &x, &v));
+        assert!(!outbox.offer(&handover, now));
+        assert!(outbox.offer_unasked(&handover), "it is new, unasked");
+        assert_eq!(inbox.take(&handover).expect("a frame").x[0][0], 4.5);
 
         // A NaN is never kept: the good state (and what goes over) stays the last finite one.
         let (mut x, v) = state(5.0, 3);
@@ -543,5 +549,95 @@ mod tests {
         }
         let offered = writer.join().expect("the writer finishes");
         assert!(offered >= 1);
+    }
+
+    /// A state that answers a round the reader asked for ahead (as it took the last state)
+    /// and then no longer asks for, because it withdrew or started its schedule again, is
+    /// dropped, not sent: the next state out is of a step after the new request.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_state_for_a_round_no_longer_asked_for_is_dropped() {
+        use std::time::Duration;
+        use tokio::time::Instant as Tokio;
+        let handover = Handover::new(1);
+        let (mut outbox, mut inbox) = (Outbox::new(1), Inbox::default());
+        let now = Tokio::now();
+        let ahead = now + Duration::from_millis(1);
+        let (x, v) = state(1.0, 1);
+        outbox.keep(1, 0.0, &x, &v);
+        handover
+            .due
+            .store(handover.nanos(now.into_std()), Ordering::Release);
+        assert!(outbox.offer(&handover, now.into_std()));
+        drop(inbox.next(&handover, now, Some(ahead)).await);
+        // The round asked ahead is answered, then the reader withdraws (nobody listens).
+        let (x, v) = state(2.0, 1);
+        outbox.keep(2, 0.0, &x, &v);
+        assert!(outbox.offer(&handover, ahead.into_std()));
+        inbox.withdraw(&handover);
+        let (x, v) = state(3.0, 1);
+        outbox.keep(3, 0.0, &x, &v);
+        assert!(
+            !outbox.offer(&handover, ahead.into_std()),
+            "nothing is asked for"
+        );
+        // Later, a new request, due at once: tick 2's state, waiting in the middle, is not
+        // the answer (kept back like an unasked one, it would go out at once).
+        let later = Tokio::now();
+        let asked = inbox.next(&handover, later, None);
+        tokio::pin!(asked);
+        assert!(
+            tokio::time::timeout(Duration::from_millis(50), asked.as_mut())
+                .await
+                .is_err(),
+            "the stale state went out"
+        );
+        let (x, v) = state(4.0, 1);
+        outbox.keep(4, 0.0, &x, &v);
+        assert!(outbox.offer(&handover, Instant::now()));
+        let frame = asked.await;
+        assert_eq!((frame.tick, frame.x[0][0]), (4, 4.0));
+    }
+
+    /// The reader on a schedule of its own, asking for each round ahead as it takes the last
+    /// one's state, while the writer races through its steps on another thread: every round
+    /// is answered by one state, newer than the last, whole.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_reader_asking_ahead_gets_one_newer_state_a_round_across_threads() {
+        use std::time::Duration;
+        let handover = std::sync::Arc::new(Handover::new(2));
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let writer = {
+            let (handover, stop) = (handover.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let mut outbox = Outbox::new(2);
+                let mut k = 0u64;
+                while !stop.load(Ordering::Acquire) {
+                    k += 1;
+                    let (x, v) = state(k as f64, 2);
+                    outbox.keep(k, k as f64, &x, &v);
+                    outbox.offer(&handover, Instant::now());
+                }
+            })
+        };
+        let mut inbox = Inbox::default();
+        // Rounds a microsecond apart, from now: behind the writer's clock by the time it
+        // looks, so each is answered by the writer's next step.
+        let start = tokio::time::Instant::now();
+        let round = |r: u32| start + Duration::from_micros(u64::from(r));
+        let mut last = 0;
+        for r in 0..2_000 {
+            let frame = inbox.next(&handover, round(r), Some(round(r + 1))).await;
+            assert_eq!(
+                frame.answers,
+                handover.nanos(round(r).into_std()),
+                "round {r}"
+            );
+            assert!(frame.tick > last, "{} after {last}", frame.tick);
+            let k = frame.tick as f64;
+            assert_eq!(frame.x, vec![[k, 0.0, -k], [k, 1.0, -k]]);
+            last = frame.tick;
+        }
+        stop.store(true, Ordering::Release);
+        writer.join().expect("the writer stops");
     }
 }

@@ -410,8 +410,15 @@ impl Stepper {
                     self.blow_up(blowup);
                     return;
                 }
-                // Placed on the pacer's schedule, not by the clock: see `handover`.
-                let scheduled = start.map_or_else(Instant::now, |s| s.at - s.late);
+                // Placed on the pacer's schedule, not by the clock: see `handover`. A
+                // re-anchored schedule starts again at this step.
+                let scheduled = start.map_or_else(Instant::now, |s| {
+                    if s.reanchored {
+                        s.at
+                    } else {
+                        s.at - s.late
+                    }
+                });
                 if !self.publish_frame(scheduled) {
                     self.blow_up(Blowup::NonFinite {
                         tick: self.sim.tick(),

@@ -43,6 +43,9 @@ pub struct Pacer {
     next: Option<Instant>,
     /// When the last paced step started.
     last: Option<Instant>,
+    /// What `last` was before the last wait, for a boundary that takes no step
+    /// ([`Pacer::took_no_step`]).
+    before: Option<Instant>,
     /// Lateness below which the schedule is kept (never less than a period).
     catch_up: Duration,
     missed: u64,
@@ -58,6 +61,7 @@ impl Pacer {
             spin_margin,
             next: None,
             last: None,
+            before: None,
             catch_up: Duration::ZERO,
             missed: 0,
             reanchored: 0,
@@ -109,6 +113,14 @@ impl Pacer {
         self.next = None;
     }
 
+    /// The boundary the last [`Pacer::wait`] returned for took no step (the loop paused or
+    /// stopped there): the last step's start is the one before it, so a loop resumed within
+    /// a period of that step waits for the rest of the period, not for a whole period more.
+    /// A pause then costs the time paused, no more.
+    pub fn took_no_step(&mut self) {
+        self.last = self.before;
+    }
+
     /// Blocks until the next step may start.
     pub fn wait<C: Clock + ?Sized>(&mut self, clock: &C) -> StepStart {
         let Some(period) = self.period else {
@@ -125,6 +137,7 @@ impl Pacer {
                 at = self.wait_until(clock, at, earliest);
             }
             self.next = Some(at + period);
+            self.before = self.last;
             self.last = Some(at);
             return StepStart {
                 at,
@@ -135,6 +148,7 @@ impl Pacer {
         };
 
         let now = self.wait_until(clock, clock.now(), deadline);
+        self.before = self.last;
         self.last = Some(now);
         let late = now - deadline;
         let missed = late >= period;
@@ -559,6 +573,31 @@ mod tests {
         assert_eq!(clock.take_spins(), 0);
         assert_eq!(p.missed(), 0);
         assert_eq!(p.deadline(), None);
+    }
+
+    /// A boundary that pauses takes no step: a resume soon after steps at once when a period
+    /// has passed since the last step, instead of a period after the paused boundary.
+    #[test]
+    fn a_pause_at_a_boundary_costs_the_time_paused_and_no_more() {
+        let clock = FakeClock::new();
+        let mut p = pacer();
+        p.wait(&clock); // a step at 0
+        let s = p.wait(&clock); // the boundary at 10 pauses: no step
+        assert_eq!(clock.at(s.at), ms(10));
+        p.took_no_step();
+        clock.advance(ms(3));
+        p.restart();
+        let s = p.wait(&clock);
+        assert_eq!(clock.at(s.at), ms(13), "at once, 10 ms after the step at 0");
+        // The same boundary taken for a step: the next starts a period after it.
+        clock.advance(ms(1)); // the step at 13
+        p.restart();
+        let s = p.wait(&clock);
+        assert_eq!(
+            clock.at(s.at),
+            ms(23),
+            "never two steps closer than a period"
+        );
     }
 
     #[test]

@@ -289,6 +289,9 @@ impl Stepper {
             self.drain();
             self.expire_drags();
             if self.stop || matches!(self.state, RunState::Paused) {
+                if start.is_some() {
+                    self.pacer.took_no_step();
+                }
                 self.send_events();
                 continue;
             }

@@ -15,15 +15,15 @@
 //! placed by the instant the pacer scheduled it for, not by when it happened to end, so
 //! which step answers a round does not depend on a few microseconds of jitter: on a fixed
 //! schedule of steps and states, every round is answered by the same step of its period. A
-//! pausing loop also hands over, once, a state the publisher has not had. Every step the stepping thread keeps the last
-//! finite state in its own [`Outbox::good`] copy, which is what a roll-back restores and
-//! what is handed over, so no NaN is ever published.
+//! pausing loop also hands over, once, a state the publisher has not had. Every step the
+//! stepping thread keeps the last finite state in its own [`Outbox::good`] copy, which is
+//! what a roll-back restores and what is handed over, so no NaN is ever published.
 //!
 //! Only the reader sets or clears what it asks for: as it takes the state that answers a
 //! round it asks for the next one, so no request is ever lost to a race and a publisher still
 //! encoding the last state does not make the next one miss its step. The writer answers each
-//! round once, with the first step scheduled at or after its due time; a state handed over
-//! for a round the reader has already served is recognised by its tag and skipped.
+//! round once, with the first step scheduled at or after its due time; a state that answers
+//! a round the reader no longer asks for is recognised by its tag and dropped.
 
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Mutex, MutexGuard};

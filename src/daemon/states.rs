@@ -77,7 +77,7 @@ pub(super) async fn publish_state(
         {
             // The next round is asked for as this one's state is taken, while it is encoded.
             let frame = inbox
-                .next(&shared.states, asked, Some(due - period / 4))
+                .next(&shared.states, asked, Some(asked + period))
                 .await;
             if frame.version == sent {
                 continue;

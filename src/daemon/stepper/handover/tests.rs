@@ -99,22 +99,28 @@ fn the_step_that_answers_a_round_is_the_first_scheduled_at_its_due_time() {
     assert_eq!(handover.due.load(Ordering::Acquire), handover.nanos(due));
 }
 
+/// A one-particle hand-over whose reader asked for a round due now, and the writer's tick 1
+/// that answers it, handed over and not yet taken.
+fn a_round_due_now_answered_by_tick_1() -> (Handover, Outbox, Inbox, tokio::time::Instant) {
+    let handover = Handover::new(1);
+    let (mut outbox, inbox) = (Outbox::new(1), Inbox::default());
+    let now = tokio::time::Instant::now();
+    let (x, v) = state(1.0, 1);
+    outbox.keep(1, 0.0, &x, &v);
+    handover
+        .due
+        .store(handover.nanos(now.into_std()), Ordering::Release);
+    assert!(outbox.offer(&handover, now.into_std()));
+    (handover, outbox, inbox, now)
+}
+
 /// As the reader takes the state that answers a round, it asks for the next: a step
 /// that ends while the reader is still busy with the last state answers that round.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_reader_asks_for_the_next_round_as_it_takes_a_state() {
     use std::time::Duration;
-    use tokio::time::Instant as Tokio;
-    let handover = Handover::new(1);
-    let (mut outbox, mut inbox) = (Outbox::new(1), Inbox::default());
-    let now = Tokio::now();
+    let (handover, mut outbox, mut inbox, now) = a_round_due_now_answered_by_tick_1();
     let then = now + Duration::from_millis(1);
-    let (x, v) = state(1.0, 1);
-    outbox.keep(1, 0.001, &x, &v);
-    handover
-        .due
-        .store(handover.nanos(now.into_std()), Ordering::Release);
-    assert!(outbox.offer(&handover, now.into_std()));
     {
         let frame = inbox.next(&handover, now, Some(then)).await;
         assert_eq!(frame.tick, 1);
@@ -241,16 +247,8 @@ async fn a_waiting_reader_gets_every_state_it_asks_for_across_threads() {
 async fn a_state_for_a_round_no_longer_asked_for_is_dropped() {
     use std::time::Duration;
     use tokio::time::Instant as Tokio;
-    let handover = Handover::new(1);
-    let (mut outbox, mut inbox) = (Outbox::new(1), Inbox::default());
-    let now = Tokio::now();
+    let (handover, mut outbox, mut inbox, now) = a_round_due_now_answered_by_tick_1();
     let ahead = now + Duration::from_millis(1);
-    let (x, v) = state(1.0, 1);
-    outbox.keep(1, 0.0, &x, &v);
-    handover
-        .due
-        .store(handover.nanos(now.into_std()), Ordering::Release);
-    assert!(outbox.offer(&handover, now.into_std()));
     drop(inbox.next(&handover, now, Some(ahead)).await);
     // The round asked ahead is answered, then the reader withdraws (nobody listens).
     let (x, v) = state(2.0, 1);

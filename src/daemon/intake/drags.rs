@@ -3,8 +3,8 @@
 use std::collections::HashMap;
 use std::sync::Mutex;
 
-use super::protocol::ForceCmd;
-use super::sync::lock;
+use crate::daemon::stepper::sync::lock;
+use crate::protocol::ForceCmd;
 
 /// Drag puts waiting for the stepping thread, at most one per force id.
 ///

@@ -9,30 +9,30 @@ use zenoh::bytes::ZBytes;
 use zenoh::query::Query;
 use zenoh::sample::Sample;
 
-use super::bus::msgpack;
-use super::drags::Scope;
-use super::protocol::{self, ControlCmd, Error, Event, EventKind, ForceCmd, ParamCmd};
-use super::rate::RateLimits;
-use super::rejections::Rejections;
-use super::stepper::{Admission, Command, Lane, Request, Shared};
-use super::sync::lock;
+use crate::daemon::bus::msgpack;
+use crate::daemon::intake::drags::Scope;
+use crate::daemon::intake::rate::RateLimits;
+use crate::daemon::intake::rejections::Rejections;
+use crate::daemon::stepper::sync::lock;
+use crate::daemon::stepper::{Admission, Command, Lane, Request, Shared};
+use crate::protocol::{self, ControlCmd, Error, Event, EventKind, ForceCmd, ParamCmd};
 
 /// How a command is decoded from its payload.
-pub(super) type Decoder = fn(&[u8], usize) -> Result<Command, Error>;
+pub(crate) type Decoder = fn(&[u8], usize) -> Result<Command, Error>;
 
-pub(super) fn decode_force(p: &[u8], limit: usize) -> Result<Command, Error> {
+pub(crate) fn decode_force(p: &[u8], limit: usize) -> Result<Command, Error> {
     Ok(Command::Force(protocol::decode_bounded::<ForceCmd>(
         p, limit,
     )?))
 }
 
-pub(super) fn decode_param(p: &[u8], limit: usize) -> Result<Command, Error> {
+pub(crate) fn decode_param(p: &[u8], limit: usize) -> Result<Command, Error> {
     Ok(Command::Param(protocol::decode_bounded::<ParamCmd>(
         p, limit,
     )?))
 }
 
-pub(super) fn decode_control(p: &[u8], limit: usize) -> Result<Command, Error> {
+pub(crate) fn decode_control(p: &[u8], limit: usize) -> Result<Command, Error> {
     Ok(Command::Control(protocol::decode_bounded::<ControlCmd>(
         p, limit,
     )?))
@@ -41,27 +41,27 @@ pub(super) fn decode_control(p: &[u8], limit: usize) -> Result<Command, Error> {
 /// What the bus callbacks share: the queue into the stepping thread, the events queue, and
 /// the limits.
 #[derive(Clone)]
-pub(super) struct Inlet {
-    pub(super) requests: SyncSender<Request>,
+pub(crate) struct Inlet {
+    pub(crate) requests: SyncSender<Request>,
     /// Held across a send and its count, so that the queue's order and `Admission::sent`
     /// agree when callbacks of several clients run at once (a snapshot's ticket relies on
     /// it). Never held across a wait: the send does not block.
-    pub(super) send_order: Arc<std::sync::Mutex<()>>,
-    pub(super) admission: Arc<Admission>,
-    pub(super) events: mpsc::UnboundedSender<Event>,
-    pub(super) shared: Arc<Shared>,
-    pub(super) rejections: Arc<Rejections>,
-    pub(super) rates: Arc<RateLimits>,
-    pub(super) max_payload: usize,
-    pub(super) runtime: tokio::runtime::Handle,
+    pub(crate) send_order: Arc<std::sync::Mutex<()>>,
+    pub(crate) admission: Arc<Admission>,
+    pub(crate) events: mpsc::UnboundedSender<Event>,
+    pub(crate) shared: Arc<Shared>,
+    pub(crate) rejections: Arc<Rejections>,
+    pub(crate) rates: Arc<RateLimits>,
+    pub(crate) max_payload: usize,
+    pub(crate) runtime: tokio::runtime::Handle,
 }
 
 impl Inlet {
     /// Queues a request in its lane; a full lane is an error for the sender, never a wait.
-    pub(super) fn send(
+    pub(crate) fn send(
         &self,
         request: Request,
-    ) -> Result<(), (Error, Option<super::stepper::Reply>)> {
+    ) -> Result<(), (Error, Option<crate::daemon::stepper::Reply>)> {
         let lane = Lane::of(&request.command);
         let coalesced = matches!(request.command, Command::Drag { .. });
         if lane == Lane::Commands
@@ -101,7 +101,7 @@ impl Inlet {
 
     /// A put that could not be taken: published as a `rejected` event, or counted into the
     /// next summary when its key and code are past their burst.
-    pub(super) fn reject_put(&self, key: &str, e: &Error) {
+    pub(crate) fn reject_put(&self, key: &str, e: &Error) {
         if !self
             .rejections
             .admit(key, e.code, &e.message, std::time::Instant::now())
@@ -122,10 +122,10 @@ impl Inlet {
     }
 
     /// Queues a request, superseding the waiting drag puts that a force command comes after.
-    pub(super) fn queue(
+    pub(crate) fn queue(
         &self,
         request: Request,
-    ) -> Result<(), (Error, Option<super::stepper::Reply>)> {
+    ) -> Result<(), (Error, Option<crate::daemon::stepper::Reply>)> {
         let force = match &request.command {
             Command::Force(cmd) => Some(cmd.clone()),
             _ => None,
@@ -139,7 +139,7 @@ impl Inlet {
         }
     }
 
-    pub(super) fn on_put(&self, key: &str, decode: Decoder, sample: &Sample) {
+    pub(crate) fn on_put(&self, key: &str, decode: Decoder, sample: &Sample) {
         let payload = sample.payload().to_bytes();
         match decode(&payload, self.max_payload) {
             Ok(Command::Force(cmd @ ForceCmd::Drag { .. })) => self.put_drag(key, cmd),
@@ -179,7 +179,7 @@ impl Inlet {
     /// Answers a query: decode and queue in the bus's callback, so that queries and puts
     /// reach the stepping thread in the order they arrived; then wait for the answer off
     /// the callback and reply on `key`.
-    pub(super) fn on_query(&self, key: String, decode: Decoder, query: Query) {
+    pub(crate) fn on_query(&self, key: String, decode: Decoder, query: Query) {
         let payload = query
             .payload()
             .map(|p| p.to_bytes().into_owned())
@@ -217,7 +217,7 @@ impl Inlet {
     /// Answers `P/snapshot` (whatever payload comes is ignored) from the snapshot desk: the
     /// ticket is taken here, in the bus's callback, so that the answer comes after every
     /// command that arrived before the query; the wait and the encoding are off the callback.
-    pub(super) fn on_snapshot(&self, key: String, query: Query) {
+    pub(crate) fn on_snapshot(&self, key: String, query: Query) {
         let desk = &self.shared.snapshots;
         let ticket = desk.ask(&self.admission, || {
             let wake = Request {
@@ -238,7 +238,7 @@ impl Inlet {
 
 /// Replies to `query` with the encoded answer or the error, without batching (replies
 /// travel with the query's congestion control, which blocks rather than drops).
-pub(super) async fn send_reply(key: &str, query: Query, result: Result<Vec<u8>, Error>) {
+pub(crate) async fn send_reply(key: &str, query: Query, result: Result<Vec<u8>, Error>) {
     let sent = match result {
         Ok(bytes) => {
             query

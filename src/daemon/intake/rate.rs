@@ -9,7 +9,7 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::Instant;
 
-use super::sync::lock;
+use crate::daemon::stepper::sync::lock;
 
 /// A bucket of `burst` tokens refilled at `rate` a second.
 #[derive(Debug)]

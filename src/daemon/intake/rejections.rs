@@ -5,8 +5,8 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use super::protocol::{Code, Event, EventKind};
-use super::sync::lock;
+use crate::daemon::stepper::sync::lock;
+use crate::protocol::{Code, Event, EventKind};
 
 /// How many refusals of one key and code go out one by one within [`Rejections::window`];
 /// the rest of that window's are summed into one event when it closes.

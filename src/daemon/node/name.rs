@@ -20,13 +20,15 @@ use std::time::Duration;
 
 use tokio::sync::{mpsc, watch as signal};
 use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::Subscriber;
 use zenoh::query::ConsolidationMode;
+use zenoh::sample::SampleKind;
 use zenoh::Session;
 
-use super::protocol::{self, Event, EventKind, KeySpace};
-use super::stepper::{Command, Request, Shared};
-use super::sync::lock;
-use super::DaemonError;
+use crate::daemon::error::{zenoh_error, DaemonError};
+use crate::daemon::stepper::sync::lock;
+use crate::daemon::stepper::{Command, Request, Shared};
+use crate::protocol::{self, Event, EventKind, KeySpace};
 
 /// How long a daemon waits for the answers to either question.
 pub(super) const ASK: Duration = Duration::from_millis(500);
@@ -54,7 +56,7 @@ pub(super) async fn holder(
         .get(keys.alive())
         .timeout(ASK)
         .await
-        .map_err(super::node::zenoh_error)?;
+        .map_err(zenoh_error)?;
     let mut held = false;
     while let Ok(reply) = replies.recv_async().await {
         held |= reply.result().is_ok();
@@ -167,6 +169,27 @@ impl Deletes {
     fn withdrawal_failed(&self) {
         *lock(&self.own) = None;
     }
+}
+
+/// Declares this daemon's own liveliness subscriber on `<sim>/alive`, which notes every
+/// delete of it in the [`Deletes`] it returns.
+pub(super) async fn watch_deletes(
+    session: &Session,
+    keys: &KeySpace,
+) -> Result<(Subscriber<()>, Arc<Deletes>), DaemonError> {
+    let deletes = Arc::new(Deletes::new());
+    let seen = deletes.clone();
+    let subscriber = session
+        .liveliness()
+        .declare_subscriber(keys.alive())
+        .callback(move |sample| {
+            if sample.kind() == SampleKind::Delete {
+                seen.saw_delete();
+            }
+        })
+        .await
+        .map_err(zenoh_error)?;
+    Ok((subscriber, deletes))
 }
 
 impl Claim {

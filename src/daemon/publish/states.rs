@@ -9,9 +9,9 @@ use std::time::Duration;
 
 use zenoh::pubsub::Publisher;
 
-use super::node::matching;
-use super::protocol::{self, Dtype};
-use super::stepper::{Inbox, Shared};
+use super::matching;
+use crate::daemon::stepper::{Inbox, Shared};
+use crate::protocol::{self, Dtype};
 
 /// The encodings of the states: `P/state` (arrays of `[x, y, z]`), `P/state/packed`
 /// (little-endian `f64` binaries, the addition `state.packed`) and `P/state/packed/f32`

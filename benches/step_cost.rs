@@ -1,8 +1,8 @@
 //! Cost of one step per integrator on square cloths from 10 x 10 to 100 x 100 particles, and
-//! of derivEval alone, as ns per particle-step; and the floor (`bench::floor`: the same forces
+//! of derivEval alone, as ns per particle-step; and the baseline (`bench::baseline`: the same forces
 //! as one flat loop over f64 arrays) beside particled's rk4 and symplectic Euler, on those
-//! cloths (`step/floor_rk4`, `step/floor_symplectic_euler`) and on every scene of the bench
-//! suite at its `cost_dt` (`floor/<scene>`: `particled_<method>` against `floor_<method>`).
+//! cloths (`step/baseline_rk4`, `step/baseline_symplectic_euler`) and on every scene of the bench
+//! suite at its `cost_dt` (`baseline/<scene>`: `particled_<method>` against `baseline_<method>`).
 //!
 //! The cloth is config/scenes/cloth.toml (structural and shear springs, gravity, wind, two
 //! corners pinned) with its grid resized, 0.01 apart (`particled::bench::scale::cloth`). Criterion reports each benchmark's throughput in
@@ -22,7 +22,7 @@
 //! the timed region.
 
 use criterion::{BenchmarkId, Criterion, Throughput};
-use particled::bench::floor::Floor;
+use particled::bench::baseline::Baseline;
 use particled::bench::suite::suite;
 use particled::sim::{Method, Scene, Simulation, Vec3};
 use std::hint::black_box;
@@ -87,28 +87,28 @@ fn time_steps(sim: &mut Simulation, steps: u64) -> Duration {
     total
 }
 
-/// The floor's methods, as particled's.
-const FLOOR_METHODS: [Method; 2] = [Method::Rk4, Method::SymplecticEuler];
+/// The baseline's methods, as particled's.
+const BASELINE_METHODS: [Method; 2] = [Method::Rk4, Method::SymplecticEuler];
 
-/// Times `steps` floor steps of `method`, back to the start every [`RESET`] steps outside the
+/// Times `steps` baseline steps of `method`, back to the start every [`RESET`] steps outside the
 /// timed region (as [`time_steps`]).
-fn time_floor(floor: &mut Floor, method: Method, h: f64, steps: u64) -> Duration {
+fn time_baseline(baseline: &mut Baseline, method: Method, h: f64, steps: u64) -> Duration {
     let mut total = Duration::ZERO;
     let mut left = steps;
     let mut since_reset = 0;
     while left > 0 {
         if since_reset >= RESET {
-            floor.reset();
+            baseline.reset();
             since_reset = 0;
         }
         let chunk = left.min(RESET - since_reset);
         let start = Instant::now();
         for _ in 0..chunk {
             match method {
-                Method::Rk4 => floor.rk4(h),
-                _ => floor.symplectic_euler(h),
+                Method::Rk4 => baseline.rk4(h),
+                _ => baseline.symplectic_euler(h),
             }
-            black_box(&floor.x);
+            black_box(&baseline.x);
         }
         total += start.elapsed();
         left -= chunk;
@@ -117,23 +117,24 @@ fn time_floor(floor: &mut Floor, method: Method, h: f64, steps: u64) -> Duration
     total
 }
 
-/// particled's rk4 and symplectic Euler against the floor on every bench-suite scene.
-fn floor_cost(c: &mut Criterion) {
+/// particled's rk4 and symplectic Euler against the baseline on every bench-suite scene.
+fn baseline_cost(c: &mut Criterion) {
     for bs in suite(true) {
-        let mut group = c.benchmark_group(format!("floor/{}", bs.name));
+        let mut group = c.benchmark_group(format!("baseline/{}", bs.name));
         group
             .sample_size(10)
             .warm_up_time(Duration::from_millis(300))
             .measurement_time(Duration::from_secs(1));
         let h = bs.cost_dt;
-        for method in FLOOR_METHODS {
+        for method in BASELINE_METHODS {
             let mut sim = bs.scene.build_with(Some(method), Some(h));
             group.bench_function(format!("particled_{method}"), |b| {
                 b.iter_custom(|iters| time_steps(&mut sim, iters))
             });
-            let mut floor = Floor::new(bs.scene.system()).expect("every suite scene has a floor");
-            group.bench_function(format!("floor_{method}"), |b| {
-                b.iter_custom(|iters| time_floor(&mut floor, method, h, iters))
+            let mut baseline =
+                Baseline::new(bs.scene.system()).expect("every suite scene has a baseline");
+            group.bench_function(format!("baseline_{method}"), |b| {
+                b.iter_custom(|iters| time_baseline(&mut baseline, method, h, iters))
             });
         }
         group.finish();
@@ -158,8 +159,8 @@ fn step_cost(c: &mut Criterion) {
         }
         group.finish();
     }
-    for method in FLOOR_METHODS {
-        let mut group = c.benchmark_group(format!("step/floor_{method}"));
+    for method in BASELINE_METHODS {
+        let mut group = c.benchmark_group(format!("step/baseline_{method}"));
         group
             .sample_size(10)
             .warm_up_time(Duration::from_millis(500))
@@ -168,9 +169,9 @@ fn step_cost(c: &mut Criterion) {
             let scene = cloth(n);
             group.throughput(Throughput::Elements(scene.system().len() as u64));
             let h = step_for(method, &scene);
-            let mut floor = Floor::new(scene.system()).expect("the cloth has a floor");
+            let mut baseline = Baseline::new(scene.system()).expect("the cloth has a baseline");
             group.bench_function(BenchmarkId::from_parameter(format!("{n}x{n}")), |b| {
-                b.iter_custom(|iters| time_floor(&mut floor, method, h, iters))
+                b.iter_custom(|iters| time_baseline(&mut baseline, method, h, iters))
             });
         }
         group.finish();
@@ -254,7 +255,7 @@ fn summary(budget: Duration) {
 fn main() {
     let mut c = Criterion::default().configure_from_args();
     step_cost(&mut c);
-    floor_cost(&mut c);
+    baseline_cost(&mut c);
     c.final_summary();
     // Only under `cargo bench` (criterion's test mode runs each case once and stops).
     if std::env::args().any(|a| a == "--bench") {

@@ -1,10 +1,10 @@
-//! The floor (`bench::floor`) against particled's `rk4` and `symplectic_euler` on every
-//! scene of the bench suite: bit for bit at every step where the floor sums in particled's
+//! The baseline (`bench::baseline`) against particled's `rk4` and `symplectic_euler` on every
+//! scene of the bench suite: bit for bit at every step where the baseline sums in particled's
 //! order (every suite scene does), at the step the bench times them at (`cost_dt`, inside
 //! both methods' stability limits) and at the scene's own dt (where the explicit methods
 //! may blow up: then both must). Pinned particles stay where they are.
 
-use particled::bench::floor::Floor;
+use particled::bench::baseline::Baseline;
 use particled::bench::suite::{suite, BenchScene};
 use particled::sim::{Method, Simulation};
 
@@ -32,10 +32,10 @@ fn differing(ours: &[f64], theirs: &[f64]) -> usize {
         .count()
 }
 
-/// Steps particled and the floor side by side at `h`; returns whether the run stayed finite.
-fn compare(bs: &BenchScene, floor: &Floor, method: Method, h: f64) -> bool {
+/// Steps particled and the baseline side by side at `h`; returns whether the run stayed finite.
+fn compare(bs: &BenchScene, baseline: &Baseline, method: Method, h: f64) -> bool {
     let mut sim = bs.scene.build_with(Some(method), Some(h));
-    let mut fl = floor.clone();
+    let mut fl = baseline.clone();
     let (x0, _) = flat(&sim);
     let steps = ((bs.duration / h).round() as usize).min(MAX_STEPS);
     for step in 0..steps {
@@ -61,53 +61,57 @@ fn compare(bs: &BenchScene, floor: &Floor, method: Method, h: f64) -> bool {
 }
 
 #[test]
-fn the_floor_is_particled_bit_for_bit_on_every_suite_scene() {
+fn the_baseline_is_particled_bit_for_bit_on_every_suite_scene() {
     let scenes = suite(true);
     assert_eq!(scenes.len(), 6);
     for bs in &scenes {
-        let floor = Floor::new(bs.scene.system())
-            .unwrap_or_else(|why| panic!("{}: no floor: {why}", bs.name));
-        assert!(floor.bitwise(), "{}: the floor's order differs", bs.name);
-        assert_eq!(floor.len(), bs.scene.system().len());
+        let baseline = Baseline::new(bs.scene.system())
+            .unwrap_or_else(|why| panic!("{}: no baseline: {why}", bs.name));
+        assert!(
+            baseline.bitwise(),
+            "{}: the baseline's order differs",
+            bs.name
+        );
+        assert_eq!(baseline.len(), bs.scene.system().len());
         for method in [Method::Rk4, Method::SymplecticEuler] {
             assert!(
-                compare(bs, &floor, method, bs.cost_dt),
+                compare(bs, &baseline, method, bs.cost_dt),
                 "{} {method} is not stable at cost_dt = {}",
                 bs.name,
                 bs.cost_dt
             );
-            compare(bs, &floor, method, bs.scene.dt);
+            compare(bs, &baseline, method, bs.scene.dt);
         }
     }
 }
 
 #[test]
-fn the_floor_bounces_off_the_planes_as_particled() {
+fn the_baseline_bounces_off_the_planes_as_particled() {
     let bs = suite(true)
         .into_iter()
         .find(|s| s.name == "bouncing")
         .unwrap();
-    let mut floor = Floor::new(bs.scene.system()).unwrap();
+    let mut baseline = Baseline::new(bs.scene.system()).unwrap();
     let h = bs.cost_dt;
-    // Falling from 1 m, the first particle reaches the floor at t = 0.45 s: after that its
+    // Falling from 1 m, the first particle reaches the baseline at t = 0.45 s: after that its
     // vertical velocity must have turned upward at least once.
     let mut rose = false;
     let mut below = false;
     for _ in 0..(bs.duration / h) as usize {
-        let vy = floor.v[0][1];
-        floor.symplectic_euler(h);
-        rose |= vy < 0.0 && floor.v[0][1] > 0.0;
-        below |= floor.x[0][1] < -1e-6;
+        let vy = baseline.v[0][1];
+        baseline.symplectic_euler(h);
+        rose |= vy < 0.0 && baseline.v[0][1] > 0.0;
+        below |= baseline.x[0][1] < -1e-6;
     }
     assert!(rose, "particle 0 never bounced");
-    assert!(!below, "particle 0 went through the floor");
-    floor.reset();
-    assert_eq!(floor.t, 0.0);
-    assert_eq!(floor.x[0], [0.0, 1.0, 0.0]);
+    assert!(!below, "particle 0 went through the baseline");
+    baseline.reset();
+    assert_eq!(baseline.t, 0.0);
+    assert_eq!(baseline.x[0], [0.0, 1.0, 0.0]);
 }
 
 #[test]
-fn the_floor_refuses_what_it_does_not_model() {
+fn the_baseline_refuses_what_it_does_not_model() {
     let text = r#"
         name = "radial"
         [run]
@@ -122,6 +126,6 @@ fn the_floor_refuses_what_it_does_not_model() {
         attract = 1.0
     "#;
     let scene = particled::sim::Scene::parse(text, "radial.toml").unwrap();
-    let why = Floor::new(scene.system()).unwrap_err();
+    let why = Baseline::new(scene.system()).unwrap_err();
     assert!(why.contains("radial"), "{why}");
 }

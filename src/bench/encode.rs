@@ -6,8 +6,8 @@
 //! at the default state rate and at the most one core encodes.
 
 use super::metrics::{spread, Spread};
-use crate::daemon::protocol::{encode_into, Dtype, Packer};
 use crate::daemon::stepper::Frame;
+use crate::protocol::{encode_into, Dtype, Packer};
 use anyhow::Result;
 use std::fmt::Write as _;
 use std::hint::black_box;
@@ -177,7 +177,7 @@ pub fn markdown(rows: &[Row], repeats: usize) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::protocol::{decode, PackedState, State};
+    use crate::protocol::{decode, PackedState, State};
 
     #[test]
     fn both_encodings_of_the_bench_state_say_the_same_and_have_the_sizes_reported() {
@@ -196,7 +196,7 @@ mod tests {
         assert!(r.plain.median > 0.0 && r.packed.median > 0.0 && r.f32.median > 0.0);
 
         let frame = frame(10);
-        let plain: State = decode(&crate::daemon::protocol::encode(&frame.view(true))).unwrap();
+        let plain: State = decode(&crate::protocol::encode(&frame.view(true))).unwrap();
         let mut packer = Packer::default();
         let packed: PackedState = decode(
             packer

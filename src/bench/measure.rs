@@ -1,9 +1,11 @@
 //! What a bench measurement is made of, shared by particled's runs and the peer's: the
-//! guard factor every run uses, sampled positions, the reference they are compared with,
-//! and the measured point.
+//! guard factor every run uses (and the guard run over sampled states, for the runs it
+//! cannot watch step by step), sampled positions, the reference they are compared with, and
+//! the measured point.
 
 use super::metrics::{self, Spread};
 use super::suite::BenchScene;
+use crate::sim::guard::Guard;
 use crate::sim::Vec3;
 
 /// The blow-up guard's energy factor in every bench run: the daemon's default
@@ -117,4 +119,20 @@ impl Point {
     pub fn is_ok(&self) -> bool {
         self.status == "ok"
     }
+}
+
+/// Runs particled's guard over sampled positions `x` and velocities `v` (the peer's and the
+/// baseline's runs, which particled's guard cannot watch step by step).
+pub fn blowup(bs: &BenchScene, x: &Samples, v: &Samples) -> Option<String> {
+    let mut sim = bs.scene.build();
+    let mut guard = Guard::new(&sim, GUARD_FACTOR);
+    let dx = bs.duration / bs.samples as f64;
+    let arrays = |s: &[Vec3]| s.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>();
+    for k in 1..x.count() {
+        sim.restore(k as u64, k as f64 * dx, &arrays(x.at(k)), &arrays(v.at(k)));
+        if let Err(b) = guard.check(&sim, dx) {
+            return Some(b.to_string());
+        }
+    }
+    None
 }

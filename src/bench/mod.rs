@@ -6,8 +6,8 @@
 //! - [`measure`]: what a measurement is: samples, references, points, the guard factor.
 //! - [`run`]: one measured point, and the references.
 //! - [`peer`]: ode_solvers on the same problems (feature `peer`).
-//! - [`floor`]: a hand-written flat-array step, the floor particled's step cost is held to.
-//! - [`tax`]: the floor's work-precision points, and particled's step cost against it.
+//! - [`baseline`]: a hand-written flat-array step, the baseline particled's step cost is held to.
+//! - [`tax`]: the baseline's work-precision points, and particled's step cost against it.
 //! - [`metrics`]: errors, quantiles, the cost of reaching an error level, ratios.
 //! - [`plot`]: SVG plots.
 //! - [`report`]: the CSV, the tables and index.md.
@@ -15,8 +15,8 @@
 //! - [`scale`]: step cost against system size, and steps per second of large cloths.
 //! - [`encode`]: bytes and encode time per message of the plain and the packed state.
 
+pub mod baseline;
 pub mod encode;
-pub mod floor;
 pub mod measure;
 pub mod metrics;
 #[cfg(feature = "peer")]
@@ -57,7 +57,7 @@ pub struct Options {
     pub scenes: Option<Vec<String>>,
     /// The command line, for index.md.
     pub command_line: String,
-    /// Only the per-step cost against the floor (step_cost.csv and index.md's table).
+    /// Only the per-step cost against the baseline (step_cost.csv and index.md's table).
     pub step_cost_only: bool,
     /// Only the scale section (no work-precision sweep, stability maps or penalty report).
     pub scale_only: bool,
@@ -65,7 +65,7 @@ pub struct Options {
     pub penalty_only: bool,
 }
 
-/// The ratio particled's step may be of the floor's: the step's own tax over the arithmetic.
+/// The ratio particled's step may be of the baseline's: the step's own tax over the arithmetic.
 pub const TAX_LIMIT: f64 = 1.2;
 
 /// Seconds each timed run of the step-cost comparison aims at.
@@ -120,7 +120,7 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
     let stab_opts = stability::Options { quick: opts.quick };
     let pen_opts = penalty::Options { quick: opts.quick };
     let scale_opts = scale::Options::new(opts.quick);
-    // Per scene: the step costs against the floor, the reference and the points.
+    // Per scene: the step costs against the baseline, the reference and the points.
     let costs_per_scene = tax::METHODS.len() as u64;
     let total: u64 = if opts.step_cost_only {
         scenes.len() as u64 * costs_per_scene
@@ -147,7 +147,7 @@ pub fn run(opts: &Options) -> Result<Vec<PathBuf>> {
     let mut costs = Vec::new();
     for bs in scenes {
         for method in tax::METHODS {
-            progress.set_message(format!("{}: {method} against the floor", bs.name));
+            progress.set_message(format!("{}: {method} against the baseline", bs.name));
             let target = step_cost_target(opts.quick);
             costs.push(tax::step_cost(&bs, method, opts.repeats.max(5), target));
             progress.inc(1);
@@ -265,7 +265,7 @@ fn sweep_scene(
     opts: &Options,
     progress: &ProgressBar,
 ) -> Vec<Point> {
-    let floor = 1e-11f64.max(reference.error.0);
+    let stop_below = 1e-11f64.max(reference.error.0);
     let mut points = Vec::new();
     for method in Method::ALL {
         progress.set_message(format!("{}: {}", bs.name, method.name()));
@@ -283,7 +283,7 @@ fn sweep_scene(
                 ),
                 None => run::particled_point(bs, reference, method, value, opts.repeats),
             };
-            stop = stop.or_else(|| next_stop(&point, floor, budget(opts.quick)));
+            stop = stop.or_else(|| next_stop(&point, stop_below, budget(opts.quick)));
             points.push(point);
             progress.inc(1);
         }
@@ -316,7 +316,7 @@ fn sweep_scene(
                     ),
                     None => peer::point(bs, reference, solver, value, opts.repeats),
                 };
-                stop = stop.or_else(|| next_stop(&point, floor, budget(opts.quick)));
+                stop = stop.or_else(|| next_stop(&point, stop_below, budget(opts.quick)));
                 points.push(point);
                 progress.inc(1);
             }
@@ -336,9 +336,9 @@ fn sweep_scene(
                     value,
                     why,
                 ),
-                None => tax::floor_point(bs, reference, method, value, opts.repeats),
+                None => tax::baseline_point(bs, reference, method, value, opts.repeats),
             };
-            stop = stop.or_else(|| next_stop(&point, floor, budget(opts.quick)));
+            stop = stop.or_else(|| next_stop(&point, stop_below, budget(opts.quick)));
             points.push(point);
             progress.inc(1);
         }
@@ -347,8 +347,8 @@ fn sweep_scene(
 }
 
 /// Whether a sweep stops after `point`, and why.
-fn next_stop(point: &Point, floor: f64, budget: f64) -> Option<&'static str> {
-    if point.is_ok() && point.final_error <= floor {
+fn next_stop(point: &Point, stop_below: f64, budget: f64) -> Option<&'static str> {
+    if point.is_ok() && point.final_error <= stop_below {
         Some("error already below the reference's own")
     } else if point.warmup * 2.0 > budget {
         Some("over the time budget")
@@ -363,7 +363,7 @@ mod tests {
 
     #[test]
     fn the_bench_guard_is_the_daemon_default() {
-        let daemon = crate::daemon::config::Guard::default().energy_factor;
+        let daemon = crate::daemon::config::GuardSettings::default().energy_factor;
         assert_eq!(GUARD_FACTOR, daemon);
     }
 }

@@ -230,7 +230,7 @@ pub fn point(
     point.warmup = warm;
     point.deriv_evals = evals.get();
     // The same blow-up check as particled's runs, at the sample times.
-    if let Some(b) = super::run::blowup(bs, &samples, &velocities) {
+    if let Some(b) = super::measure::blowup(bs, &samples, &velocities) {
         point.blew_up = true;
         point.status = format!("blowup: {b}");
         return point;

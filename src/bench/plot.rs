@@ -1,5 +1,5 @@
 //! Work-precision plots: log-log error against wall time and against derivative
-//! evaluations, one curve per integrator (particled's, ode_solvers' and the floor's), as SVG.
+//! evaluations, one curve per integrator (particled's, ode_solvers' and the baseline's), as SVG.
 
 use super::measure::Point;
 use anyhow::{anyhow, Result};
@@ -84,7 +84,7 @@ pub fn work_precision(path: &Path, scene: &str, points: &[Point]) -> Result<()> 
             let color = Palette99::pick(i).to_rgba();
             let data: Vec<(f64, f64)> = c.points.iter().map(|p| (p.0, cost(p))).collect();
             // particled's curves thick with circles; ode_solvers' thin with triangles; the
-            // floor's thin with crosses.
+            // baseline's thin with crosses.
             let dashed = c.library != "particled";
             let style = color.stroke_width(if dashed { 1 } else { 2 });
             chart

@@ -98,8 +98,8 @@ fn solvers(points: &[Point], keep: impl Fn(&Point) -> bool) -> Vec<&str> {
     out
 }
 
-/// Whether a point is an integrator's, particled's or a library's: the floor
-/// (`bench::floor`) is a yardstick for the cost of a step, not a contender, and stays out of
+/// Whether a point is an integrator's, particled's or a library's: the baseline
+/// (`bench::baseline`) is a yardstick for the cost of a step, not a contender, and stays out of
 /// the "fastest" and crossover tables (it is in the CSV and the plots).
 pub fn is_integrator(p: &Point) -> bool {
     p.library != super::tax::LIBRARY

@@ -4,7 +4,7 @@
 use super::metrics;
 use super::suite::{BenchScene, ReferenceKind};
 use crate::sim::guard::{Blowup, Guard};
-use crate::sim::{Method, Simulation, StepError, Vec3};
+use crate::sim::{Method, Simulation, StepError};
 use std::time::Instant;
 
 pub use super::measure::{Point, Reference, Samples, GUARD_FACTOR};
@@ -124,22 +124,6 @@ pub fn particled_point(
     point.repeats = repeats;
     point.status = "ok".into();
     point
-}
-
-/// Runs particled's guard over sampled positions `x` and velocities `v` (the peer's and the
-/// floor's runs, which particled's guard cannot watch step by step).
-pub fn blowup(bs: &BenchScene, x: &Samples, v: &Samples) -> Option<String> {
-    let mut sim = bs.scene.build();
-    let mut guard = Guard::new(&sim, GUARD_FACTOR);
-    let dx = bs.duration / bs.samples as f64;
-    let arrays = |s: &[Vec3]| s.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>();
-    for k in 1..x.count() {
-        sim.restore(k as u64, k as f64 * dx, &arrays(x.at(k)), &arrays(v.at(k)));
-        if let Err(b) = guard.check(&sim, dx) {
-            return Some(b.to_string());
-        }
-    }
-    None
 }
 
 /// Dormand-Prince at rtol = atol = `tol` over `ticks` ticks.

@@ -43,7 +43,7 @@ pub struct BenchScene {
     pub stiff: bool,
     /// What the reference means here, for the report.
     pub note: &'static str,
-    /// The step at which particled's rk4 and symplectic Euler are timed against the floor
+    /// The step at which particled's rk4 and symplectic Euler are timed against the baseline
     /// (`bench::tax`): inside both methods' stability limits, so that their states stay
     /// finite however long they run (a fixed-step method's cost does not depend on h).
     pub cost_dt: f64,
@@ -77,14 +77,14 @@ impl BenchScene {
         }
     }
 
-    /// Configured points for the floor (`bench::floor`): its RK4 and symplectic Euler over
+    /// Configured points for the baseline (`bench::baseline`): its RK4 and symplectic Euler over
     /// the same steps as particled's.
-    pub fn floor_points(&self) -> usize {
+    pub fn baseline_points(&self) -> usize {
         2 * self.steps.len()
     }
 
     pub fn points(&self) -> usize {
-        self.particled_points() + self.peer_points() + self.floor_points()
+        self.particled_points() + self.peer_points() + self.baseline_points()
     }
 }
 

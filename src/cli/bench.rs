@@ -19,7 +19,7 @@ pub struct BenchArgs {
     /// chain_1e6, cloth, bouncing).
     #[arg(long, value_delimiter = ',')]
     scenes: Option<Vec<String>>,
-    /// Only the per-step cost of rk4 and symplectic Euler against the floor (a hand-written
+    /// Only the per-step cost of rk4 and symplectic Euler against the baseline (a hand-written
     /// flat-array step): step_cost.csv and index.md, in seconds.
     #[arg(long, conflicts_with = "scale")]
     step_cost_only: bool,

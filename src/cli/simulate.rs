@@ -34,7 +34,7 @@ pub struct SimulateArgs {
     /// stops (exit status 1) when its energy passes the reference plus the external work by
     /// more than this many times the scene's energy scale; 0 checks only for non-finite
     /// states.
-    #[arg(long, value_name = "F", default_value_t = particled::daemon::config::Guard::default().energy_factor)]
+    #[arg(long, value_name = "F", default_value_t = particled::daemon::config::GuardSettings::default().energy_factor)]
     guard_factor: f64,
 }
 

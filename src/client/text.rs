@@ -1,6 +1,6 @@
 //! What the client verbs print: outcome, state, stats and event lines, values, `info`.
 
-use crate::daemon::protocol::{
+use crate::protocol::{
     Event, EventKind, Info, ParamInfo, ParamKind, State, Stats, Vec3, WireValue,
 };
 use std::fmt::Write as _;
@@ -253,7 +253,7 @@ pub fn event_line(event: &Event) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::protocol::{self, Energy, Quantiles};
+    use crate::protocol::{self, Energy, Quantiles};
 
     #[test]
     fn lines_show_what_matters() {
@@ -319,7 +319,7 @@ mod tests {
         assert!(line.starts_with("tick 10 t 0.01 rtf 0.999 step_us p50 1.0 p99 2.0"));
         assert!(line.ends_with(" paused"), "{line}");
         let marked = Stats {
-            newton: Some(protocol::Newton {
+            newton: Some(protocol::NewtonStats {
                 iters: 20,
                 backtracks: 3,
                 converged: false,

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-use super::protocol;
+use crate::protocol;
 
 /// Where `particled run` looks for its settings when none is given.
 pub const DEFAULT_PATH: &str = "config/particled.toml";
@@ -27,13 +27,13 @@ pub struct Settings {
     pub publish: Publish,
     pub commands: Commands,
     pub pacing: Pacing,
-    pub guard: Guard,
+    pub guard: GuardSettings,
 }
 
 /// What the stepping loop does about blow-ups.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct Guard {
+pub struct GuardSettings {
     /// A blow-up is energy above its reference plus the external work by more than this
     /// many times the scene's energy scale; 0 checks only for non-finite states.
     pub energy_factor: f64,
@@ -53,9 +53,9 @@ pub enum BlowupPolicy {
     HalveDt,
 }
 
-impl Default for Guard {
+impl Default for GuardSettings {
     fn default() -> Self {
-        Guard {
+        GuardSettings {
             energy_factor: 100.0,
             policy: BlowupPolicy::Pause,
             max_halvings: 8,
@@ -151,7 +151,7 @@ impl Default for Settings {
             publish: Publish::default(),
             commands: Commands::default(),
             pacing: Pacing::default(),
-            guard: Guard::default(),
+            guard: GuardSettings::default(),
         }
     }
 }

@@ -31,7 +31,7 @@ pub use packed::{Bin, Dtype, PackedState, Packer, DTYPE_F32, DTYPE_F64};
 pub use param::{ParamCmd, WireValue};
 pub use queries::{Info, Keys, ParamInfo, ParamKind, Snapshot};
 pub use state::{
-    Cg, ConstraintStats, Energy, Newton, Quantiles, QueueStats, State, StateCounts, Stats,
+    CgStats, ConstraintStats, Energy, NewtonStats, Quantiles, QueueStats, State, StateCounts, Stats,
 };
 
 /// The protocol version `info` reports.

@@ -41,10 +41,10 @@ pub struct Stats {
     pub deriv_evals: u64,
     /// Implicit integrators only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub cg: Option<Cg>,
+    pub cg: Option<CgStats>,
     /// Implicit integrators only (a protocol addition, announced in `info.additions`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub newton: Option<Newton>,
+    pub newton: Option<NewtonStats>,
     pub energy: Energy,
     pub particles: u32,
     /// Scenes with constraints only (a protocol addition, `stats.constraints`).
@@ -85,7 +85,7 @@ pub struct Quantiles {
 
 /// Conjugate-gradient work in the last implicit step.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Cg {
+pub struct CgStats {
     pub iters: u32,
     pub residual: f64,
 }
@@ -95,7 +95,7 @@ pub struct Cg {
 /// its line search could make no more progress: the simulation goes on from it, and the
 /// blow-up guard, not Newton, decides whether the state is a blow-up.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Newton {
+pub struct NewtonStats {
     /// Newton iterates (linear solves) in the last step.
     pub iters: u32,
     /// Line-search trial points rejected in the last step.

@@ -115,11 +115,11 @@ fn every_reply_and_publication_round_trips() {
         missed: 3,
         reanchored: 1,
         deriv_evals: 1,
-        cg: Some(Cg {
+        cg: Some(CgStats {
             iters: 14,
             residual: 3e-9,
         }),
-        newton: Some(Newton {
+        newton: Some(NewtonStats {
             iters: 3,
             backtracks: 1,
             converged: false,

@@ -139,7 +139,7 @@ pub enum Limit {
     Unknown,
 }
 
-/// The theoretical limits (DESIGN.md: "Integrators: facts to build and test against").
+/// The theoretical limits (docs/design.md, "Integrators: facts to test against").
 pub fn theoretical_limit(method: Method, mode: Mode) -> Limit {
     match (method, mode) {
         (Method::Euler | Method::Midpoint, Mode::Decay) => Limit::At(2.0),

@@ -7,14 +7,12 @@ use std::time::Instant;
 use serde::Serialize;
 
 use super::describe::rtf_param;
-use super::state::{until_reached, Run, RunState};
+use super::run::{until_reached, Run, RunState};
 use super::{Command, Held, Reply, Request, Stepper};
-use crate::daemon::apply::{self, param_error, to_value, RecordedCommand};
 use crate::daemon::clock::Pacer;
-use crate::daemon::protocol::{
-    self, ControlCmd, Error, Event, EventKind, ForceCmd, ParamCmd, WireValue,
-};
-use crate::daemon::sync::lock;
+use crate::daemon::stepper::apply::{self, param_error, to_value, RecordedCommand};
+use crate::daemon::stepper::sync::lock;
+use crate::protocol::{self, ControlCmd, Error, Event, EventKind, ForceCmd, ParamCmd, WireValue};
 
 impl Stepper {
     pub(super) fn handle(&mut self, request: Request) {
@@ -51,7 +49,7 @@ impl Stepper {
                     }
                 };
                 match outcome {
-                    Ok(Some(values)) => self.reply(to, Ok(protocol::encode(&values))),
+                    Ok(Some(values)) => self.hold_reply(to, Ok(protocol::encode(&values))),
                     Ok(None) => {
                         self.energy_moved();
                         if to.is_some() {
@@ -100,7 +98,7 @@ impl Stepper {
             Ok(()) => {
                 let event = self.event(EventKind::Applied, key, cmd);
                 if to.is_some() {
-                    self.reply(to, Ok(protocol::encode(&event)));
+                    self.hold_reply(to, Ok(protocol::encode(&event)));
                 }
                 self.emit(event);
             }
@@ -114,7 +112,7 @@ impl Stepper {
             .with_reason(e.message.clone())
             .with_detail("code", e.code.as_str());
         self.emit(event);
-        self.reply(to, Err(e));
+        self.hold_reply(to, Err(e));
     }
 
     /// An applied `param set` or a reset moved the energy at once: the guard takes a new
@@ -250,7 +248,7 @@ impl Stepper {
                     RunState::Running | RunState::Paused => None,
                 };
                 if let Some((what, run)) = interrupted {
-                    self.reply(
+                    self.hold_reply(
                         run.reply,
                         Err(Error::incorrect_state(format!(
                             "{what} interrupted by pause at tick {}",
@@ -280,7 +278,7 @@ impl Stepper {
             }
             ControlCmd::Reset {} => {
                 if let Some(run) = self.state.interrupt() {
-                    self.reply(
+                    self.hold_reply(
                         run.reply,
                         Err(Error::incorrect_state("interrupted by reset")),
                     );
@@ -329,7 +327,7 @@ impl Stepper {
                     RunState::Until { run, .. } => run.reply.take(),
                     _ => None,
                 };
-                self.reply(
+                self.hold_reply(
                     replaced,
                     Err(Error::incorrect_state("replaced by a later run_until")),
                 );
@@ -352,6 +350,6 @@ impl Stepper {
     fn control_event(&mut self, kind: EventKind, key: &str, cmd: &ControlCmd, to: Option<Reply>) {
         let event = self.event(kind, key, cmd);
         self.emit(event.clone());
-        self.reply(to, Ok(protocol::encode(&event)));
+        self.hold_reply(to, Ok(protocol::encode(&event)));
     }
 }

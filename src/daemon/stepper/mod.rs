@@ -8,19 +8,22 @@
 //! snapshot is copied at a boundary when a query waits for one (`snapshots`), and `info` is
 //! kept encoded; neither goes through the queue.
 //!
-//! The loop is here; beside it: the run state (`state`), the application of commands
+//! The loop is here; beside it: the run state (`run`), the application of commands
 //! (`commands`), failed and blown-up steps (`failure`), the hand-off to the publishers
 //! (`shared`, `handover`, `snapshots`) and what the daemon says of itself (`describe`).
 
+pub mod apply;
 mod commands;
 mod deadman;
 mod describe;
 mod failure;
 mod handover;
+pub mod priority;
 mod queue;
+mod run;
 mod shared;
 mod snapshots;
-mod state;
+pub mod sync;
 
 use std::sync::atomic::{AtomicBool, AtomicU64};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
@@ -30,24 +33,24 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use tokio::sync::{mpsc, oneshot};
 
-use super::apply::RecordedCommand;
-use super::clock::{Pacer, QuantileWindow, RtfMeter, StepStart, SystemClock};
-use super::drags::Drags;
-use super::protocol::{
-    Cg, Code, ConstraintStats, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace, Newton,
-    ParamCmd,
+use crate::daemon::clock::{Pacer, QuantileWindow, RtfMeter, StepStart, SystemClock};
+use crate::daemon::intake::drags::Drags;
+use crate::daemon::record::Recorder;
+use crate::protocol::{
+    CgStats, Code, ConstraintStats, ControlCmd, Error, Event, EventKind, ForceCmd, KeySpace,
+    NewtonStats, ParamCmd,
 };
-use super::record::Recorder;
-use super::sync::lock;
 use crate::sim::guard::{Blowup, Guard};
 use crate::sim::Simulation;
+use apply::RecordedCommand;
 pub use handover::{Frame, Handover, Inbox, Outbox, StateView};
 pub use queue::{Admission, Lane};
+use run::RunState;
 use shared::energy;
 pub use shared::{Board, Latest, Shared};
 use snapshots::SnapshotWriter;
 pub use snapshots::{SnapshotDesk, Ticket};
-use state::RunState;
+use sync::lock;
 
 /// Where a query's answer goes: the encoded reply, or the error for `reply_err`.
 pub type Reply = oneshot::Sender<Result<Vec<u8>, Error>>;
@@ -105,7 +108,7 @@ pub struct StepperOptions {
     /// Start paused instead of running.
     pub paused: bool,
     /// What to do about blow-ups.
-    pub guard: super::config::Guard,
+    pub guard: crate::daemon::config::GuardSettings,
     /// The queue's lanes: the bus side takes a place before it sends, the loop gives it
     /// back as it receives.
     pub admission: Arc<Admission>,
@@ -162,7 +165,7 @@ impl Stepper {
         opts: StepperOptions,
         rx: Receiver<Request>,
         events: mpsc::UnboundedSender<Event>,
-    ) -> Result<(Stepper, Arc<Shared>), super::clock::ClockError> {
+    ) -> Result<(Stepper, Arc<Shared>), crate::daemon::clock::ClockError> {
         let pacer = Pacer::new(sim.dt(), opts.rtf, opts.spin_margin)?.with_catch_up(opts.catch_up);
         let n = sim.system.len();
         let frame = Latest {
@@ -303,10 +306,10 @@ impl Stepper {
         // Anything still waiting learns that the daemon stopped.
         let stopped = || Error::new(Code::Internal, "the daemon is shutting down");
         if let Some(run) = std::mem::replace(&mut self.state, RunState::Paused).into_run() {
-            reply(run.reply, Err(stopped()));
+            reply_now(run.reply, Err(stopped()));
         }
         for request in self.carry.take().into_iter().chain(self.rx.try_iter()) {
-            reply(request.reply, Err(stopped()));
+            reply_now(request.reply, Err(stopped()));
         }
         if let Some(mut recorder) = self.recorder.take() {
             recorder.final_state_of(&self.sim);
@@ -440,7 +443,7 @@ impl Stepper {
                 board.t = self.sim.time();
                 board.deriv_evals = report.deriv_evals as u64;
                 let implicit = self.sim.method().is_implicit();
-                board.cg = implicit.then_some(Cg {
+                board.cg = implicit.then_some(CgStats {
                     iters: report.cg_iters,
                     residual: report.cg_residual,
                 });
@@ -455,7 +458,7 @@ impl Stepper {
                         degraded: degraded + u64::from(report.constraint_degraded),
                     });
                 }
-                board.newton = implicit.then_some(Newton {
+                board.newton = implicit.then_some(NewtonStats {
                     iters: report.newton_iters,
                     backtracks: report.line_search_backtracks,
                     converged: report.converged,
@@ -491,9 +494,10 @@ impl Stepper {
         self.held_events.push(Held::Event(event));
     }
 
-    /// Answers a query, with its event ([`Stepper::emit`]): after the boundary's state is
-    /// handed over, and after the events, so that whoever has the reply can find the event.
-    fn reply(&mut self, to: Option<Reply>, result: Result<Vec<u8>, Error>) {
+    /// Holds a query's answer, to go with its event ([`Stepper::emit`]): it is sent
+    /// ([`reply_now`]) after the boundary's state is handed over, and after the events, so
+    /// that whoever has the reply can find the event.
+    fn hold_reply(&mut self, to: Option<Reply>, result: Result<Vec<u8>, Error>) {
         if let Some(to) = to {
             self.held_replies.push((to, result));
         }
@@ -508,7 +512,7 @@ impl Stepper {
             }
         }
         for (to, result) in self.held_replies.drain(..) {
-            reply(Some(to), result);
+            reply_now(Some(to), result);
         }
     }
 }
@@ -547,7 +551,8 @@ impl Held {
     }
 }
 
-fn reply(to: Option<Reply>, result: Result<Vec<u8>, Error>) {
+/// Sends a query's answer at once (a held one, or one for a query that will never be applied).
+fn reply_now(to: Option<Reply>, result: Result<Vec<u8>, Error>) {
     if let Some(to) = to {
         // The asker may have given up (timed out); nothing to do then.
         let _ = to.send(result);

@@ -2,8 +2,8 @@
 //! the loop's moves between them.
 
 use super::{Reply, Stepper};
-use crate::daemon::protocol::{self, Code, ControlCmd, Error, EventKind};
-use crate::daemon::sync::lock;
+use crate::daemon::stepper::sync::lock;
+use crate::protocol::{self, Code, ControlCmd, Error, EventKind};
 use crate::sim::Simulation;
 
 /// What the loop is doing between commands: exactly one of these at a time.
@@ -76,7 +76,7 @@ impl Stepper {
                     .with_reason("step finished");
                 self.emit(done);
                 let event = self.event(EventKind::Applied, &run.key, &run.cmd);
-                self.reply(run.reply, Ok(protocol::encode(&event)));
+                self.hold_reply(run.reply, Ok(protocol::encode(&event)));
             }
             RunState::Until { run, .. } => self.finish_until(run),
             RunState::Running | RunState::Paused => {}
@@ -90,7 +90,7 @@ impl Stepper {
             .event(EventKind::Paused, &run.key, &run.cmd)
             .with_reason("run_until reached its time");
         self.emit(event.clone());
-        self.reply(run.reply, Ok(protocol::encode(&event)));
+        self.hold_reply(run.reply, Ok(protocol::encode(&event)));
     }
 
     /// Pauses, and answers a `step` or `run_until` in progress with the failure.
@@ -98,7 +98,7 @@ impl Stepper {
         let previous = std::mem::replace(&mut self.state, RunState::Paused);
         self.enter(RunState::Paused);
         if let Some(run) = previous.into_run() {
-            self.reply(
+            self.hold_reply(
                 run.reply,
                 Err(Error::new(Code::Internal, format!("step failed: {reason}"))),
             );

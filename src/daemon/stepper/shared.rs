@@ -10,9 +10,9 @@ use std::time::Instant;
 use super::handover::Handover;
 use super::Stepper;
 use crate::daemon::clock::{QuantileWindow, RtfMeter};
-use crate::daemon::drags::Drags;
-use crate::daemon::protocol::{Cg, ConstraintStats, Energy, Newton, Stats};
-use crate::daemon::sync::lock;
+use crate::daemon::intake::drags::Drags;
+use crate::daemon::stepper::sync::lock;
+use crate::protocol::{CgStats, ConstraintStats, Energy, NewtonStats, Stats};
 use crate::sim::{Method, Simulation};
 
 /// The tick and time of the newest good state, for what goes out between states (events).
@@ -38,8 +38,8 @@ pub struct Board {
     pub dt: f64,
     pub rtf_target: f64,
     pub deriv_evals: u64,
-    pub cg: Option<Cg>,
-    pub newton: Option<Newton>,
+    pub cg: Option<CgStats>,
+    pub newton: Option<NewtonStats>,
     pub constraints: Option<ConstraintStats>,
     /// Implicit steps that ended unconverged since the start.
     pub unconverged: u64,

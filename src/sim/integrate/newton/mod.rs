@@ -6,9 +6,9 @@ mod search;
 
 use super::cg::{Cg, CgError, CgReport, Filter, Start};
 use super::contact::Contacts;
-use super::matrix::SystemMatrix;
 use super::{Curvature, Settings, StepError, StepReport, BDF2_ENERGY_SLACK};
 use crate::sim::lanes::{Lanes, LanesError};
+use crate::sim::matrix::SystemMatrix;
 use crate::sim::system::ParticleSystem;
 use crate::sim::Vec3;
 
@@ -339,11 +339,12 @@ impl Newton {
     /// (every accepted point lowers the incremental potential, up to what rounding can
     /// tell), and mark the step.
     ///
-    /// Acceptance: |S R| <= `newton_tol` * s + floor. s = max(|b|, |g f| at the first
+    /// Acceptance: |S R| <= `newton_tol` * s + rounding. s = max(|b|, |g f| at the first
     /// iterate) is the step's impulse scale (a force that varies in time can make b
-    /// vanish); the start iterate itself is accepted against max(|b|, |g f| there); the floor, 16 eps g max|Jx_ii| max|x_i| sqrt(n_free), is the residual
-    /// that rounding x1 alone produces, so a system at rest in equilibrium is accepted
-    /// instead of chasing round-off.
+    /// vanish); the start iterate itself is accepted against max(|b|, |g f| there); the
+    /// rounding term, 16 eps g max|Jx_ii| max|x_i| sqrt(n_free), is the residual that
+    /// rounding x1 alone produces, so a system at rest in equilibrium is accepted instead of
+    /// chasing round-off.
     fn iterate(
         &mut self,
         sys: &mut ParticleSystem,
@@ -353,7 +354,7 @@ impl Newton {
         report: &mut StepReport,
     ) -> Result<(), StepError> {
         let g = if self.bdf2 { 2.0 * h / 3.0 } else { h };
-        let floor = self.rounding_floor(sys, g);
+        let rounding = self.rounding_residual(sys, g);
         let t1 = sys.t + h;
         // The start's residual replaces b in `rhs` (the first direction is already solved).
         let mut current = self.evaluate(sys, h, t1);
@@ -364,15 +365,15 @@ impl Newton {
         let mut scale = b;
         let start = current.r;
         let relative = |r: f64, scale: f64| if scale > 0.0 { r / scale } else { 0.0 };
-        if current.r <= settings.newton_tol * b.max(current.hf) + floor {
+        if current.r <= settings.newton_tol * b.max(current.hf) + rounding {
             // The start iterate (x0 + h v0, contacts stopped) already solves the step to
-            // tolerance: a system at rest in equilibrium, or lying on a floor.
+            // tolerance: a system at rest in equilibrium, or lying on a plane.
             report.newton_residual = relative(current.r, b.max(current.hf));
             return Ok(());
         }
         let mut accepted_any = false;
         // How far each correction's CG solve goes (inexact Newton): its relative residual
-        // is the progress so far |R_k| / |R_0|, at most 0.1. (A floor at what acceptance
+        // is the progress so far |R_k| / |R_0|, at most 0.1. (A lower bound at what acceptance
         // still asks, newton_tol s / |R_k| / 2, saved a fifth of the CG iterations on a
         // folding cloth but doubled the marked steps of a dragged cloth on a floor.)
         let forcing = |r: f64| (r / start).min(0.1);
@@ -404,7 +405,7 @@ impl Newton {
                     continue;
                 }
                 None => {
-                    report.converged = current.r <= settings.newton_tol * scale + floor;
+                    report.converged = current.r <= settings.newton_tol * scale + rounding;
                     report.newton_residual = relative(current.r, scale);
                     return Ok(());
                 }
@@ -416,7 +417,7 @@ impl Newton {
                 scale = scale.max(current.hf);
             }
             report.newton_residual = relative(current.r, scale);
-            if current.r <= settings.newton_tol * scale + floor {
+            if current.r <= settings.newton_tol * scale + rounding {
                 return Ok(());
             }
             if report.newton_iters >= settings.newton_max_iter {

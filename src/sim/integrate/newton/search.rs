@@ -162,7 +162,7 @@ impl Newton {
     /// 16 eps g max|A_ii - m_i I| / g^2 max|x_i| sqrt(n_free), with A the step's matrix at
     /// its start (|A_ii - m_i I| / g^2 bounds the stiffness |Jx_ii|, with the damping's
     /// |Jv_ii| / g added).
-    pub(super) fn rounding_floor(&self, sys: &ParticleSystem, g: f64) -> f64 {
+    pub(super) fn rounding_residual(&self, sys: &ParticleSystem, g: f64) -> f64 {
         let p = &sys.particles;
         let (mut stiffness, mut extent, mut free) = (0.0f64, 0.0f64, 0usize);
         for (i, (a, x)) in self.a.diag.iter().zip(&p.x).enumerate() {

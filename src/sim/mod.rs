@@ -20,6 +20,7 @@ pub mod force;
 pub mod guard;
 pub mod integrate;
 pub mod lanes;
+pub mod matrix;
 pub mod params;
 pub mod particles;
 pub mod scene;

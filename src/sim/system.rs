@@ -3,8 +3,8 @@
 use super::collide::{Contacts, Plane};
 use super::constraint::{check_rank, ConstraintError, Constraints, NamedConstraint, Row};
 use super::force::{Eval, Force, ForceMut, Forces, JacobianMode, UserForces};
-use super::integrate::SystemMatrix;
 use super::lanes::Lanes;
+use super::matrix::SystemMatrix;
 use super::particles::Particles;
 use super::sparse::BlockSparse;
 use super::Vec3;

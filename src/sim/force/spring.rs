@@ -1,8 +1,8 @@
 //! Damped springs in bulk: one object holds every spring of a chain or a cloth.
 
 use super::{no_field, Eval, JacobianMode};
-use crate::sim::integrate::EdgeBlock;
 use crate::sim::lanes::Lanes;
+use crate::sim::matrix::EdgeBlock;
 use crate::sim::params::{Param, ParamError, Value};
 use crate::sim::sparse::BlockSparse;
 use crate::sim::{Mat3, Vec3};

@@ -11,7 +11,6 @@ mod dop853;
 mod dopri5;
 mod explicit;
 mod implicit;
-mod matrix;
 mod newton;
 mod xpbd;
 
@@ -20,7 +19,6 @@ pub use dop853::Dop853;
 pub use dopri5::Dopri5;
 pub use explicit::{Euler, Midpoint, Rk4, SymplecticEuler};
 pub use implicit::{Bdf2, ImplicitEuler};
-pub use matrix::{EdgeBlock, SystemMatrix};
 pub use xpbd::Xpbd;
 
 use super::system::ParticleSystem;

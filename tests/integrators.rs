@@ -362,7 +362,7 @@ fn decay_factor(method: Method, hk: f64) -> f64 {
 
 #[test]
 fn real_axis_stability_limits_match_the_stability_polynomials() {
-    // DESIGN.md: Euler and midpoint 2, RK4 2.7853.
+    // Euler and midpoint 2, RK4 2.7853 (docs/design.md, "Integrators: facts to test against").
     for (method, limit) in [
         (Method::Euler, 2.0),
         (Method::Midpoint, 2.0),
@@ -385,7 +385,8 @@ fn real_axis_stability_limits_match_the_stability_polynomials() {
 fn imaginary_axis_energy_factor_is_the_stability_polynomial_modulus() {
     let w = 5.0;
     for (method, hws) in [
-        // DESIGN.md: Euler and midpoint unstable for every h; RK4 stable up to 2 sqrt 2.
+        // Euler and midpoint unstable for every h; RK4 stable up to 2 sqrt 2 (docs/design.md,
+        // the same section).
         (Method::Euler, vec![0.01, 0.3, 1.0]),
         (Method::Midpoint, vec![0.01, 0.3, 1.0]),
         (

@@ -187,7 +187,8 @@ fn every_integrator_converges_at_its_order_on_a_windy_chain() {
 // ---------------------------------------------------------------------------------------
 // Dormand-Prince 5(4): stability on the real axis.
 
-/// DESIGN.md: Dormand-Prince 5(4)'s real-axis stability limit, h times |eigenvalue|.
+/// Dormand-Prince 5(4)'s real-axis stability limit, h times |eigenvalue| (docs/design.md,
+/// "Integrators: facts to test against").
 const DP_LIMIT: f64 = 3.3066;
 
 /// Dormand-Prince's stability polynomial (of the fifth-order solution it propagates): on

@@ -18,8 +18,8 @@ use std::time::{Duration, Instant};
 
 use particled::daemon::bus::{free_loopback_port, loopback_config};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, Stats};
 use particled::daemon::{Daemon, DaemonConfig};
+use particled::protocol::{self, Stats};
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {

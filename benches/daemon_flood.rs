@@ -40,11 +40,11 @@ use std::time::{Duration, Instant};
 
 use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
 use particled::daemon::config::{Priority, Settings};
-use particled::daemon::protocol::{
-    self, ControlCmd, Event, EventKind, ForceCmd, ParamCmd, Stats, WireValue,
-};
 use particled::daemon::{Daemon, DaemonConfig};
 use particled::headless::load_scene;
+use particled::protocol::{
+    self, ControlCmd, Event, EventKind, ForceCmd, ParamCmd, Stats, WireValue,
+};
 use zenoh::qos::CongestionControl;
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {

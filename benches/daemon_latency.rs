@@ -29,9 +29,9 @@ use std::time::{Duration, Instant};
 
 use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, ForceCmd, State, Stats};
 use particled::daemon::{Daemon, DaemonConfig};
 use particled::headless::load_scene;
+use particled::protocol::{self, ForceCmd, State, Stats};
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {

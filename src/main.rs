@@ -6,7 +6,7 @@ mod cli;
 
 use anyhow::Result;
 use clap::Parser;
-use cli::client::{self, Verb};
+use cli::verbs::{self, Verb};
 use cli::{bench, daemon, simulate, Cli, Command};
 
 fn main() -> Result<()> {
@@ -17,8 +17,8 @@ fn main() -> Result<()> {
         Command::Replay(args) => daemon::replay(args),
         Command::Simulate(args) => simulate::simulate(args),
         Command::Bench(args) => bench::bench(args),
-        Command::Info(args) => client::run(args.conn, Verb::Info),
-        Command::Watch(args) => client::run(
+        Command::Info(args) => verbs::run(args.conn, Verb::Info),
+        Command::Watch(args) => verbs::run(
             args.conn,
             Verb::Watch {
                 stream: args.stream,
@@ -27,13 +27,13 @@ fn main() -> Result<()> {
                 json: args.json,
             },
         ),
-        Command::Force(args) => client::run(args.conn, Verb::Force(args.op)),
+        Command::Force(args) => verbs::run(args.conn, Verb::Force(args.op)),
         Command::Param(args) => {
-            if let client::param::ParamOp::Set { values } = &args.op {
-                client::param::check_distinct(values);
+            if let verbs::param::ParamOp::Set { values } = &args.op {
+                verbs::param::check_distinct(values);
             }
-            client::run(args.conn, Verb::Param(args.op))
+            verbs::run(args.conn, Verb::Param(args.op))
         }
-        Command::Ctl(args) => client::run(args.conn, Verb::Ctl(args.op)),
+        Command::Ctl(args) => verbs::run(args.conn, Verb::Ctl(args.op)),
     }
 }

@@ -13,8 +13,8 @@ use std::fmt;
 use std::io::Read;
 use std::path::Path;
 
-use crate::daemon::apply::apply_to_sim;
 use crate::daemon::record::{Entry, ReadError, Reader, StateRecord, StepFailureRecord};
+use crate::daemon::stepper::apply::apply_to_sim;
 use crate::sim::{Scene, SceneError, Simulation, Vec3};
 
 /// How strict to be.

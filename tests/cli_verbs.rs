@@ -7,9 +7,9 @@ use std::time::{Duration, Instant};
 use particled::client::Client;
 use particled::daemon::bus::{free_loopback_port, loopback_config, loopback_endpoint, open};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::Snapshot;
 use particled::daemon::{Daemon, DaemonConfig, DaemonHandle};
 use particled::headless::load_scene;
+use particled::protocol::Snapshot;
 
 /// How long any one wait in these tests may take before the test fails instead of hanging.
 const DEADLINE: Duration = Duration::from_secs(10);

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{
+use particled::protocol::{
     self, ControlCmd, Error, Event, ForceCmd, Info, Message, ParamCmd, Snapshot, State, Stats,
 };
 use particled::sim::scene::Scene;

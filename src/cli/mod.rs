@@ -3,9 +3,9 @@
 //! `ctl`). `main` parses and dispatches; the verbs do the work.
 
 pub mod bench;
-pub mod client;
 pub mod daemon;
 pub mod simulate;
+pub mod verbs;
 
 use clap::{Parser, Subcommand};
 
@@ -31,15 +31,15 @@ pub enum Command {
     /// Re-run a recording (particled run --record) and check its states bit for bit.
     Replay(daemon::ReplayArgs),
     /// Show what a running daemon simulates: integrator, keys, and every parameter.
-    Info(client::info::InfoArgs),
+    Info(verbs::info::InfoArgs),
     /// Print a daemon's state, stats or events as they are published, one line each.
-    Watch(client::watch::WatchArgs),
+    Watch(verbs::watch::WatchArgs),
     /// Apply, move or clear user forces on a running daemon.
-    Force(client::force::ForceArgs),
+    Force(verbs::force::ForceArgs),
     /// Set or read a running daemon's parameters.
-    Param(client::param::ParamArgs),
+    Param(verbs::param::ParamArgs),
     /// Run control: pause, resume, reset, step, run until a time.
-    Ctl(client::ctl::CtlArgs),
+    Ctl(verbs::ctl::CtlArgs),
 }
 
 impl Command {

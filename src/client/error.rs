@@ -1,7 +1,7 @@
 //! Why a client request failed, and the exit status the CLI gives each reason.
 
 use crate::daemon::bus::BusError;
-use crate::daemon::protocol::{self, ProtocolError};
+use crate::protocol::{self, ProtocolError};
 use std::time::Duration;
 
 /// Why a client request did not produce what was asked.

@@ -14,8 +14,8 @@
 //! `error` ([`ClientError`] and its exit statuses), `parse` (command-line values), `text`
 //! (what the verbs print).
 //!
-//! [`Event`]: crate::daemon::protocol::Event
-//! [`protocol::Error`]: crate::daemon::protocol::Error
+//! [`Event`]: crate::protocol::Event
+//! [`protocol::Error`]: crate::protocol::Error
 
 mod connect;
 mod error;

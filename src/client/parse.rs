@@ -1,6 +1,6 @@
 //! Command-line values: seconds, parameter values and assignments, vectors.
 
-use crate::daemon::protocol::{Vec3, WireValue};
+use crate::protocol::{Vec3, WireValue};
 use std::time::Duration;
 
 /// Parses a positive, finite number of seconds.

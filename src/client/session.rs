@@ -15,7 +15,7 @@ use zenoh::Session;
 use super::connect::ConnectArgs;
 use super::error::{without_source_locations, zenoh_error, ClientError};
 use crate::daemon::bus::{self, msgpack, BusError};
-use crate::daemon::protocol::{
+use crate::protocol::{
     self, ControlCmd, Event, ForceCmd, Info, KeySpace, Message, ParamCmd, Snapshot, WireValue,
 };
 

@@ -242,7 +242,7 @@ pub fn encode<T: Serialize + ?Sized>(value: &T) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::protocol::tests::{bad_request, python};
+    use crate::protocol::tests::{bad_request, python};
     use serde_json::json;
 
     #[test]

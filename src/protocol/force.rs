@@ -166,8 +166,8 @@ fn valid_client(client: Option<&str>) -> Result<(), Error> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::protocol::decode;
-    use crate::daemon::protocol::tests::python;
+    use crate::protocol::decode;
+    use crate::protocol::tests::python;
     use serde_json::json;
 
     #[test]

@@ -214,8 +214,8 @@ impl<'de> Visitor<'de> for WireValueVisitor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::protocol::decode;
-    use crate::daemon::protocol::tests::{bad_request, python};
+    use crate::protocol::decode;
+    use crate::protocol::tests::{bad_request, python};
     use serde_json::json;
 
     #[test]

@@ -11,9 +11,7 @@ use crate::payloads::corpus;
 use crate::{put, Collected};
 use particled::daemon::bus::msgpack;
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{
-    self, ControlCmd, Event, EventKind, ForceCmd, ParamCmd, Snapshot,
-};
+use particled::protocol::{self, ControlCmd, Event, EventKind, ForceCmd, ParamCmd, Snapshot};
 use serde_json::json;
 use zenoh::Session;
 

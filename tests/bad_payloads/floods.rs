@@ -9,7 +9,7 @@ use crate::common_daemon::{detail_code, within, Rig, TIMEOUT};
 use crate::{put, Collected};
 use particled::daemon::bus::msgpack;
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, Event, EventKind, ForceCmd, ParamCmd, WireValue};
+use particled::protocol::{self, Event, EventKind, ForceCmd, ParamCmd, WireValue};
 use zenoh::qos::CongestionControl;
 use zenoh::Session;
 

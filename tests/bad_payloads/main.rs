@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use common_daemon::{within, TIMEOUT};
 use particled::daemon::bus::msgpack;
-use particled::daemon::protocol::{self, Event};
+use particled::protocol::{self, Event};
 use serde_json::Value;
 use zenoh::qos::CongestionControl;
 use zenoh::Session;

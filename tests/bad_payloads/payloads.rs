@@ -6,7 +6,7 @@ use std::cell::Cell;
 use std::collections::BTreeMap;
 
 use crate::common_daemon::python;
-use particled::daemon::protocol::{self, ControlCmd, ForceCmd, ParamCmd, WireValue};
+use particled::protocol::{self, ControlCmd, ForceCmd, ParamCmd, WireValue};
 use serde_json::{json, Value};
 
 /// A payload that is refused whole or, if a mutation left it valid, a command to account for.

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use crate::common_daemon::{within, Rig};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, State};
+use particled::protocol::{self, State};
 use zenoh::handlers::FifoChannel;
 
 /// The scene's step.

@@ -10,7 +10,7 @@ use crate::common::python;
 use crate::common_daemon::{Events, Rig, TIMEOUT};
 use crate::{detail, drag_of, root, within_for};
 use particled::daemon::bus::loopback_endpoint;
-use particled::daemon::protocol::{Event, EventKind, ForceCmd};
+use particled::protocol::{Event, EventKind, ForceCmd};
 use serde_json::json;
 
 /// Kill to release: the socket closes with the process.

@@ -40,9 +40,7 @@ use std::time::{Duration, Instant};
 
 use common_daemon::within;
 use particled::daemon::bus::{loopback_endpoint, open, zenoh_config, BusOptions};
-use particled::daemon::protocol::{
-    self, Event, ForceCmd, KeySpace, ParamCmd, Snapshot, State, WireValue,
-};
+use particled::protocol::{self, Event, ForceCmd, KeySpace, ParamCmd, Snapshot, State, WireValue};
 use zenoh::Session;
 
 fn root() -> PathBuf {

@@ -10,10 +10,8 @@ use particled::daemon::bus::{
     free_loopback_port, loopback_endpoint, msgpack, open, zenoh_config, BusOptions, Mode,
 };
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{
-    self, Event, EventKind, ForceCmd, KeySpace, Snapshot, WireValue,
-};
 use particled::daemon::{Daemon, DaemonConfig, DaemonHandle};
+use particled::protocol::{self, Event, EventKind, ForceCmd, KeySpace, Snapshot, WireValue};
 use serde_json::json;
 use zenoh::Session;
 

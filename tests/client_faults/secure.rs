@@ -8,10 +8,10 @@ use crate::common_daemon::{ask, particle_on_line, within, Events};
 use crate::{set_param, shipped, shipped_config, Ticks};
 use particled::daemon::bus::{free_loopback_port, msgpack, open};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{
+use particled::daemon::{Daemon, DaemonConfig};
+use particled::protocol::{
     self, ControlCmd, Event, EventKind, ForceCmd, ParamCmd, Snapshot, WireValue,
 };
-use particled::daemon::{Daemon, DaemonConfig};
 use serde_json::json;
 use zenoh::Session;
 

@@ -8,11 +8,11 @@ use std::time::Duration;
 
 use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{
+use particled::daemon::{Daemon, DaemonConfig, DaemonHandle};
+use particled::protocol::{
     self, ControlCmd, Error, Event, EventKind, ForceCmd, Info, KeySpace, Message, ParamCmd,
     Snapshot,
 };
-use particled::daemon::{Daemon, DaemonConfig, DaemonHandle};
 use serde::Serialize;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::pubsub::Subscriber;

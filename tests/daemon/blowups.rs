@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 use crate::common_daemon::{ask_raw, within, Rig, TIMEOUT};
 use crate::{constant, eventually, set_params};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, Code, ControlCmd, Event, EventKind, ParamCmd, WireValue};
+use particled::protocol::{self, Code, ControlCmd, Event, EventKind, ParamCmd, WireValue};
 use serde_json::json;
 
 /// Pulls particle_on_line's particle with 10 N and switches to explicit Euler at `dt`.

@@ -6,7 +6,7 @@ use std::path::Path;
 use crate::common_daemon::{within, Rig};
 use crate::set_params;
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, Code, ControlCmd, ForceCmd, Stats, WireValue};
+use particled::protocol::{self, Code, ControlCmd, ForceCmd, Stats, WireValue};
 
 fn constrained() -> particled::sim::Scene {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))

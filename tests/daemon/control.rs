@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use crate::common_daemon::{self, ask_raw, detail_code, python, Rig};
 use crate::{constant, set_params};
-use particled::daemon::protocol::{self, Code, ControlCmd, EventKind, WireValue};
+use particled::protocol::{self, Code, ControlCmd, EventKind, WireValue};
 use serde_json::json;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

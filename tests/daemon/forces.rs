@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use crate::common_daemon::{ask, within, Rig, TIMEOUT};
 use crate::{constant, set_params, DAMPING, DT, MASS, PENALTY_K};
-use particled::daemon::protocol::{self, Code, ControlCmd, Event, EventKind, ForceCmd, WireValue};
+use particled::protocol::{self, Code, ControlCmd, Event, EventKind, ForceCmd, WireValue};
 use serde_json::json;
 
 /// Bound on |y - y_eq| after `t` seconds of the damped oscillation across the line, started at
@@ -212,7 +212,7 @@ async fn a_force_of_a_client_that_is_not_alive_is_refused() {
 async fn eventually_ok<T, F, Fut>(mut f: F) -> T
 where
     F: FnMut() -> Fut,
-    Fut: std::future::Future<Output = Result<T, particled::daemon::protocol::Error>>,
+    Fut: std::future::Future<Output = Result<T, particled::protocol::Error>>,
 {
     let start = Instant::now();
     loop {

@@ -9,8 +9,8 @@ use std::time::Duration;
 use crate::common_daemon::{connect, particle_on_line, within, Rig, TIMEOUT};
 use particled::daemon::bus::{free_loopback_port, loopback_config};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, Code, ControlCmd, EventKind, Info};
 use particled::daemon::{Daemon, DaemonConfig, DaemonError, Ended};
+use particled::protocol::{self, Code, ControlCmd, EventKind, Info};
 use zenoh::query::ConsolidationMode;
 use zenoh::sample::SampleKind;
 

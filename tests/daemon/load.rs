@@ -8,7 +8,7 @@ use crate::common_daemon::{detail_code, particle_on_line, within, Rig, TIMEOUT};
 use crate::{constant, set_params};
 use particled::daemon::bus::msgpack;
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, Code, ControlCmd, EventKind, Stats, WireValue};
+use particled::protocol::{self, Code, ControlCmd, EventKind, Stats, WireValue};
 
 /// Puts and gets sent back to back, without waiting for any answer, apply in the order they
 /// were sent: the `applied` events carry the values in sending order and the last one wins.

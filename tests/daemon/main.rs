@@ -17,7 +17,7 @@ mod publishing;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use particled::daemon::protocol::{ForceCmd, ParamCmd, WireValue};
+use particled::protocol::{ForceCmd, ParamCmd, WireValue};
 
 /// The scene's step.
 const DT: f64 = 0.001;

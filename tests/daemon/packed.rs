@@ -7,7 +7,7 @@ use std::sync::{Arc, Mutex};
 use crate::common_daemon::{within, Rig, TIMEOUT};
 use crate::eventually;
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, ControlCmd, PackedState, State};
+use particled::protocol::{self, ControlCmd, PackedState, State};
 use zenoh::pubsub::Subscriber;
 
 fn bits(values: &[[f64; 3]]) -> Vec<u64> {

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use crate::common_daemon::{ask, ask_raw, within, Rig, TIMEOUT};
 use crate::{constant, eventually, set_params, DT, PENALTY_K};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{
+use particled::protocol::{
     self, ControlCmd, EventKind, ForceCmd, Info, ParamKind, Snapshot, State, WireValue,
 };
 

@@ -11,10 +11,10 @@ use std::time::Duration;
 use crate::commands::{payload, Kind, KINDS};
 use crate::count;
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, Code, ControlCmd, Event, EventKind, KeySpace, Snapshot};
 use particled::daemon::stepper::{
     Admission, Command, Lane, Request, Shared, Stepper, StepperOptions,
 };
+use particled::protocol::{self, Code, ControlCmd, Event, EventKind, KeySpace, Snapshot};
 use particled::sim::Scene;
 use proptest::prelude::*;
 use proptest::test_runner::{Config as ProptestConfig, TestCaseError, TestRunner};
@@ -338,7 +338,7 @@ fn apply_one(lp: &mut Loop, kind: Kind, bytes: &[u8]) -> Result<(), TestCaseErro
             );
         }
     }
-    let info = particled::daemon::sync::lock(&lp.shared.info).clone();
+    let info = particled::daemon::stepper::sync::lock(&lp.shared.info).clone();
     let info: Result<protocol::Info, _> = protocol::decode(&info);
     prop_assert!(info.is_ok(), "{:?}", info.err());
     Ok(())

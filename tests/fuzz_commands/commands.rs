@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 
 use crate::mp::{any_value, encode_mp, float, int, leaf, s, string, vec3, Mp};
-use particled::daemon::protocol::{self, ControlCmd, ForceCmd, ParamCmd, WireValue};
+use particled::protocol::{self, ControlCmd, ForceCmd, ParamCmd, WireValue};
 use proptest::prelude::*;
 
 /// Which command key a payload goes to.

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use crate::commands::{command_map, mutated, KINDS};
 use crate::count;
 use crate::mp::encode_mp;
-use particled::daemon::protocol::{self, Code, ControlCmd, ForceCmd, Message, ParamCmd};
+use particled::protocol::{self, Code, ControlCmd, ForceCmd, Message, ParamCmd};
 use proptest::prelude::*;
 use proptest::test_runner::{Config as ProptestConfig, TestCaseError, TestRunner};
 

@@ -8,7 +8,7 @@ use crate::{
     start_daemon, temp_dir, text, wait_until_ready,
 };
 use particled::client::{ClientError, ConnectArgs};
-use particled::daemon::protocol::{Code, Error};
+use particled::protocol::{Code, Error};
 use serde_json::Value;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::PathBuf;

@@ -11,9 +11,9 @@ mod tampering;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use particled::daemon::apply::apply_to_sim;
-use particled::daemon::protocol::ForceCmd;
 use particled::daemon::record::{read_all, RecordedCommand, Recorder};
+use particled::daemon::stepper::apply::apply_to_sim;
+use particled::protocol::ForceCmd;
 use particled::replay::{replay_with, ReplayOptions};
 use particled::sim::Scene;
 

@@ -5,8 +5,8 @@ use std::path::Path;
 
 use crate::session::{commands, record_session, recorded, session};
 use crate::{allocations, scene, temp, SCENE, SCENE_NAME};
-use particled::daemon::protocol::ForceCmd;
 use particled::daemon::record::{read_all, Entry, RecordedCommand, Recorder, RecorderOptions};
+use particled::protocol::ForceCmd;
 use particled::replay::replay;
 
 #[test]

@@ -5,9 +5,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use crate::{scene, temp, PUSH_Y, SCENE, SCENE_NAME};
-use particled::daemon::apply::apply_to_sim;
-use particled::daemon::protocol::{ControlCmd, ForceCmd, ParamCmd, WireValue};
 use particled::daemon::record::{RecordedCommand, Recorder, Stats};
+use particled::daemon::stepper::apply::apply_to_sim;
+use particled::protocol::{ControlCmd, ForceCmd, ParamCmd, WireValue};
 use particled::sim::Simulation;
 
 fn params(values: &[(&str, WireValue)]) -> RecordedCommand {

@@ -3,8 +3,8 @@
 
 use crate::session::recorded;
 use crate::PUSH_Y;
-use particled::daemon::protocol::ForceCmd;
 use particled::daemon::record::{read_bytes, Entry, RecordedCommand};
+use particled::protocol::ForceCmd;
 use particled::replay::{replay_bytes, Field, Mismatch, ReplayOptions};
 
 /// The bytes of a MessagePack float64.

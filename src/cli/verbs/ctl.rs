@@ -3,7 +3,7 @@
 use super::{emit, ACKNOWLEDGED};
 use clap::Subcommand;
 use particled::client::{outcome_line, Client, ClientError, ConnectArgs};
-use particled::daemon::protocol::ControlCmd;
+use particled::protocol::ControlCmd;
 
 #[derive(clap::Args)]
 #[command(after_help = ACKNOWLEDGED)]

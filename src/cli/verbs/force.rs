@@ -5,7 +5,7 @@ use super::{emit, ACKNOWLEDGED, CLIENT_TAG};
 use crate::cli::shutdown_signal;
 use clap::Subcommand;
 use particled::client::{outcome_line, parse_vec3, Client, ClientError, ConnectArgs};
-use particled::daemon::protocol::{ForceCmd, Vec3};
+use particled::protocol::{ForceCmd, Vec3};
 
 #[derive(clap::Args)]
 #[command(after_help = format!("{ACKNOWLEDGED}\n\n{CLIENT_TAG}"))]

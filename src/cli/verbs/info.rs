@@ -2,7 +2,7 @@
 
 use super::emit;
 use particled::client::{Client, ClientError, ConnectArgs};
-use particled::daemon::protocol;
+use particled::protocol;
 
 #[derive(clap::Args)]
 pub struct InfoArgs {

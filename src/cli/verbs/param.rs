@@ -5,7 +5,7 @@ use clap::Subcommand;
 use particled::client::{
     outcome_line, parse_assignment, value_text, Client, ClientError, ConnectArgs,
 };
-use particled::daemon::protocol::{ParamCmd, WireValue};
+use particled::protocol::{ParamCmd, WireValue};
 use std::collections::BTreeMap;
 
 #[derive(clap::Args)]

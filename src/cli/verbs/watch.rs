@@ -4,7 +4,7 @@ use super::emit;
 use crate::cli::shutdown_signal;
 use clap::ValueEnum;
 use particled::client::{parse_seconds, Client, ClientError, ConnectArgs};
-use particled::daemon::protocol::{self, Event, State, Stats};
+use particled::protocol::{self, Event, State, Stats};
 use std::time::Duration;
 
 #[derive(clap::Args)]

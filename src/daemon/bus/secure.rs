@@ -6,7 +6,7 @@ use std::time::Duration;
 use super::config::{json_string, set};
 use super::testing::{shipped, within};
 use super::{free_loopback_port, loopback_endpoint, open, zenoh_config, BusOptions};
-use crate::daemon::protocol::{decode, encode, ControlCmd, KeySpace};
+use crate::protocol::{decode, encode, ControlCmd, KeySpace};
 
 /// The daemon side of secure.json5, on a free loopback port, with the example dictionary.
 async fn secure_daemon() -> (zenoh::Session, u16) {

@@ -3,7 +3,7 @@
 use zenoh::bytes::Encoding;
 
 use super::BusError;
-use crate::daemon::protocol::MSGPACK_ENCODING;
+use crate::protocol::MSGPACK_ENCODING;
 
 /// Opens a session. Zenoh needs a multi-thread tokio runtime: inside a current-thread one it
 /// panics.
@@ -29,7 +29,7 @@ pub fn is_msgpack_or_unset(encoding: &Encoding) -> bool {
 mod tests {
     use super::*;
     use crate::daemon::bus::testing::{connected_peer, listening_peer, pair, within};
-    use crate::daemon::protocol::{
+    use crate::protocol::{
         decode, encode, Code, ControlCmd, Error, Info, KeySpace, Keys, State, PROTOCOL_VERSION,
     };
     use zenoh::sample::SampleKind;

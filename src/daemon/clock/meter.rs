@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use crate::daemon::protocol::Quantiles;
+use crate::protocol::Quantiles;
 
 /// A fixed-capacity ring of the most recent values; pushing never allocates.
 #[derive(Debug, Clone)]

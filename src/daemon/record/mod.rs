@@ -47,7 +47,7 @@ mod recorder;
 mod tests;
 mod writer;
 
-pub use super::apply::RecordedCommand;
+pub use crate::daemon::stepper::apply::RecordedCommand;
 pub use format::{
     topic, CommandRecord, Counts, SceneRecord, StateRecord, StepFailureRecord, FORMAT_VERSION,
     MESSAGE_ENCODING, PROFILE,

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::sync::mpsc::sync_channel;
 
 use super::*;
-use crate::daemon::protocol::{ControlCmd, ForceCmd};
+use crate::protocol::{ControlCmd, ForceCmd};
 use crate::sim::{Scene, Simulation, Vec3};
 
 const SCENE: &str = r#"
@@ -48,7 +48,7 @@ fn records_come_back_in_order_and_bit_for_bit() {
         client: None,
     });
     rec.command(s.tick(), s.time(), pull.clone());
-    super::super::apply::apply_to_sim(&mut s, &pull).expect("applies");
+    crate::daemon::stepper::apply::apply_to_sim(&mut s, &pull).expect("applies");
     let mut expected = vec![Entry::State(state_record(&sim()))];
     expected.push(Entry::Command(CommandRecord {
         tick: 0,

@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use super::protocol::{Code, ControlCmd, Error, ForceCmd, ParamCmd, WireValue};
+use crate::protocol::{Code, ControlCmd, Error, ForceCmd, ParamCmd, WireValue};
 use crate::sim::force::UserForceError;
 use crate::sim::params::{ParamError, Value};
 use crate::sim::Simulation;
@@ -143,7 +143,7 @@ pub fn force_error(e: UserForceError) -> Error {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::protocol;
+    use crate::protocol;
 
     const SCENE: &str = r#"
 name = "apply"

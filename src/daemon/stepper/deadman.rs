@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use crate::daemon::protocol::ForceCmd;
+use crate::protocol::ForceCmd;
 
 /// When each deadman drag is due, by id. Few at a time: a list.
 #[derive(Debug, Default)]

@@ -1,7 +1,7 @@
 //! What the daemon says of itself: its parameters, `info` and `snapshot`.
 
 use super::Stepper;
-use crate::daemon::protocol::{
+use crate::protocol::{
     self, ForceCmd, Info, ParamInfo, ParamKind, Snapshot, WireValue, PROTOCOL_VERSION,
 };
 use crate::sim::force::UserForceKind;
@@ -38,7 +38,7 @@ impl Stepper {
     /// waits in the command queue.
     pub(super) fn refresh_info(&self) {
         let bytes = protocol::encode(&self.info());
-        *crate::daemon::sync::lock(&self.shared.info) = bytes;
+        *crate::daemon::stepper::sync::lock(&self.shared.info) = bytes;
     }
 
     pub(super) fn snapshot(&self) -> Snapshot {

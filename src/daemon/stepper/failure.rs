@@ -5,10 +5,10 @@ use std::collections::BTreeMap;
 
 use super::describe::to_wire;
 use super::Stepper;
-use crate::daemon::apply::RecordedCommand;
 use crate::daemon::clock::Pacer;
 use crate::daemon::config::BlowupPolicy;
-use crate::daemon::protocol::{Event, EventKind, ParamCmd, WireValue};
+use crate::daemon::stepper::apply::RecordedCommand;
+use crate::protocol::{Event, EventKind, ParamCmd, WireValue};
 use crate::sim::guard::Blowup;
 use crate::sim::params::Kind;
 

@@ -31,8 +31,8 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::daemon::protocol::Vec3;
-use crate::daemon::sync::lock;
+use crate::daemon::stepper::sync::lock;
+use crate::protocol::Vec3;
 
 /// One state: what a slot holds and what the stepping thread keeps as its last good state.
 #[derive(Debug, Default, Clone)]

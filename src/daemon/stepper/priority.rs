@@ -1,6 +1,6 @@
 //! The stepping thread's scheduling class: ordinary, or real-time FIFO where the OS allows it.
 
-use super::config::Priority;
+use crate::daemon::config::Priority;
 
 /// Puts the calling thread in `priority`'s scheduling class. An error says why the OS refused
 /// (the thread then stays as it was).

@@ -14,7 +14,7 @@
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 use super::Command;
-use crate::daemon::protocol::QueueStats;
+use crate::protocol::QueueStats;
 
 /// Places for the daemon's own requests beyond the two lanes' budgets.
 const INTERNAL: usize = 64;

@@ -16,7 +16,7 @@ use std::sync::Arc;
 use tokio::sync::{watch, OnceCell};
 
 use super::queue::Admission;
-use crate::daemon::protocol::{self, Error, Snapshot};
+use crate::protocol::{self, Error, Snapshot};
 
 /// A copy of the run at one boundary, and what it can answer.
 #[derive(Debug, Default)]

@@ -18,7 +18,7 @@ mod queries;
 mod thread;
 
 use std::sync::atomic::AtomicBool;
-use std::sync::mpsc::sync_channel;
+use std::sync::mpsc::{sync_channel, SyncSender};
 use std::sync::Arc;
 
 use tokio::sync::mpsc;
@@ -30,8 +30,8 @@ use crate::daemon::config::Settings;
 use crate::daemon::error::{zenoh_error, DaemonError};
 use crate::daemon::publish::Publishers;
 use crate::daemon::record::Recorder;
-use crate::daemon::stepper::{Admission, Stepper, StepperOptions};
-use crate::protocol::KeySpace;
+use crate::daemon::stepper::{Admission, Request, Shared, Stepper, StepperOptions};
+use crate::protocol::{Event, KeySpace};
 use crate::sim::Scene;
 pub use handle::DaemonHandle;
 use name::Claim;
@@ -78,8 +78,6 @@ impl Daemon {
         } = config;
         let name = name.unwrap_or_else(|| scene.name.clone());
         let keys = KeySpace::new(&settings.key_prefix, &name)?;
-        let mut sim = scene.build();
-        sim.system.user.set_limit(settings.commands.max_forces);
 
         let session = open_session(&settings, zconfig).await?;
         if let Some(holder) = name::holder(&session, &keys).await? {
@@ -91,27 +89,23 @@ impl Daemon {
         }
         let session_id = session.zid().to_string();
 
-        let admission = Arc::new(Admission::new(
-            settings.commands.queue_capacity,
-            settings.commands.control_capacity,
-        ));
-        let (requests, rx) = sync_channel(admission.channel_capacity());
-        let (events_tx, events_rx) = mpsc::unbounded_channel();
-        let options = stepper_options(
+        let Stepping {
+            stepper,
+            shared,
+            admission,
+            requests,
+            events,
+            events_rx,
+        } = stepping(
             &settings,
             &scene,
             &name,
             &keys,
             paused,
-            &admission,
             &session_id,
-        );
-        let (stepper, shared) = Stepper::new(sim, options, rx, events_tx.clone())?;
-        let stepper = match recorder {
-            Some(recorder) => stepper.with_recorder(recorder),
-            None => stepper,
-        };
-        let inlet = commands::inlet(&settings, &keys, &requests, admission, events_tx, &shared);
+            recorder,
+        )?;
+        let inlet = commands::inlet(&settings, &keys, &requests, admission, events, &shared);
 
         let publishers = Publishers::declare(&session, &keys).await?;
         let mut declared = Declarations::default();
@@ -220,17 +214,37 @@ async fn open_session(
     zenoh::open(zconfig).await.map_err(zenoh_error)
 }
 
-/// The stepping thread's options, as the settings and the scene give them.
-fn stepper_options(
+/// The stepping thread before it starts, what it shares with the bus side, and the ends of
+/// its command queue and of the events channel.
+struct Stepping {
+    stepper: Stepper,
+    shared: Arc<Shared>,
+    admission: Arc<Admission>,
+    requests: SyncSender<Request>,
+    events: mpsc::UnboundedSender<Event>,
+    events_rx: mpsc::UnboundedReceiver<Event>,
+}
+
+/// Builds the stepper of `scene` as the settings say, with its bounded command queue; fails
+/// if `dt / rtf` cannot be paced.
+fn stepping(
     settings: &Settings,
     scene: &Scene,
     name: &str,
     keys: &KeySpace,
     paused: bool,
-    admission: &Arc<Admission>,
     session: &str,
-) -> StepperOptions {
-    StepperOptions {
+    recorder: Option<Recorder>,
+) -> Result<Stepping, DaemonError> {
+    let mut sim = scene.build();
+    sim.system.user.set_limit(settings.commands.max_forces);
+    let admission = Arc::new(Admission::new(
+        settings.commands.queue_capacity,
+        settings.commands.control_capacity,
+    ));
+    let (requests, rx) = sync_channel(admission.channel_capacity());
+    let (events, events_rx) = mpsc::unbounded_channel();
+    let options = StepperOptions {
         name: name.to_string(),
         keys: keys.clone(),
         rtf: scene.rtf,
@@ -242,5 +256,18 @@ fn stepper_options(
         admission: admission.clone(),
         session: Some(session.to_string()),
         check_clients: true,
-    }
+    };
+    let (stepper, shared) = Stepper::new(sim, options, rx, events.clone())?;
+    let stepper = match recorder {
+        Some(recorder) => stepper.with_recorder(recorder),
+        None => stepper,
+    };
+    Ok(Stepping {
+        stepper,
+        shared,
+        admission,
+        requests,
+        events,
+        events_rx,
+    })
 }

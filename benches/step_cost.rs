@@ -1,8 +1,8 @@
-//! Cost of one step per integrator on square cloths from 10 x 10 to 100 x 100 particles, and
-//! of derivEval alone, as ns per particle-step; and the baseline (`bench::baseline`: the same forces
-//! as one flat loop over f64 arrays) beside particled's rk4 and symplectic Euler, on those
-//! cloths (`step/baseline_rk4`, `step/baseline_symplectic_euler`) and on every scene of the bench
-//! suite at its `cost_dt` (`baseline/<scene>`: `particled_<method>` against `baseline_<method>`).
+//! Cost of one step per integrator on square cloths from 10 x 10 to 100 x 100 particles, and of
+//! derivEval alone, as ns per particle-step; and the baseline (`bench::baseline`: the same forces
+//! as one flat loop over f64 arrays) beside particled's rk4 and symplectic Euler, on those cloths
+//! (`step/baseline_rk4`, `step/baseline_symplectic_euler`) and on every scene of the bench suite at
+//! its `cost_dt` (`baseline/<scene>`: `particled_<method>` against `baseline_<method>`).
 //!
 //! The cloth is config/scenes/cloth.toml (structural and shear springs, gravity, wind, two
 //! corners pinned) with its grid resized, 0.01 apart (`particled::bench::scale::cloth`). Criterion reports each benchmark's throughput in

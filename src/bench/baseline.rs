@@ -2,13 +2,13 @@
 //! measured against ("no per-step tax").
 //!
 //! [`Baseline::new`] takes the same [`ParticleSystem`] a bench scene builds (as `peer` does for
-//! ode_solvers) and copies it into plain arrays: positions and velocities as `Vec<[f64; 3]>`
-//! (3n f64 in a row, which the vector updates run over flattened), masses and inverse
-//! masses as `Vec<f64>`, springs as pair and rest-length arrays per stiffness. Its derivative
-//! is one loop over the springs and one fused loop over the particles (drag, penalty,
-//! constant forces, gravity and wind, then f/m), compiled for the suite's combinations of
-//! forces, with no trait objects, no force-object dispatch and no nalgebra; on top of it fixed-step RK4 and symplectic Euler, written as
-//! particled's (`sim::integrate::explicit`) are, and after each step the plane contacts, as
+//! ode_solvers) and copies it into plain arrays: positions and velocities as `Vec<[f64; 3]>` (3n
+//! f64 in a row, which the vector updates run over flattened), masses and inverse masses as
+//! `Vec<f64>`, springs as pair and rest-length arrays per stiffness. Its derivative is one loop
+//! over the springs and one fused loop over the particles (drag, penalty, constant forces, gravity
+//! and wind, then f/m), compiled for the suite's combinations of forces, with no trait objects, no
+//! force-object dispatch and no nalgebra; on top of it fixed-step RK4 and symplectic Euler, written
+//! as particled's (`sim::integrate::explicit`) are, and after each step the plane contacts, as
 //! `Simulation::step` resolves them.
 //!
 //! The force laws are those of `sim::force` (springs, penalty, constant, drag, gravity,

@@ -8,9 +8,12 @@
 //! snapshot is copied at a boundary when a query waits for one (`snapshots`), and `info` is
 //! kept encoded; neither goes through the queue.
 //!
-//! The loop is here; beside it: the run state (`run`), the application of commands
-//! (`commands`), failed and blown-up steps (`failure`), the hand-off to the publishers
-//! (`shared`, `handover`, `snapshots`) and what the daemon says of itself (`describe`).
+//! The loop is here; beside it: the run state (`run`), the application of commands (`commands`,
+//! through `apply`, the one mapping from commands to simulation calls, which replay shares), failed
+//! and blown-up steps (`failure`), the hand-off to the publishers (`shared`, `handover`,
+//! `snapshots`), what the daemon says of itself (`describe`), the bounded queue (`queue`), the
+//! release of drags whose client froze (`deadman`), the thread's scheduling class (`priority`) and
+//! the locking shared with the bus side (`sync`).
 
 pub mod apply;
 mod commands;

@@ -199,7 +199,7 @@ fn each_invalid_scene_fails_with_its_own_message() {
         bad("spring to a missing particle", &format!("{TWO_PARTICLES}[forces.s]\ntype = \"springs\"\nks = 1.0\npairs = [[0, 7]]\n"), "forces.s.pairs[0]", "spring to missing particle 7"),
         bad("spring to itself", &format!("{TWO_PARTICLES}[forces.s]\ntype = \"springs\"\nks = 1.0\npairs = [[1, 1]]\n"), "forces.s.pairs[0]", "to itself"),
         bad("spring between pinned particles", "[[particles]]\nx = [0.0, 0.0, 0.0]\nmass = 1.0\npinned = true\n[[particles]]\nx = [1.0, 0.0, 0.0]\nmass = 1.0\npinned = true\n[forces.s]\ntype = \"springs\"\nks = 1.0\npairs = [[0, 1]]\n", "forces.s.pairs[0]", "two pinned particles"),
-        bad("zero-length spring at rest", "[[particles]]\nx = [0.0, 0.0, 0.0]\nmass = 1.0\npinned = true\n[[particles]]\nx = [0.0, 0.0, 0.0]\nmass = 1.0\n[forces.s]\ntype = \"springs\"\nks = 1.0\npairs = [[0, 1]]\nrest = [0.0]\n", "forces.s.pairs[0]", "zero-length spring at rest"),
+        bad("spring of positive rest length with its ends together", "[[particles]]\nx = [0.0, 0.0, 0.0]\nmass = 1.0\npinned = true\n[[particles]]\nx = [0.0, 0.0, 0.0]\nmass = 1.0\n[forces.s]\ntype = \"springs\"\nks = 1.0\npairs = [[0, 1]]\nrest = [0.5]\n", "forces.s.pairs[0]", "has no direction there"),
         bad("rest lengths do not match pairs", &format!("{TWO_PARTICLES}[forces.s]\ntype = \"springs\"\nks = 1.0\npairs = [[0, 1]]\nrest = [1.0, 2.0]\n"), "forces.s.rest", "2 lengths for 1 pairs"),
         bad("negative stiffness", &format!("{TWO_PARTICLES}[forces.s]\ntype = \"springs\"\nks = -5.0\npairs = [[0, 1]]\n"), "forces.s.ks", "must be >= 0"),
         bad("unknown force type", &format!("{ONE_PARTICLE}[forces.m]\ntype = \"magnet\"\n"), "forces.m.type", "unknown variant `magnet`"),

@@ -245,8 +245,11 @@ fn switching_integrator_mid_run_keeps_the_state() {
             if from == to {
                 continue; // a no-op: Dopri5 keeps its step size and last stage
             }
-            // From here on it is exactly a fresh run of `to` from the same state.
+            // From here on it is exactly a fresh run of `to` from the same state, on the
+            // same clock (the fresh one's would count its ticks from t, not from 0).
             let mut fresh = Simulation::new(sim.system.clone(), to, sim.dt(), sim.settings);
+            let v3 = |s: &[Vec3]| s.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>();
+            fresh.restore_clock(sim.clock(), &v3(sim.x()), &v3(sim.v()));
             for step in 0..100 {
                 sim.step().unwrap();
                 fresh.step().unwrap();

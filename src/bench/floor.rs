@@ -31,7 +31,8 @@ use std::f64::consts::TAU;
 /// One particle's three components: the arrays below are `Vec<P>`, flat f64 in memory.
 type P = [f64; 3];
 
-/// Below this length a spring has no direction and exerts no force (as `Springs`).
+/// Below this length a spring has no direction (as `Springs`): one of positive rest length
+/// exerts no force, one of rest length 0 only its elastic -ks d.
 const DEGENERATE: f64 = 1e-12;
 
 /// The penalty law: f = -Q (k (x - p) + kd v), Q row-major.
@@ -213,6 +214,24 @@ impl SpringGroup {
             let (xa, xb, va, vb) = (x[a], x[b], v[a], v[b]);
             let d = [xa[0] - xb[0], xa[1] - xb[1], xa[2] - xb[2]];
             let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            if r == 0.0 {
+                // Rest length 0: -ks d, and the damping along d where it has a direction.
+                let mut fa = [-ks * d[0], -ks * d[1], -ks * d[2]];
+                if kd != 0.0 && l >= DEGENERATE {
+                    let n = [d[0] / l, d[1] / l, d[2] / l];
+                    let closing =
+                        (va[0] - vb[0]) * n[0] + (va[1] - vb[1]) * n[1] + (va[2] - vb[2]) * n[2];
+                    let s = kd * closing;
+                    for c in 0..3 {
+                        fa[c] -= s * n[c];
+                    }
+                }
+                for c in 0..3 {
+                    f[a][c] += fa[c];
+                    f[b][c] -= fa[c];
+                }
+                continue;
+            }
             if l < DEGENERATE {
                 continue;
             }
@@ -362,6 +381,9 @@ pub struct Floor {
     laws: Laws,
     planes: Vec<PlaneLaw>,
     pub t: f64,
+    /// The clock, as `Simulation`'s: t = t0 + (steps since the anchor) h, anchored again
+    /// when h changes. (steps since the anchor, t0, h).
+    clock: (u64, f64, f64),
     /// Positions, one `[x, y, z]` per particle (`as_flattened` for one flat array).
     pub x: Vec<P>,
     /// Velocities, as `x`.
@@ -375,7 +397,9 @@ pub struct Floor {
     vs: Vec<P>,
     sum_x: Vec<P>,
     sum_v: Vec<P>,
-    /// Velocities at the step's start, for the contacts (empty without planes).
+    /// Positions and velocities at the step's start, for the contacts (empty without
+    /// planes).
+    x_before: Vec<P>,
     v_before: Vec<P>,
 }
 
@@ -408,6 +432,11 @@ impl Floor {
         let z = vec![[0.0; 3]; n];
         Ok(Floor {
             laws,
+            x_before: if planes.is_empty() {
+                Vec::new()
+            } else {
+                z.clone()
+            },
             v_before: if planes.is_empty() {
                 Vec::new()
             } else {
@@ -415,6 +444,7 @@ impl Floor {
             },
             planes,
             t: system.t,
+            clock: (0, system.t, f64::NAN),
             initial: (system.t, x.clone(), v.clone()),
             x,
             v,
@@ -452,6 +482,7 @@ impl Floor {
     pub fn reset(&mut self) {
         let (t, x, v) = &self.initial;
         self.t = *t;
+        self.clock = (0, *t, f64::NAN);
         self.x.copy_from_slice(x);
         self.v.copy_from_slice(v);
     }
@@ -469,7 +500,7 @@ impl Floor {
             .derive(self.t, &self.x, &self.v, &mut self.f, &mut self.a);
         add_scaled(&mut self.v, h, &self.a);
         add_scaled(&mut self.x, h, &self.v);
-        self.t += h;
+        self.t = self.tick(h);
         self.collide();
     }
 
@@ -499,13 +530,25 @@ impl Floor {
         }
         add_scaled(&mut self.x, h / 6.0, &self.sum_x);
         add_scaled(&mut self.v, h / 6.0, &self.sum_v);
-        self.t += h;
+        self.t = self.tick(h);
         self.collide();
+    }
+
+    /// The time at the end of a step of `h`, counted as `Simulation`'s clock counts it.
+    #[inline]
+    fn tick(&mut self, h: f64) -> f64 {
+        let (steps, t0, h0) = &mut self.clock;
+        if h.to_bits() != h0.to_bits() {
+            (*steps, *t0, *h0) = (0, self.t, h);
+        }
+        *steps += 1;
+        *t0 + *steps as f64 * h
     }
 
     #[inline]
     fn before_step(&mut self) {
         if !self.planes.is_empty() {
+            self.x_before.copy_from_slice(&self.x);
             self.v_before.copy_from_slice(&self.v);
         }
     }
@@ -516,7 +559,8 @@ impl Floor {
     fn collide(&mut self) {
         for plane in &self.planes {
             for (i, _) in self.pinned.iter().enumerate().filter(|(_, &p)| !p) {
-                plane.resolve(&mut self.x[i], &mut self.v[i], &self.v_before[i]);
+                let before = (&self.x_before[i], &self.v_before[i]);
+                plane.resolve(&mut self.x[i], &mut self.v[i], before);
             }
         }
     }
@@ -529,7 +573,7 @@ fn dot(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 impl PlaneLaw {
     /// `Plane::resolve` over arrays, in its arithmetic order.
     #[inline]
-    fn resolve(&self, x: &mut [f64; 3], v: &mut [f64; 3], v_before: &[f64; 3]) {
+    fn resolve(&self, x: &mut [f64; 3], v: &mut [f64; 3], (x_before, v_before): (&P, &P)) {
         let n = &self.normal;
         let rel: [f64; 3] = std::array::from_fn(|c| x[c] - self.point[c]);
         let d = dot(&rel, n);
@@ -568,8 +612,16 @@ impl PlaneLaw {
         };
         if self.friction > 0.0 {
             let vt = dot(&v_tangent, &v_tangent).sqrt();
-            if vt > 0.0 {
-                let lose = (self.friction * dvn).min(vt);
+            let cancel = self.friction * dvn;
+            if resting && vt <= cancel {
+                v_tangent = [0.0; 3];
+                let moved: [f64; 3] = std::array::from_fn(|c| x[c] - x_before[c]);
+                let along = dot(&moved, n);
+                for c in 0..3 {
+                    x[c] -= moved[c] - along * n[c];
+                }
+            } else if vt > 0.0 {
+                let lose = cancel.min(vt);
                 let scale = 1.0 - lose / vt;
                 for c in v_tangent.iter_mut() {
                     *c *= scale;

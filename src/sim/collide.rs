@@ -1,4 +1,5 @@
-//! Point-plane collisions: detection and response with restitution, friction and resting contact.
+//! Point-plane collisions: detection and response with restitution, Coulomb friction (static
+//! and dynamic) and resting contact.
 
 use super::params::{Param, ParamError, Value};
 use super::Vec3;
@@ -11,7 +12,9 @@ pub struct Plane {
     pub normal: Vec3,
     /// Coefficient of restitution kr in [0, 1]: v' = v_T - kr v_N.
     pub restitution: f64,
-    /// Coulomb friction coefficient: tangential speed lost per unit of normal speed change.
+    /// Coulomb friction coefficient mu: the contact's tangential impulse is at most mu times
+    /// its normal impulse (a particle in resting contact whose tangential velocity that can
+    /// cancel sticks; otherwise it loses that much of it).
     pub friction: f64,
     /// Approach speed (m/s) below which a contact always counts as resting, on top of the
     /// speed the particle gained during the step.
@@ -37,10 +40,24 @@ impl Contacts {
 }
 
 impl Plane {
-    /// Detects and resolves the contact of one particle. `v_before` is its velocity at the
-    /// start of the step: a particle whose approach speed is no more than what the step itself
-    /// gave it (about twice the step's normal velocity change) is resting, not bouncing, which
-    /// is what keeps a particle lying on a floor from jittering.
+    /// Detects and resolves the contact of one particle. `x_before` and `v_before` are its
+    /// position and velocity at the start of the step: a particle whose approach speed is no
+    /// more than what the step itself gave it (about twice the step's normal velocity change)
+    /// is resting, not bouncing, which is what keeps a particle lying on a floor from
+    /// jittering.
+    ///
+    /// Friction (Coulomb, coefficient mu) acts through the contact's normal impulse per unit
+    /// mass j, the normal velocity it removes: for a resting contact the approach speed the
+    /// step ended with, which for a particle lying on the plane is the normal force's impulse
+    /// over the step; for a bounce the normal velocity change. A resting particle whose
+    /// tangential velocity after the step is at most mu j sticks (static friction): its
+    /// tangential velocity is cancelled and its position put back along the plane to where
+    /// the step started, so what the step moved it along the plane (on an incline of angle
+    /// a, h^2 g sin a / 2 with rk4, twice that with symplectic Euler) is undone and it stays
+    /// exactly in place.
+    /// Otherwise, and at every bounce, mu j is taken off the tangential speed (dynamic
+    /// friction), never reversing it. Neither adds energy: a stuck particle ends with no
+    /// velocity where it started along the plane, and a slipping one only loses speed.
     ///
     /// A bounce reflects the smaller of the start- and end-of-step approach speeds. The
     /// end-of-step speed includes what the particle gained after it crossed the plane;
@@ -50,7 +67,13 @@ impl Plane {
     /// the two (for a normal acceleration of one sign over the step), so the smaller one
     /// does not add energy.
     #[inline]
-    pub fn resolve(&self, x: &mut Vec3, v: &mut Vec3, v_before: &Vec3, contacts: &mut Contacts) {
+    pub fn resolve(
+        &self,
+        x: &mut Vec3,
+        v: &mut Vec3,
+        (x_before, v_before): (&Vec3, &Vec3),
+        contacts: &mut Contacts,
+    ) {
         let n = self.normal;
         let d = (*x - self.point).dot(&n);
         let vn = v.dot(&n);
@@ -85,8 +108,14 @@ impl Plane {
         };
         if self.friction > 0.0 {
             let vt = v_tangent.norm();
-            if vt > 0.0 {
-                let lose = (self.friction * dvn).min(vt);
+            let cancel = self.friction * dvn;
+            if resting && vt <= cancel {
+                // Static friction: stuck where the step started, along the plane.
+                v_tangent = Vec3::zeros();
+                let moved = *x - x_before;
+                *x -= moved - moved.dot(&n) * n;
+            } else if vt > 0.0 {
+                let lose = cancel.min(vt);
                 v_tangent *= 1.0 - lose / vt;
             }
         }
@@ -163,7 +192,8 @@ mod tests {
         let mut x = Vec3::new(0.0, -0.01, 0.0);
         let mut v = Vec3::new(1.0, -4.0, 0.0);
         let mut c = Contacts::default();
-        p.resolve(&mut x, &mut v, &Vec3::new(1.0, -3.9, 0.0), &mut c);
+        let x0 = Vec3::new(0.0, 0.003, 0.0);
+        p.resolve(&mut x, &mut v, (&x0, &Vec3::new(1.0, -3.9, 0.0)), &mut c);
         assert_eq!(c.bounces, 1);
         // Reflects the start-of-step approach speed 3.9, the smaller of 3.9 and 4.
         assert_eq!(v, Vec3::new(1.0, 1.95, 0.0));
@@ -176,7 +206,8 @@ mod tests {
         let mut x = Vec3::new(0.0, -1e-4, 0.0);
         let mut v = Vec3::new(0.3, -0.16, 0.0);
         let mut c = Contacts::default();
-        p.resolve(&mut x, &mut v, &Vec3::new(0.3, 0.0, 0.0), &mut c);
+        let x0 = Vec3::new(0.0, 0.0, 0.0);
+        p.resolve(&mut x, &mut v, (&x0, &Vec3::new(0.3, 0.0, 0.0)), &mut c);
         assert_eq!(c.resting, 1);
         assert_eq!(x.y, 0.0);
         assert_eq!(v, Vec3::new(0.3, 0.0, 0.0));
@@ -188,7 +219,38 @@ mod tests {
         let mut x = Vec3::new(0.0, -1e-3, 0.0);
         let mut v = Vec3::new(0.5, -3.0, 0.0);
         let mut c = Contacts::default();
-        p.resolve(&mut x, &mut v, &Vec3::new(0.5, -2.9, 0.0), &mut c);
+        let x0 = Vec3::new(0.0, 0.002, 0.0);
+        p.resolve(&mut x, &mut v, (&x0, &Vec3::new(0.5, -2.9, 0.0)), &mut c);
         assert_eq!(v, Vec3::zeros());
+    }
+
+    /// Static friction: a particle lying on the plane that the step gave a tangential
+    /// velocity of at most mu times the normal velocity it also gave it sticks: no velocity,
+    /// and back where it started along the plane (on the plane, not below it). Just past
+    /// that, it slips, keeping its position and losing exactly mu j of its tangential speed.
+    #[test]
+    fn static_friction_sticks_where_the_step_started_and_dynamic_friction_slows() {
+        let p = floor(0.0, 0.5);
+        let x0 = Vec3::new(0.25, 0.0, -0.5);
+        let v0 = Vec3::zeros();
+        // The step's normal velocity change is 0.1 (mu j = 0.05), its tangential 0.0495.
+        let (vt, vn) = (Vec3::new(0.0297, 0.0, 0.0396), -0.1);
+        let mut x = x0 + 0.01 * vt + Vec3::new(0.0, 0.01 * vn, 0.0);
+        let mut v = vt + Vec3::new(0.0, vn, 0.0);
+        let mut c = Contacts::default();
+        p.resolve(&mut x, &mut v, (&x0, &v0), &mut c);
+        assert_eq!(c.resting, 1);
+        assert_eq!(v, Vec3::zeros());
+        assert!((x - x0).norm() < 1e-15, "{x:?}");
+        // A tangential velocity 1 % above what mu j cancels slips.
+        let vt = Vec3::new(0.0303, 0.0, 0.0404);
+        let moved = x0 + 0.01 * vt + Vec3::new(0.0, 0.01 * vn, 0.0);
+        let mut x = moved;
+        let mut v = vt + Vec3::new(0.0, vn, 0.0);
+        p.resolve(&mut x, &mut v, (&x0, &v0), &mut c);
+        assert_eq!(c.resting, 2);
+        assert_eq!((x.x, x.y, x.z), (moved.x, 0.0, moved.z));
+        assert!((v.norm() - (vt.norm() - 0.05)).abs() < 1e-15, "{v:?}");
+        assert!((v.normalize() - vt.normalize()).norm() < 1e-15);
     }
 }

@@ -30,7 +30,7 @@ pub mod system;
 pub use integrate::{Method, Settings, StepError, StepReport};
 pub use particles::Particles;
 pub use scene::{Scene, SceneError};
-pub use simulation::Simulation;
+pub use simulation::{Clock, Simulation};
 pub use system::{Energy, ParticleSystem};
 
 /// A 3-vector of f64: positions, velocities, forces.

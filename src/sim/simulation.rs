@@ -1,4 +1,5 @@
-//! A simulation: a particle system, its integrator and step size, stepped tick by tick.
+//! A simulation: a particle system, its integrator and step size, stepped tick by tick, and
+//! its clock.
 
 use super::force::UserForceError;
 use super::integrate::{CgReport, Curvature, Integrator, Method, Settings, StepError, StepReport};
@@ -6,6 +7,7 @@ use super::lanes::MAX_THREADS;
 use super::params::{Param, ParamError, Value};
 use super::system::{Energy, ParticleSystem};
 use super::Vec3;
+use serde::{Deserialize, Serialize};
 
 /// Parameter names the simulation itself owns; scenes may not name objects after them.
 pub const RESERVED_NAMES: [&str; 4] = ["dt", "integrator", "rtf", "constraints"];
@@ -16,6 +18,40 @@ pub const MAX_DT: f64 = 1.0;
 /// Most XPBD substeps per step.
 pub const MAX_SUBSTEPS: u32 = 10_000;
 
+/// The simulation's clock: the tick, its time, and where the time is counted from. The time
+/// at a tick is never a running sum of steps (10 000 additions of 1e-3 make
+/// 9.999999999999897): it is `anchor_t + (tick - anchor_tick) dt`, one product and one sum,
+/// so 10 000 ticks of 1e-3 are at t = 10 exactly. The anchor moves only when `dt` changes (to
+/// the tick and time of the change), at a reset (to tick 0 and the scene's start time) and
+/// at a restore that does not continue it (to the restored tick and time). A state saved
+/// with its clock and put back with [`Simulation::restore_clock`] continues bit for bit as
+/// the run it was taken from.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Clock {
+    pub tick: u64,
+    /// The time at `tick`.
+    pub t: f64,
+    pub anchor_tick: u64,
+    /// The time at `anchor_tick`.
+    pub anchor_t: f64,
+}
+
+impl Clock {
+    /// Whether this clock's time is the one its anchor gives at its tick on steps of `dt`
+    /// (to the bit).
+    fn anchored(&self, dt: f64) -> bool {
+        self.tick >= self.anchor_tick
+            && time_at((self.anchor_tick, self.anchor_t), self.tick, dt).to_bits()
+                == self.t.to_bits()
+    }
+}
+
+/// The time at `tick` (at or after the anchor) on steps of `dt` from `anchor`.
+#[inline]
+fn time_at((anchor_tick, anchor_t): (u64, f64), tick: u64, dt: f64) -> f64 {
+    anchor_t + (tick - anchor_tick) as f64 * dt
+}
+
 /// The system and everything needed to step it deterministically: the same scene and the
 /// same commands at the same ticks give the same bits.
 #[derive(Clone, Debug)]
@@ -25,9 +61,14 @@ pub struct Simulation {
     pub settings: Settings,
     dt: f64,
     tick: u64,
+    /// The tick and time the clock counts from (see [`Clock`]).
+    anchor_tick: u64,
+    anchor_t: f64,
     initial_x: Vec<Vec3>,
     initial_v: Vec<Vec3>,
     initial_t: f64,
+    /// The state at the step's start, for the collision pass (empty without planes).
+    x_before: Vec<Vec3>,
     v_before: Vec<Vec3>,
     last: StepReport,
 }
@@ -39,11 +80,18 @@ impl Simulation {
             initial_x: system.particles.x.clone(),
             initial_v: system.particles.v.clone(),
             initial_t: system.t,
+            x_before: if system.planes.is_empty() {
+                Vec::new()
+            } else {
+                vec![Vec3::zeros(); system.len()]
+            },
             v_before: if system.planes.is_empty() {
                 Vec::new()
             } else {
                 vec![Vec3::zeros(); system.len()]
             },
+            anchor_tick: 0,
+            anchor_t: system.t,
             system,
             integrator,
             settings,
@@ -54,17 +102,20 @@ impl Simulation {
     }
 
     /// Advances one tick of `dt`: integrate, then resolve plane contacts. On error the state
-    /// is what it was before the call. Inlined into callers' loops: on small systems the
-    /// call and the moves of its report are a visible part of the step.
+    /// is what it was before the call. The time after it is the clock's for the next tick
+    /// (see [`Clock`]). Inlined into callers' loops: on small systems the call and the moves
+    /// of its report are a visible part of the step.
     #[inline]
     pub fn step(&mut self) -> Result<StepReport, StepError> {
         let has_planes = !self.system.planes.is_empty();
         if has_planes {
+            self.x_before.copy_from_slice(&self.system.particles.x);
             self.v_before.copy_from_slice(&self.system.particles.v);
         }
+        let t_end = time_at((self.anchor_tick, self.anchor_t), self.tick + 1, self.dt);
         let mut report = self
             .integrator
-            .step(&mut self.system, self.dt, &self.settings)?;
+            .step(&mut self.system, self.dt, t_end, &self.settings)?;
         if !self.system.constraints.is_empty() {
             let stats = self.system.constraints.take_stats();
             report.constraint_iters = stats.iters;
@@ -72,11 +123,12 @@ impl Simulation {
             report.constraint_degraded = stats.degraded();
             report.converged &= !stats.degraded();
         }
-        self.system.t += self.dt;
+        self.system.t = t_end;
         self.tick += 1;
         if has_planes {
             let held = self.integrator.solve_contacts();
-            let contacts = self.system.collide(&self.v_before, held);
+            let before = (&self.x_before[..], &self.v_before[..]);
+            let contacts = self.system.collide(before, held);
             report.contacts = report.solve_contacts + contacts.bounces + contacts.resting;
             if contacts.edited() {
                 self.integrator.restart_after_contact();
@@ -96,6 +148,17 @@ impl Simulation {
 
     pub fn time(&self) -> f64 {
         self.system.t
+    }
+
+    /// The tick, its time and the clock's anchor: what a saved state needs, with the
+    /// positions and velocities, to continue bit for bit after [`Simulation::restore_clock`].
+    pub fn clock(&self) -> Clock {
+        Clock {
+            tick: self.tick,
+            t: self.system.t,
+            anchor_tick: self.anchor_tick,
+            anchor_t: self.anchor_t,
+        }
     }
 
     pub fn dt(&self) -> f64 {
@@ -133,12 +196,23 @@ impl Simulation {
         }
     }
 
-    /// Changes the step; the state carries over unchanged.
+    /// Changes the step; the state carries over unchanged, and the clock counts the new
+    /// steps from this tick and time.
     pub fn set_dt(&mut self, dt: f64) -> Result<(), ParamError> {
         let value = self.param_spec("dt")?.check(&Value::Float(dt))?;
-        self.dt = value.as_f64();
+        self.change_dt(value.as_f64());
         self.integrator.restart();
         Ok(())
+    }
+
+    /// A new step, the clock anchored at the current tick and time if it differs (the same
+    /// step keeps the anchor, and so the same times, as if nothing had been set).
+    fn change_dt(&mut self, dt: f64) {
+        if dt.to_bits() != self.dt.to_bits() {
+            self.anchor_tick = self.tick;
+            self.anchor_t = self.system.t;
+            self.dt = dt;
+        }
     }
 
     /// Back to the scene's t = 0: positions, velocities, time and tick. Parameters and
@@ -152,14 +226,39 @@ impl Simulation {
         self.system.t = self.initial_t;
         self.system.user.end_step();
         self.tick = 0;
+        self.anchor_tick = 0;
+        self.anchor_t = self.initial_t;
         self.last = StepReport::default();
         self.integrator = build(self.method(), &self.system, &self.settings);
     }
 
     /// Puts back a state taken earlier at `tick` (the last good one after a blow-up, say):
     /// positions, velocities, time and tick. Parameters and client forces stay as they are.
-    /// `x` and `v` hold one `[x, y, z]` per particle.
+    /// `x` and `v` hold one `[x, y, z]` per particle. The clock keeps its anchor when the
+    /// anchor gives `t` at `tick` (a state of the current run since the last change of `dt`:
+    /// the run then continues bit for bit as it did from there), and is anchored at
+    /// (`tick`, `t`) otherwise; [`Simulation::restore_clock`] puts back a saved anchor too.
     pub fn restore(&mut self, tick: u64, t: f64, x: &[[f64; 3]], v: &[[f64; 3]]) {
+        let clock = Clock {
+            tick,
+            t,
+            anchor_tick: self.anchor_tick,
+            anchor_t: self.anchor_t,
+        };
+        self.restore_clock(clock, x, v);
+    }
+
+    /// [`Simulation::restore`] with the clock a state was saved with ([`Simulation::clock`]):
+    /// its anchor is put back with it when it gives the saved time at the saved tick with the
+    /// current `dt` (a state saved with the same `dt` continues bit for bit as the run it
+    /// was taken from); otherwise the clock is anchored at the saved tick and time.
+    pub fn restore_clock(&mut self, clock: Clock, x: &[[f64; 3]], v: &[[f64; 3]]) {
+        let Clock { tick, t, .. } = clock;
+        if clock.anchored(self.dt) {
+            (self.anchor_tick, self.anchor_t) = (clock.anchor_tick, clock.anchor_t);
+        } else {
+            (self.anchor_tick, self.anchor_t) = (tick, t);
+        }
         let p = &mut self.system.particles;
         for (dst, src) in p.x.iter_mut().zip(x) {
             *dst = Vec3::from(*src);
@@ -298,7 +397,7 @@ impl Simulation {
     /// Applies one checked value (cannot fail for a name `params` lists).
     fn apply_param(&mut self, name: &str, value: &Value) -> Result<(), ParamError> {
         match name {
-            "dt" => self.dt = value.as_f64(),
+            "dt" => self.change_dt(value.as_f64()),
             "integrator" => {
                 if let Value::Str(s) = value {
                     let method = s.parse().map_err(|e: super::integrate::UnknownMethod| {

@@ -414,11 +414,15 @@ impl ParticleSystem {
         a.finish(&self.particles.mass, g, own, w, lanes);
     }
 
-    /// Detects and resolves plane contacts after a step; `v_before` holds the velocities at
-    /// the step's start, and `held` (index particle * planes + plane) marks the contacts the
-    /// step itself held (an implicit solve's resting contacts), which are left alone. Does nothing, and
-    /// counts nothing, without planes.
-    pub fn collide(&mut self, v_before: &[Vec3], held: Option<&[bool]>) -> Contacts {
+    /// Detects and resolves plane contacts after a step; `before` holds the positions and
+    /// velocities at the step's start, and `held` (index particle * planes + plane) marks the
+    /// contacts the step itself held (an implicit solve's resting contacts), which are left
+    /// alone. Does nothing, and counts nothing, without planes.
+    pub fn collide(
+        &mut self,
+        (x_before, v_before): (&[Vec3], &[Vec3]),
+        held: Option<&[bool]>,
+    ) -> Contacts {
         let mut contacts = Contacts::default();
         if self.planes.is_empty() {
             return contacts;
@@ -428,9 +432,10 @@ impl ParticleSystem {
         for (k, named) in self.planes.iter().enumerate() {
             self.counters.contact_tests += p.len() as u64;
             let particles = p.x.iter_mut().zip(p.v.iter_mut()).zip(&p.pinned);
-            for (i, (((x, v), &pinned), v0)) in particles.zip(v_before).enumerate() {
+            let starts = x_before.iter().zip(v_before);
+            for (i, (((x, v), &pinned), start)) in particles.zip(starts).enumerate() {
                 if !pinned && !held.is_some_and(|h| h[i * planes + k]) {
-                    named.plane.resolve(x, v, v0, &mut contacts);
+                    named.plane.resolve(x, v, start, &mut contacts);
                 }
             }
         }

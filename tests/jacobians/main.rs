@@ -5,7 +5,8 @@
 //!
 //! Modules: `finite_differences` (each force kind's exact Jacobian against finite
 //! differences), `modes` (the `Solver` and `Symmetric` Jacobians: symmetry, definiteness),
-//! `system` (a whole system's assembled Jacobian and its pattern); the shared configurations,
+//! `system` (a whole system's assembled Jacobian and its pattern), `zero_length` (springs of
+//! rest length 0 at tiny lengths, zero included); the shared configurations,
 //! strategies and checks are here.
 
 #[path = "../common/mod.rs"]
@@ -13,6 +14,7 @@ mod common;
 mod finite_differences;
 mod modes;
 mod system;
+mod zero_length;
 
 use common::dense;
 use nalgebra::DMatrix;

@@ -11,6 +11,14 @@ use crate::sim::{Mat3, Vec3};
 ///
 /// Force on a, with d = xa - xb: f_a = -[ks (|d| - r) + kd (va - vb).d / |d|] d / |d|,
 /// and f_b = -f_a.
+///
+/// A spring of rest length 0 is f_a = -ks d - kd ((va - vb).n) n (n = d / |d|), its
+/// elastic part computed as -ks d itself, with df_a/dx_a = -ks I: linear, and defined at
+/// every length, 0 included, so a zero-length oscillator passes through its anchor as
+/// x'' = -(ks/m) x says. Its damping acts along d, which has no direction at |d| = 0: below
+/// 1e-12 m it is left out (a force of at most kd |va - vb| over the 1e-12 m around the
+/// anchor). A spring of positive rest length has no direction below that length either, and
+/// exerts no force there at all.
 #[derive(Clone, Debug)]
 pub struct Springs {
     pub ks: f64,
@@ -21,7 +29,8 @@ pub struct Springs {
     pub edge_base: usize,
 }
 
-/// Below this length a spring has no direction and exerts no force.
+/// Below this length a spring has no direction: one of positive rest length exerts no force,
+/// one of rest length 0 only its elastic -ks d.
 const DEGENERATE: f64 = 1e-12;
 
 impl Springs {
@@ -30,6 +39,12 @@ impl Springs {
         for (&[a, b], &r) in self.pairs.iter().zip(&self.rest) {
             let (a, b) = (a as usize, b as usize);
             let d = s.x[a] - s.x[b];
+            if r == 0.0 {
+                let fa = self.zero_length(d, s.v[a] - s.v[b]);
+                f[a] += fa;
+                f[b] -= fa;
+                continue;
+            }
             let l = d.norm();
             if l < DEGENERATE {
                 continue;
@@ -42,6 +57,21 @@ impl Springs {
         }
     }
 
+    /// The force on a of a spring of rest length 0 stretched by `d` with relative velocity
+    /// `dv`: -ks d, and the damping along d where d has a direction.
+    #[inline(always)]
+    fn zero_length(&self, d: Vec3, dv: Vec3) -> Vec3 {
+        let mut fa = -self.ks * d;
+        if self.kd != 0.0 {
+            let l = d.norm();
+            if l >= DEGENERATE {
+                let n = d / l;
+                fa -= (self.kd * dv.dot(&n)) * n;
+            }
+        }
+        fa
+    }
+
     /// The stiffness part alone, f_a = -ks (|d| - r) d / |d|, added into `f`; returns the
     /// potential.
     #[inline]
@@ -52,6 +82,12 @@ impl Springs {
             let d = s.x[a] - s.x[b];
             let l = d.norm();
             energy += 0.5 * self.ks * (l - r) * (l - r);
+            if r == 0.0 {
+                let fa = -self.ks * d;
+                f[a] += fa;
+                f[b] -= fa;
+                continue;
+            }
             if l < DEGENERATE {
                 continue;
             }
@@ -80,7 +116,8 @@ impl Springs {
     /// derivative (not symmetric). `Symmetric`: the same without the damping term, so
     /// indefinite when compressed (1 - r/l < 0). `Solver`: 1 - r/l clamped at zero as well,
     /// so J and the spring's [[J, -J], [-J, J]] are symmetric negative semidefinite for
-    /// ks >= 0; df/dv = -kd n n^T (semidefinite likewise) in every mode.
+    /// ks >= 0; df/dv = -kd n n^T (semidefinite likewise) in every mode. A spring of rest
+    /// length 0 has J = -ks I exactly (and its damping's terms where |d| >= `DEGENERATE`).
     pub fn jacobian(
         &self,
         s: &Eval,
@@ -93,23 +130,29 @@ impl Springs {
             let (a, b) = (a as usize, b as usize);
             let d = s.x[a] - s.x[b];
             let l = d.norm();
-            if l < DEGENERATE {
+            if l < DEGENERATE && r != 0.0 {
                 continue;
             }
-            let n = d / l;
-            let nn = n * n.transpose();
-            let transverse = id - nn;
-            let mut stretch = 1.0 - r / l;
-            if mode == JacobianMode::Solver {
-                stretch = stretch.max(0.0);
+            let mut kx = -self.ks * id;
+            let mut kv = Mat3::zeros();
+            if l >= DEGENERATE {
+                let n = d / l;
+                let nn = n * n.transpose();
+                let transverse = id - nn;
+                if r != 0.0 {
+                    let mut stretch = 1.0 - r / l;
+                    if mode == JacobianMode::Solver {
+                        stretch = stretch.max(0.0);
+                    }
+                    kx = -self.ks * (nn + stretch * transverse);
+                }
+                if mode == JacobianMode::Exact && self.kd != 0.0 {
+                    let dv = s.v[a] - s.v[b];
+                    let pdv = transverse * dv;
+                    kx -= (self.kd / l) * (n * pdv.transpose() + dv.dot(&n) * transverse);
+                }
+                kv = -self.kd * nn;
             }
-            let mut kx = -self.ks * (nn + stretch * transverse);
-            if mode == JacobianMode::Exact && self.kd != 0.0 {
-                let dv = s.v[a] - s.v[b];
-                let pdv = transverse * dv;
-                kx -= (self.kd / l) * (n * pdv.transpose() + dv.dot(&n) * transverse);
-            }
-            let kv = -self.kd * nn;
             let e = self.edge_base + k;
             for (m, blk) in [(&mut *jx, kx), (&mut *jv, kv)] {
                 m.diag[a] += blk;
@@ -147,13 +190,21 @@ impl Springs {
                 let (a, b) = (a as usize, b as usize);
                 let d = s.x[a] - s.x[b];
                 let l = d.norm();
-                if l < DEGENERATE {
+                let n = if l >= DEGENERATE {
+                    d / l
+                } else if rest[e] == 0.0 {
+                    // -ks d has the stiffness ks I at any length: B = g^2 ks I, whatever n.
+                    Vec3::zeros()
+                } else {
                     out[k] = EdgeBlock::default();
                     q[k] = Vec3::zeros();
                     continue;
-                }
-                let n = d / l;
-                let mut stretch = 1.0 - rest[e] / l;
+                };
+                let mut stretch = if rest[e] == 0.0 {
+                    1.0
+                } else {
+                    1.0 - rest[e] / l
+                };
                 if !exact {
                     stretch = stretch.max(0.0);
                 }

@@ -233,14 +233,28 @@ impl Dopri5 {
         }
     }
 
+    /// One step of `h_outer` from the system's time t, to t + h_outer.
     pub fn step(
         &mut self,
         sys: &mut ParticleSystem,
         h_outer: f64,
         settings: &Settings,
     ) -> Result<StepReport, StepError> {
-        let mut report = StepReport::default();
         let t_end = sys.t + h_outer;
+        self.step_to(sys, h_outer, t_end, settings)
+    }
+
+    /// One step of nominally `h_outer` from the system's time to `t_end`, the tick's time
+    /// as the simulation's clock gives it (t + h_outer to rounding): the output is the
+    /// trajectory's state at `t_end` exactly, so that the next step, from there, continues it.
+    pub fn step_to(
+        &mut self,
+        sys: &mut ParticleSystem,
+        h_outer: f64,
+        t_end: f64,
+        settings: &Settings,
+    ) -> Result<StepReport, StepError> {
+        let mut report = StepReport::default();
         if h_outer.is_nan() || h_outer <= 0.0 || !t_end.is_finite() {
             return Err(StepError::StepSizeUnderflow {
                 t: sys.t,

@@ -354,11 +354,16 @@ impl Integrator {
         }
     }
 
-    /// Advances `system` from its time t to t + h (the caller advances `system.t`).
+    /// Advances `system` by one step of `h` from its time t, to `t_end`: the tick's time as
+    /// the simulation's clock gives it, t + h to rounding (the caller sets `system.t` to it
+    /// after the step). The fixed-step methods take their stages at t + c h; the adaptive
+    /// ones write their trajectory's state at `t_end` exactly, so that the next step, which
+    /// starts there, continues it.
     pub fn step(
         &mut self,
         system: &mut ParticleSystem,
         h: f64,
+        t_end: f64,
         settings: &Settings,
     ) -> Result<StepReport, StepError> {
         match self {
@@ -366,8 +371,8 @@ impl Integrator {
             Integrator::SymplecticEuler(i) => Ok(i.step(system, h)),
             Integrator::Midpoint(i) => Ok(i.step(system, h)),
             Integrator::Rk4(i) => Ok(i.step(system, h)),
-            Integrator::Dopri5(i) => i.step(system, h, settings),
-            Integrator::Dop853(i) => i.step(system, h, settings),
+            Integrator::Dopri5(i) => i.step_to(system, h, t_end, settings),
+            Integrator::Dop853(i) => i.step_to(system, h, t_end, settings),
             Integrator::ImplicitEuler(i) => i.step(system, h, settings),
             Integrator::Bdf2(i) => i.step(system, h, settings),
             Integrator::Xpbd(i) => Ok(i.step(system, h, settings)),

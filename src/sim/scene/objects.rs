@@ -88,8 +88,10 @@ pub(super) fn add_forces(
                         Some(rest) => c.non_negative(&format!("{f}.rest[{k}]"), rest[k])?,
                         None => start,
                     };
-                    if r == 0.0 && start < 1e-12 {
-                        return Err(c.err(&pf, format!("zero-length spring at rest between particles {a} and {b}: it has no direction")));
+                    // A spring of rest length 0 is -ks d, defined at any length; one of
+                    // positive rest length has no direction with its ends together.
+                    if r > 0.0 && start < 1e-12 {
+                        return Err(c.err(&pf, format!("particles {a} and {b} start at the same point: a spring of rest length {r} has no direction there")));
                     }
                     lengths.push(r);
                 }

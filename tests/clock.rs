@@ -45,9 +45,11 @@ fn arrays(s: &[Vec3]) -> Vec<[f64; 3]> {
     s.iter().map(|p| [p.x, p.y, p.z]).collect()
 }
 
-/// 10 000 steps of 1e-3 end at t = 10 exactly, with every integrator (dopri5 and dop853
-/// included: their dense output is written at the tick's time), and every tick k on the way
-/// is at k * 1e-3 to the bit. A running sum of the same steps ends at 9.999999999999897.
+/// 10 000 steps of 1e-3 end at t = 10 exactly, with every integrator, and every tick k on the
+/// way is at k * 1e-3 to the bit. A running sum of the same steps ends at 9.999999999999897.
+/// dopri5 and dop853 write their dense output at the tick's time and carry their trajectory
+/// on from there: they take fewer derivative evaluations than ticks (a tick inside a substep
+/// already taken costs none), which a trajectory restarted at every tick could not.
 #[test]
 fn ten_thousand_steps_of_a_millisecond_end_at_ten_seconds_exactly() {
     let summed = (0..10_000).fold(0.0f64, |t, _| t + 1e-3);
@@ -64,6 +66,11 @@ fn ten_thousand_steps_of_a_millisecond_end_at_ten_seconds_exactly() {
             );
         }
         assert_eq!((sim.tick(), sim.time()), (10_000, 10.0), "{method}");
+        if method.is_adaptive() {
+            let evals = sim.system.counters.derive;
+            println!("{method}: {evals} derivative evaluations in 10 000 ticks");
+            assert!(evals < 10_000, "{method}: {evals} derivative evaluations");
+        }
     }
 }
 

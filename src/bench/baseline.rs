@@ -46,6 +46,9 @@ pub struct Baseline {
     laws: Laws,
     planes: Vec<PlaneLaw>,
     pub t: f64,
+    /// The clock, as `Simulation`'s: t = t0 + (steps since the anchor) h, anchored again
+    /// when h changes. (steps since the anchor, t0, h).
+    clock: (u64, f64, f64),
     /// Positions, one `[x, y, z]` per particle (`as_flattened` for one flat array).
     pub x: Vec<P>,
     /// Velocities, as `x`.
@@ -59,7 +62,9 @@ pub struct Baseline {
     vs: Vec<P>,
     sum_x: Vec<P>,
     sum_v: Vec<P>,
-    /// Velocities at the step's start, for the contacts (empty without planes).
+    /// Positions and velocities at the step's start, for the contacts (empty without
+    /// planes).
+    x_before: Vec<P>,
     v_before: Vec<P>,
 }
 
@@ -92,6 +97,11 @@ impl Baseline {
         let z = vec![[0.0; 3]; n];
         Ok(Baseline {
             laws,
+            x_before: if planes.is_empty() {
+                Vec::new()
+            } else {
+                z.clone()
+            },
             v_before: if planes.is_empty() {
                 Vec::new()
             } else {
@@ -99,6 +109,7 @@ impl Baseline {
             },
             planes,
             t: system.t,
+            clock: (0, system.t, f64::NAN),
             initial: (system.t, x.clone(), v.clone()),
             x,
             v,
@@ -136,6 +147,7 @@ impl Baseline {
     pub fn reset(&mut self) {
         let (t, x, v) = &self.initial;
         self.t = *t;
+        self.clock = (0, *t, f64::NAN);
         self.x.copy_from_slice(x);
         self.v.copy_from_slice(v);
     }
@@ -153,7 +165,7 @@ impl Baseline {
             .derive(self.t, &self.x, &self.v, &mut self.f, &mut self.a);
         add_scaled(&mut self.v, h, &self.a);
         add_scaled(&mut self.x, h, &self.v);
-        self.t += h;
+        self.t = self.tick(h);
         self.collide();
     }
 
@@ -183,13 +195,25 @@ impl Baseline {
         }
         add_scaled(&mut self.x, h / 6.0, &self.sum_x);
         add_scaled(&mut self.v, h / 6.0, &self.sum_v);
-        self.t += h;
+        self.t = self.tick(h);
         self.collide();
+    }
+
+    /// The time at the end of a step of `h`, counted as `Simulation`'s clock counts it.
+    #[inline]
+    fn tick(&mut self, h: f64) -> f64 {
+        let (steps, t0, h0) = &mut self.clock;
+        if h.to_bits() != h0.to_bits() {
+            (*steps, *t0, *h0) = (0, self.t, h);
+        }
+        *steps += 1;
+        *t0 + *steps as f64 * h
     }
 
     #[inline]
     fn before_step(&mut self) {
         if !self.planes.is_empty() {
+            self.x_before.copy_from_slice(&self.x);
             self.v_before.copy_from_slice(&self.v);
         }
     }
@@ -200,7 +224,8 @@ impl Baseline {
     fn collide(&mut self) {
         for plane in &self.planes {
             for (i, _) in self.pinned.iter().enumerate().filter(|(_, &p)| !p) {
-                plane.resolve(&mut self.x[i], &mut self.v[i], &self.v_before[i]);
+                let before = (&self.x_before[i], &self.v_before[i]);
+                plane.resolve(&mut self.x[i], &mut self.v[i], before);
             }
         }
     }
@@ -213,7 +238,7 @@ fn dot(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 impl PlaneLaw {
     /// `Plane::resolve` over arrays, in its arithmetic order.
     #[inline]
-    fn resolve(&self, x: &mut [f64; 3], v: &mut [f64; 3], v_before: &[f64; 3]) {
+    fn resolve(&self, x: &mut [f64; 3], v: &mut [f64; 3], (x_before, v_before): (&P, &P)) {
         let n = &self.normal;
         let rel: [f64; 3] = std::array::from_fn(|c| x[c] - self.point[c]);
         let d = dot(&rel, n);
@@ -252,8 +277,16 @@ impl PlaneLaw {
         };
         if self.friction > 0.0 {
             let vt = dot(&v_tangent, &v_tangent).sqrt();
-            if vt > 0.0 {
-                let lose = (self.friction * dvn).min(vt);
+            let cancel = self.friction * dvn;
+            if resting && vt <= cancel {
+                v_tangent = [0.0; 3];
+                let moved: [f64; 3] = std::array::from_fn(|c| x[c] - x_before[c]);
+                let along = dot(&moved, n);
+                for c in 0..3 {
+                    x[c] -= moved[c] - along * n[c];
+                }
+            } else if vt > 0.0 {
+                let lose = cancel.min(vt);
                 let scale = 1.0 - lose / vt;
                 for c in v_tangent.iter_mut() {
                     *c *= scale;

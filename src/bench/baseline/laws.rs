@@ -8,7 +8,8 @@ use std::f64::consts::TAU;
 /// One particle's three components: the arrays below are `Vec<P>`, flat f64 in memory.
 pub(super) type P = [f64; 3];
 
-/// Below this length a spring has no direction and exerts no force (as `Springs`).
+/// Below this length a spring has no direction (as `Springs`): one of positive rest length
+/// exerts no force, one of rest length 0 only its elastic -ks d.
 const DEGENERATE: f64 = 1e-12;
 
 /// The penalty law: f = -Q (k (x - p) + kd v), Q row-major.
@@ -180,6 +181,24 @@ impl SpringGroup {
             let (xa, xb, va, vb) = (x[a], x[b], v[a], v[b]);
             let d = [xa[0] - xb[0], xa[1] - xb[1], xa[2] - xb[2]];
             let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            if r == 0.0 {
+                // Rest length 0: -ks d, and the damping along d where it has a direction.
+                let mut fa = [-ks * d[0], -ks * d[1], -ks * d[2]];
+                if kd != 0.0 && l >= DEGENERATE {
+                    let n = [d[0] / l, d[1] / l, d[2] / l];
+                    let closing =
+                        (va[0] - vb[0]) * n[0] + (va[1] - vb[1]) * n[1] + (va[2] - vb[2]) * n[2];
+                    let s = kd * closing;
+                    for c in 0..3 {
+                        fa[c] -= s * n[c];
+                    }
+                }
+                for c in 0..3 {
+                    f[a][c] += fa[c];
+                    f[b][c] -= fa[c];
+                }
+                continue;
+            }
             if l < DEGENERATE {
                 continue;
             }

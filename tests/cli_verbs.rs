@@ -11,8 +11,9 @@ use particled::daemon::protocol::Snapshot;
 use particled::daemon::{Daemon, DaemonConfig, DaemonHandle};
 use particled::headless::load_scene;
 
-/// How long any one wait in these tests may take before the test fails instead of hanging.
-const DEADLINE: Duration = Duration::from_secs(10);
+/// How long any one wait in these tests may take before the test fails instead of hanging:
+/// long, since a loaded machine can be slow, and costing nothing when all is well.
+const DEADLINE: Duration = Duration::from_secs(60);
 
 /// A daemon simulating the particle-on-line scene, listening on its own loopback port.
 async fn daemon() -> (DaemonHandle, u16) {
@@ -337,11 +338,13 @@ async fn watch_prints_one_line_per_message() {
     assert_eq!(stats["particles"], 1, "{out}");
     assert!(stats["rtf"].is_number(), "{out}");
 
-    // --seconds stops a watch that sees nothing.
+    // --seconds stops a watch that sees nothing (it ends, successfully, with nothing
+    // printed), and not before that long.
     let started = Instant::now();
     let out = ok(port, &["watch", "events", "--seconds", "0.3"]).await;
     assert_eq!(out, "");
-    assert!(started.elapsed() < Duration::from_secs(5));
+    let took = started.elapsed();
+    assert!(took >= Duration::from_millis(300), "ended after {took:?}");
 
     handle.shutdown().await.expect("clean shutdown");
 }

@@ -3,15 +3,16 @@
 
 mod common_daemon;
 
-use common_daemon::{ask, connect, within};
+use common_daemon::{ask, connect, until, within, PATIENCE};
 use particled::daemon::bus::{free_loopback_port, loopback_config};
 use particled::daemon::config::Settings;
-use particled::daemon::protocol::{self, ControlCmd, Event, ForceCmd, ParamCmd, WireValue};
+use particled::daemon::protocol::{
+    self, ControlCmd, Event, ForceCmd, ParamCmd, Snapshot, WireValue,
+};
 use particled::daemon::record::Recorder;
 use particled::daemon::{Daemon, DaemonConfig};
 use particled::sim::Scene;
 use std::path::Path;
-use std::time::Duration;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_interactive_session_replays_bit_for_bit() {
@@ -57,9 +58,21 @@ async fn an_interactive_session_replays_bit_for_bit() {
         send(keys.param().to_string(), protocol::encode(&cmd))
     };
     let control = |cmd: ControlCmd| send(keys.control().to_string(), protocol::encode(&cmd));
+    // Running: waits until the loop has taken `n` steps past `tick`, so that the commands
+    // after land at ticks of their own.
+    let ran = |tick: u64, n: u64| {
+        let (client, key) = (client.clone(), keys.snapshot().to_string());
+        async move {
+            until("the loop steps on", PATIENCE, || async {
+                let snap: Snapshot = ask(&client, &key, None).await.expect("a snapshot");
+                (snap.tick >= tick + n).then_some(())
+            })
+            .await
+        }
+    };
 
     // Running in real time: commands land at whatever tick the loop is at.
-    force(ForceCmd::Drag {
+    let dragged = force(ForceCmd::Drag {
         id: "mouse".into(),
         particle: 19,
         target: [1.0, -0.5, 0.2],
@@ -69,16 +82,16 @@ async fn an_interactive_session_replays_bit_for_bit() {
         ttl_ms: None,
     })
     .await;
-    tokio::time::sleep(Duration::from_millis(150)).await;
+    ran(dragged.tick, 30).await;
     param(&[("chain.ks", WireValue::Float(5e3))]).await;
-    force(ForceCmd::Set {
+    let pushed = force(ForceCmd::Set {
         id: "push".into(),
         particles: vec![5, 6],
         force: [0.0, 0.0, 0.3],
         client: None,
     })
     .await;
-    tokio::time::sleep(Duration::from_millis(150)).await;
+    ran(pushed.tick, 30).await;
     control(ControlCmd::Pause {}).await;
     param(&[
         ("integrator", WireValue::Str("rk4".into())),
@@ -93,15 +106,15 @@ async fn an_interactive_session_replays_bit_for_bit() {
     .await;
     control(ControlCmd::Step { n: 7 }).await;
     param(&[("integrator", WireValue::Str("dopri5".into()))]).await;
-    control(ControlCmd::Resume {}).await;
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    let resumed = control(ControlCmd::Resume {}).await;
+    ran(resumed.tick, 20).await;
     force(ForceCmd::Clear {
         id: Some("mouse".into()),
     })
     .await;
     control(ControlCmd::Reset {}).await;
-    param(&[("integrator", WireValue::Str("implicit_euler".into()))]).await;
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    let set = param(&[("integrator", WireValue::Str("implicit_euler".into()))]).await;
+    ran(set.tick, 20).await;
     let last: Event = control(ControlCmd::Pause {}).await;
     assert!(last.tick > 0);
 

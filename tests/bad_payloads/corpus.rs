@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::future::IntoFuture;
 use std::time::{Duration, Instant};
 
-use crate::common_daemon::{detail_code, python, within, Rig};
+use crate::common_daemon::{detail_code, python, until, within, Rig, PATIENCE};
 use crate::payloads::corpus;
 use crate::{put, Collected};
 use particled::daemon::bus::msgpack;
@@ -219,8 +219,9 @@ async fn a_corpus_of_bad_payloads_is_refused_and_changes_nothing() {
         .expect("it steps");
     assert_eq!(done.tick, 10);
     rig.control(ControlCmd::Resume {}).await.expect("resume");
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let running = rig.snapshot().await;
-    assert!(running.tick > 10, "it runs: tick {}", running.tick);
+    until("it runs: a tick past 10", PATIENCE, || async {
+        (rig.snapshot().await.tick > 10).then_some(())
+    })
+    .await;
     rig.shutdown().await;
 }

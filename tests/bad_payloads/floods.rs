@@ -5,7 +5,7 @@
 use std::future::IntoFuture;
 use std::time::{Duration, Instant};
 
-use crate::common_daemon::{detail_code, within, Rig, TIMEOUT};
+use crate::common_daemon::{detail_code, python, within, Rig, PATIENCE};
 use crate::{put, Collected};
 use particled::daemon::bus::msgpack;
 use particled::daemon::config::Settings;
@@ -35,6 +35,15 @@ async fn put_drags(publisher: &zenoh::pubsub::Publisher<'static>, n: usize) {
             .await
             .expect("put");
     }
+}
+
+/// Puts a command of its own after everything sent so far and returns every event before its
+/// echo: commands on the bus reach the queue in the order sent, and once the last drag is in
+/// force, nothing sent before the marker is applied after it.
+async fn events_before_a_marker(rig: &Rig, events: &Collected) -> Vec<Event> {
+    let marker = serde_json::json!({"op": "clear", "id": "marker"});
+    put(&rig.client, rig.keys.force(), python(marker.clone())).await;
+    events.until(&marker).await
 }
 
 /// The queue is kept tiny, so that queueing every update would overflow it many times over.
@@ -75,14 +84,13 @@ async fn a_burst_of_drag_updates_is_coalesced_and_the_last_target_wins() {
             break started.elapsed();
         }
         assert!(
-            started.elapsed() < sent + TIMEOUT,
+            started.elapsed() < sent + PATIENCE,
             "the last target was not applied: {:?}",
             snap.forces
         );
         tokio::time::sleep(Duration::from_millis(5)).await;
     };
-    tokio::time::sleep(Duration::from_millis(100)).await;
-    let seen = events.take();
+    let seen = events_before_a_marker(&rig, &events).await;
     let rejected: Vec<&Event> = seen
         .iter()
         .filter(|e| e.kind == EventKind::Rejected)
@@ -130,14 +138,13 @@ async fn a_mouse_stream_is_applied_at_most_once_per_step() {
             break;
         }
         assert!(
-            started.elapsed() < sent + TIMEOUT,
+            started.elapsed() < sent + PATIENCE,
             "the last target was not applied"
         );
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    tokio::time::sleep(Duration::from_millis(100)).await;
-    let ticks: Vec<u64> = events
-        .take()
+    let ticks: Vec<u64> = events_before_a_marker(&rig, &events)
+        .await
         .iter()
         .filter(|e| e.kind == EventKind::Applied)
         .map(|e| e.tick)
@@ -206,7 +213,7 @@ async fn a_flood_of_refused_puts_is_counted_exactly_in_summaries() {
     };
     while accounted(&seen) < PUTS {
         assert!(
-            started.elapsed() < sent + 4 * TIMEOUT,
+            started.elapsed() < sent + PATIENCE,
             "{} of {PUTS} outcomes came",
             accounted(&seen)
         );

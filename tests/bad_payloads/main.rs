@@ -14,7 +14,7 @@ use std::future::IntoFuture;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use common_daemon::{within, TIMEOUT};
+use common_daemon::{within, PATIENCE};
 use particled::daemon::bus::msgpack;
 use particled::daemon::protocol::{self, Event};
 use serde_json::Value;
@@ -72,7 +72,7 @@ impl Collected {
                     return before[..i].to_vec();
                 }
             }
-            assert!(start.elapsed() < TIMEOUT, "no event for {marker}");
+            assert!(start.elapsed() < PATIENCE, "no event for {marker}");
             tokio::time::sleep(Duration::from_millis(1)).await;
         }
     }

@@ -2,10 +2,11 @@
 //! the stepping loop or the clients that keep up.
 
 use std::future::IntoFuture;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use crate::common_daemon::{within, Rig};
+use crate::common_daemon::{until, within, Rig, PATIENCE};
 use particled::daemon::config::Settings;
 use particled::daemon::protocol::{self, State};
 use zenoh::handlers::FifoChannel;
@@ -17,6 +18,7 @@ const DT: f64 = 0.001;
 async fn subscribers_that_stop_reading_do_not_stall_the_loop() {
     let mut settings = Settings::default();
     settings.publish.state_hz = 1000.0;
+    let since = Instant::now();
     let rig = Rig::start_with(settings, false).await;
 
     // A client with a state channel that holds one sample and is never read, and a callback
@@ -34,11 +36,16 @@ async fn subscribers_that_stop_reading_do_not_stall_the_loop() {
     )
     .await
     .expect("subscriber");
+    let slept = Arc::new(AtomicU64::new(0));
+    let sleeps = slept.clone();
     let sleeper = within(
         "a state subscriber that sleeps",
         stuck
             .declare_subscriber(rig.keys.state())
-            .callback(|_| std::thread::sleep(Duration::from_millis(200))),
+            .callback(move |_| {
+                sleeps.fetch_add(1, Ordering::SeqCst);
+                std::thread::sleep(Duration::from_millis(200))
+            }),
     )
     .await
     .expect("subscriber");
@@ -58,27 +65,41 @@ async fn subscribers_that_stop_reading_do_not_stall_the_loop() {
     .await
     .expect("subscriber");
 
-    // Let the stuck ones clog, then measure.
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    let (t0, s0) = (Instant::now(), rig.snapshot().await);
+    // Clogged: the channel full (the next state blocks the thread that delivers it), the
+    // callback asleep.
+    until("the stuck subscribers clogged", PATIENCE, || async {
+        (!never_read.is_empty() && slept.load(Ordering::SeqCst) >= 1).then_some(())
+    })
+    .await;
+    let s0 = rig.snapshot().await;
     healthy.lock().unwrap().clear();
-    tokio::time::sleep(Duration::from_secs(2)).await;
+    // Meanwhile the loop steps on (a thousand steps, a simulated second), and the client that
+    // keeps up gets states.
+    let s1 = until("a thousand steps while clogged", PATIENCE, || async {
+        let s = rig.snapshot().await;
+        (s.tick >= s0.tick + 1000).then_some(s)
+    })
+    .await;
+    until("states to the one that keeps up", PATIENCE, || async {
+        (healthy.lock().unwrap().len() >= 10).then_some(())
+    })
+    .await;
     let info = within("info while clogged", rig.info()).await;
-    let (t1, s1) = (Instant::now(), rig.snapshot().await);
-    let rate = (s1.tick - s0.tick) as f64 / (t1 - t0).as_secs_f64();
-    let received = healthy.lock().unwrap().len();
+    assert_eq!(info.name, rig.daemon.name());
     eprintln!(
-        "a client with two stuck subscribers: {rate:.0} ticks/s (1/dt = {:.0}); the one that keeps up got \
-         {received} states in 2 s",
+        "a client with two stuck subscribers: tick {} -> {} in {:.2} s (1/dt = {:.0})",
+        s0.tick,
+        s1.tick,
+        since.elapsed().as_secs_f64(),
         1.0 / DT
     );
-    assert_eq!(info.name, rig.daemon.name());
-    // Loose: not stalled, not bursting. A loaded 2-core machine may take the core away.
+    // Still paced: never ahead of the wall clock since the daemon started.
+    let wall = since.elapsed().as_secs_f64();
     assert!(
-        (0.25 / DT..=1.3 / DT).contains(&rate),
-        "the loop should keep about 1/dt steps per second, took {rate:.0}"
+        s1.t <= wall + 2.0 * DT,
+        "t = {} after {wall:.3} s of wall time: the loop ran ahead of real time",
+        s1.t
     );
-    assert!(received > 0, "a subscriber that keeps up still gets states");
 
     drop(never_read);
     drop(sleeper);

@@ -2,9 +2,9 @@
 //! integration tests.
 #![allow(dead_code)] // not every test uses every helper
 
-use std::future::IntoFuture;
+use std::future::{Future, IntoFuture};
 use std::path::Path;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use particled::daemon::bus::{free_loopback_port, loopback_config, msgpack};
 use particled::daemon::config::Settings;
@@ -21,6 +21,29 @@ use zenoh::Session;
 
 /// The longest any single await in these tests may take.
 pub const TIMEOUT: Duration = Duration::from_secs(5);
+
+/// How long a test waits for a condition that only the machine's speed can delay (a daemon
+/// that steps, a message on its way, a token seen): long, since a loaded 2-core machine can be
+/// slow, and costing nothing when all is well, since the wait ends as soon as the condition
+/// holds.
+pub const PATIENCE: Duration = Duration::from_secs(60);
+
+/// Asks `f` again every few milliseconds until it answers something, which it returns; fails
+/// the test, naming `what`, after `limit`.
+pub async fn until<T, F, Fut>(what: &str, limit: Duration, mut f: F) -> T
+where
+    F: FnMut() -> Fut,
+    Fut: Future<Output = Option<T>>,
+{
+    let start = Instant::now();
+    loop {
+        if let Some(out) = f().await {
+            return out;
+        }
+        assert!(start.elapsed() < limit, "not within {limit:?}: {what}");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
 
 /// Runs `f` with a deadline, so that a failure fails the test instead of hanging it.
 pub async fn within<F: IntoFuture>(what: &str, f: F) -> F::Output {

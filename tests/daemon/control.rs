@@ -1,9 +1,7 @@
 //! Control commands and refusals: pause, step and reset, and bad commands refused with their
 //! code, as gets and as puts, changing nothing.
 
-use std::time::Duration;
-
-use crate::common_daemon::{self, ask_raw, detail_code, python, Rig};
+use crate::common_daemon::{self, ask_raw, detail_code, python, until, Rig, PATIENCE};
 use crate::{constant, set_params};
 use particled::daemon::protocol::{self, Code, ControlCmd, EventKind, WireValue};
 use serde_json::json;
@@ -26,7 +24,11 @@ async fn pause_step_and_reset() {
     rig.force(&constant("off", vec![0], [3.0, 4.0, 0.0], None))
         .await
         .expect("force set");
-    tokio::time::sleep(Duration::from_millis(50)).await;
+    until("the particle pulled off its start", PATIENCE, || async {
+        let x = rig.snapshot().await.x[0];
+        (x[0] > 0.0 && x[1] > 0.0).then_some(())
+    })
+    .await;
 
     let paused = rig.control(ControlCmd::Pause {}).await.expect("pause");
     assert_eq!(paused.kind, EventKind::Paused);
@@ -53,7 +55,7 @@ async fn pause_step_and_reset() {
         .iter()
         .map(|p| [p.x, p.y, p.z])
         .collect();
-    tokio::time::sleep(Duration::from_millis(30)).await;
+    // A snapshot answers after every command that arrived before it: the reset is in it.
     let snap = rig.snapshot().await;
     assert_eq!(
         (snap.tick, snap.t),

@@ -6,7 +6,7 @@ use std::future::IntoFuture;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use crate::common_daemon::{connect, particle_on_line, within, Rig, TIMEOUT};
+use crate::common_daemon::{ask, connect, particle_on_line, within, Rig, PATIENCE, TIMEOUT};
 use particled::daemon::bus::{free_loopback_port, loopback_config};
 use particled::daemon::config::Settings;
 use particled::daemon::protocol::{self, Code, ControlCmd, EventKind, Info};
@@ -121,6 +121,16 @@ async fn of_two_daemons_under_one_name_that_meet_late_one_gives_way() {
     let b = within("b starts alone", Daemon::spawn(config(port_b, &[port_a])))
         .await
         .expect("b starts");
+    // A client of both daemons, watching the name's liveliness before `a` exists (it reaches
+    // `a` once `a` listens): Zenoh shows it one `P/alive`, whichever holds it, and it sees
+    // every withdrawal from here on.
+    let watcher = {
+        let config = loopback_config(0, &[port_a, port_b]).expect("watcher config");
+        within("the watcher's session", zenoh::open(config))
+            .await
+            .expect("the watcher opens")
+    };
+    let (_alive, seen) = watch_alive(&watcher, b.keys().alive()).await;
     let mut running = vec![(port_b, b)];
     let mut gave_way = Vec::new();
     match within("a starts", Daemon::spawn(config(port_a, &[]))).await {
@@ -128,15 +138,9 @@ async fn of_two_daemons_under_one_name_that_meet_late_one_gives_way() {
         Err(DaemonError::NameTaken { holder, .. }) => gave_way.push(holder),
         Err(e) => panic!("a refused for another reason: {e}"),
     }
-    // A client of both daemons, watching the name's liveliness from before they meet (or
-    // from just after one refused): Zenoh shows it one `P/alive`, whichever holds it.
-    let watcher = {
-        let config = loopback_config(0, &[port_a, port_b]).expect("watcher config");
-        within("the watcher's session", zenoh::open(config))
-            .await
-            .expect("the watcher opens")
-    };
-    let (_alive, seen) = watch_alive(&watcher, running[0].1.keys().alive()).await;
+    // Whether one of the two will give way (and withdraw its token) rather than `a` refusing
+    // at its start.
+    let meet = running.len() == 2;
     let survivor = if running.len() == 2 {
         let (mut a, mut b) = (running.pop().expect("a"), running.pop().expect("b"));
         let (which, ended) = tokio::time::timeout(Duration::from_secs(15), async {
@@ -185,7 +189,7 @@ async fn of_two_daemons_under_one_name_that_meet_late_one_gives_way() {
     );
     // Whatever the watcher saw while the two met (a daemon that gives way withdraws its
     // token; the survivor declares its own again), the name ends alive to it.
-    ends_alive(&seen).await;
+    ends_alive(&seen, meet).await;
     let tokens = within(
         "the watcher asks who is alive",
         watcher
@@ -219,6 +223,11 @@ async fn a_foreign_withdrawal_of_the_name_s_token_leaves_the_name_alive() {
     let rig = Rig::start(true).await;
     let (_alive, seen) = watch_alive(&rig.client, rig.keys.alive()).await;
     let impostor = connect(rig.port).await;
+    // The impostor's link to the daemon is up once the daemon answers it: its token's
+    // declaration and withdrawal then reach the daemon, in that order.
+    let _: Info = ask(&impostor, rig.keys.info(), None)
+        .await
+        .expect("info to the impostor");
     let token = within(
         "a foreign token",
         impostor
@@ -228,11 +237,10 @@ async fn a_foreign_withdrawal_of_the_name_s_token_leaves_the_name_alive() {
     )
     .await
     .expect("declared");
-    tokio::time::sleep(Duration::from_millis(300)).await;
     within("its withdrawal", token.undeclare().into_future())
         .await
         .expect("withdrawn");
-    ends_alive(&seen).await;
+    ends_alive(&seen, true).await;
     assert!(rig.info().await.session.is_some(), "still answering");
     impostor.close().await.expect("the impostor closes");
     rig.shutdown().await;
@@ -260,20 +268,31 @@ async fn watch_alive(
     (subscriber, seen)
 }
 
-/// Waits at least 2 s (for whatever the daemons do in that time to arrive), then until the
-/// last sample seen is a put; fails after 10 s.
-async fn ends_alive(seen: &Mutex<Vec<SampleKind>>) {
-    let start = std::time::Instant::now();
-    loop {
-        let last = seen.lock().unwrap().last().copied();
-        if last == Some(SampleKind::Put) && start.elapsed() > Duration::from_secs(2) {
-            return;
+/// Waits until the last sample seen is a put, and, when a token under the name was withdrawn
+/// while `seen` was collected (`withdrawn`), until a delete has been seen too: the put then
+/// came after it (the daemon that holds the name declared its token again). Fails after
+/// [`PATIENCE`].
+async fn ends_alive(seen: &Mutex<Vec<SampleKind>>, withdrawn: bool) {
+    let what = if withdrawn {
+        "P/alive deleted, then put again"
+    } else {
+        "P/alive put"
+    };
+    let settled = || {
+        let seen = seen.lock().unwrap();
+        let alive = seen.last() == Some(&SampleKind::Put);
+        (alive && (!withdrawn || seen.contains(&SampleKind::Delete))).then_some(())
+    };
+    let outcome = tokio::time::timeout(PATIENCE, async {
+        while settled().is_none() {
+            tokio::time::sleep(Duration::from_millis(20)).await;
         }
-        assert!(
-            start.elapsed() < Duration::from_secs(10),
-            "the last sample of P/alive: {last:?} ({:?})",
-            seen.lock().unwrap()
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    })
+    .await;
+    assert!(
+        outcome.is_ok(),
+        "not within {PATIENCE:?}: {what}; the samples of P/alive: {:?}",
+        seen.lock().unwrap()
+    );
+    eprintln!("the samples of P/alive: {:?}", seen.lock().unwrap());
 }

@@ -3,9 +3,9 @@
 
 use std::future::IntoFuture;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use crate::common_daemon::{ask, ask_raw, within, Rig, TIMEOUT};
+use crate::common_daemon::{ask, ask_raw, within, Rig, PATIENCE};
 use crate::{constant, eventually, set_params, DT, PENALTY_K};
 use particled::daemon::config::Settings;
 use particled::daemon::protocol::{
@@ -22,17 +22,22 @@ fn clock_error(state: &State, dt: f64) -> f64 {
     }
 }
 
-/// Ticks per wall second between the first and the last of `states`, with their arrival times.
-fn tick_rate(states: &[(Instant, State)]) -> f64 {
-    let (first_at, first) = states.first().expect("states arrived");
-    let (last_at, last) = states.last().expect("states arrived");
-    (last.tick - first.tick) as f64 / last_at.duration_since(*first_at).as_secs_f64()
+/// Whether `state`, which arrived at `at`, is ahead of the wall clock since `since` (an
+/// instant before the daemon started): a run paced at rtf = 1 never is (its first step
+/// anchors the schedule and step n starts no sooner than n - 1 periods later), beyond the
+/// step it is in and rounding.
+fn ahead_of_the_wall_clock(state: &State, at: Instant, since: Instant, dt: f64) -> bool {
+    state.t > at.duration_since(since).as_secs_f64() + 2.0 * dt
 }
 
+/// The states published at rtf = 1 are paced (none ahead of the wall clock), and at rtf = 0
+/// the run gets ahead of it, which pacing never allows; t is tick * dt throughout. The rates
+/// themselves depend on the machine and are the benchmarks' (daemon_latency, daemon_flood).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn state_is_published_and_paced_at_the_configured_rate() {
     let mut settings = Settings::default();
     settings.publish.state_hz = 200.0;
+    let since = Instant::now();
     let rig = Rig::start_with(settings, false).await;
 
     let received: Arc<Mutex<Vec<(Instant, State)>>> = Arc::default();
@@ -50,47 +55,62 @@ async fn state_is_published_and_paced_at_the_configured_rate() {
     .await
     .expect("state subscriber");
     let take = || std::mem::take(&mut *received.lock().unwrap());
+    let take_at_least = |n: usize| {
+        let received = &received;
+        move || {
+            let mut states = received.lock().unwrap();
+            (states.len() >= n).then(|| std::mem::take(&mut *states))
+        }
+    };
 
     // The first state: one particle, with velocities, on the line at the start.
-    let (_, first) = eventually("a first state", TIMEOUT, || take().into_iter().next()).await;
+    let (_, first) = eventually("a first state", PATIENCE, || take().into_iter().next()).await;
     assert_eq!(first.x.len(), 1);
     assert_eq!(first.v.as_ref().map(Vec::len), Some(1));
     assert!(first.x[0].iter().all(|c| c.is_finite()));
 
-    // About a second at rtf = 1.
+    // At rtf = 1: paced, never ahead of the wall clock.
     take();
-    tokio::time::sleep(Duration::from_millis(1000)).await;
-    let paced = take();
-    assert!(paced.len() > 50, "{} states in a second", paced.len());
-    let rate = tick_rate(&paced);
+    let paced = eventually("50 states at rtf 1", PATIENCE, take_at_least(50)).await;
+    let (at, last) = paced.last().expect("states");
     eprintln!(
-        "rtf 1: {} states, {rate:.0} ticks/s (1/dt = {:.0})",
-        paced.len(),
-        1.0 / DT
+        "rtf 1: tick {} after {:.2} s of wall time",
+        last.tick,
+        at.duration_since(since).as_secs_f64()
     );
-    // Pacing is on: never faster than real time (beyond the measurement's slack), and not
-    // stalled. The lower bound is loose because a loaded 2-core machine may take the core
-    // away; the figures themselves are the benchmark's business.
-    assert!(
-        (0.25 / DT..=1.3 / DT).contains(&rate),
-        "at rtf = 1 the loop should take about 1/dt steps per second, took {rate:.0}"
-    );
+    for (at, state) in &paced {
+        assert!(
+            !ahead_of_the_wall_clock(state, *at, since, DT),
+            "at rtf = 1, tick {} (t = {}) came {:.3} s after the daemon started",
+            state.tick,
+            state.t,
+            at.duration_since(since).as_secs_f64()
+        );
+    }
 
-    // As fast as possible.
+    // As fast as possible: the run gets ahead of the wall clock, by far.
     let ack = rig
         .param(&set_params(&[("rtf", WireValue::Float(0.0))]))
         .await
         .expect("rtf = 0 is accepted");
     assert_eq!(ack.kind, EventKind::Applied);
     take();
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    let fast = take();
-    assert!(fast.len() > 20, "{} states in half a second", fast.len());
-    let fast_rate = tick_rate(&fast);
-    eprintln!("rtf 0: {} states, {fast_rate:.0} ticks/s", fast.len());
-    assert!(
-        fast_rate > 10.0 / DT,
-        "at rtf = 0 the loop should run far faster than real time, took {fast_rate:.0} ticks/s"
+    let mut fast = Vec::new();
+    eventually(
+        "at rtf = 0, a state twice ahead of the wall clock",
+        PATIENCE,
+        || {
+            fast.extend(take());
+            let (at, state) = fast.last()?;
+            (state.t > 2.0 * at.duration_since(since).as_secs_f64()).then_some(())
+        },
+    )
+    .await;
+    let (at, ahead) = fast.last().expect("states");
+    eprintln!(
+        "rtf 0: t = {:.2} s after {:.2} s of wall time",
+        ahead.t,
+        at.duration_since(since).as_secs_f64()
     );
 
     // Time is tick * dt throughout, and neither goes back.
@@ -252,27 +272,29 @@ async fn stats_count_the_states_published_and_a_subscriber_receives_no_more() {
     .await
     .expect("state subscriber");
     let stats = rig.stats().await;
-    within("twenty states", async {
-        while *received.lock().unwrap() < 20 {
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
+    let received_now = || *received.lock().unwrap();
+    eventually("twenty states", PATIENCE, || {
+        (received_now() >= 20).then_some(())
     })
     .await;
     rig.control(ControlCmd::Pause {}).await.expect("paused");
-    // Paused, the counts stop moving: take them from a stats message that says paused, a
-    // moment later, when whatever was sent has arrived (or was dropped).
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let counts = within("stats while paused", async {
+    // Every state received was counted before it was sent, so a count made after the states
+    // are counted here has passed them: one step later, the stats of that step's tick.
+    let received = received_now();
+    let stepped = rig
+        .control(ControlCmd::Step { n: 1 })
+        .await
+        .expect("a step");
+    let counts = within("stats after the step", async {
         loop {
             let sample = stats.recv_async().await.expect("stats");
             let s: protocol::Stats = protocol::decode(&sample.payload().to_bytes()).expect("Stats");
-            if s.paused && stats.is_empty() {
+            if s.tick >= stepped.tick {
                 return s.states.expect("stats.states");
             }
         }
     })
     .await;
-    let received = *received.lock().unwrap();
     assert!(
         received <= counts.published,
         "{received} received, {counts:?}"

@@ -7,8 +7,8 @@ use crate::{
     cli, client_info, expect_success, free_port, num, py, require_python_packages, root, script,
     start_daemon, temp_dir, text, wait_until_ready,
 };
-use particled::client::{ClientError, ConnectArgs};
-use particled::daemon::protocol::{Code, Error};
+use particled::client::{Client, ClientError, ConnectArgs};
+use particled::daemon::protocol::{Code, ControlCmd, Error, Event, ForceCmd, Snapshot};
 use serde_json::Value;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::PathBuf;
@@ -218,6 +218,54 @@ impl Drop for Background {
     }
 }
 
+/// A client of the daemon of the test's own, on a runtime of its own, for looking at the
+/// daemon directly.
+struct Observer {
+    runtime: tokio::runtime::Runtime,
+    client: Client,
+}
+
+impl Observer {
+    fn connect(endpoint: &str) -> Observer {
+        let runtime = tokio::runtime::Runtime::new().expect("a runtime");
+        let args = ConnectArgs {
+            connect: vec![endpoint.to_string()],
+            ..ConnectArgs::default()
+        };
+        let client = runtime
+            .block_on(Client::connect(&args))
+            .expect("the observer connects");
+        Observer { runtime, client }
+    }
+
+    fn control(&self, cmd: ControlCmd) -> Event {
+        self.runtime
+            .block_on(self.client.control(&cmd))
+            .unwrap_or_else(|e| panic!("{cmd:?}: {e}"))
+    }
+
+    /// Asks for snapshots until `done` answers something; fails after `limit`.
+    fn until<T>(
+        &self,
+        what: &str,
+        limit: Duration,
+        mut done: impl FnMut(&Snapshot) -> Option<T>,
+    ) -> T {
+        let start = Instant::now();
+        loop {
+            let snapshot = self
+                .runtime
+                .block_on(self.client.snapshot())
+                .expect("a snapshot");
+            if let Some(out) = done(&snapshot) {
+                return out;
+            }
+            assert!(start.elapsed() < limit, "not within {limit:?}: {what}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
 #[test]
 fn error_replies_and_ctrl_c_end_the_python_clients_as_they_end_the_cli() {
     require_python_packages();
@@ -296,7 +344,20 @@ fn error_replies_and_ctrl_c_end_the_python_clients_as_they_end_the_cli() {
     ]);
     let mut mover = Background::spawn(command, dir.join("move.log"));
     mover.wait_for("wave: moving the target", limit);
-    std::thread::sleep(Duration::from_millis(300));
+    // In the middle of the move: the daemon has had an update of the target, which the
+    // script sends only from inside its loop.
+    let observer = Observer::connect(&endpoint);
+    let mut targets = Vec::new();
+    observer.until("the target moved", limit, |snapshot| {
+        let target = snapshot.forces.iter().find_map(|f| match f {
+            ForceCmd::Drag { id, target, .. } if id == "wave" => Some(*target),
+            _ => None,
+        })?;
+        if !targets.contains(&target) {
+            targets.push(target);
+        }
+        (targets.len() >= 2).then_some(())
+    });
     let status = mover.interrupt(limit);
     let log = mover.log();
     assert_eq!(status.signal(), Some(2), "drag.py --move: {status}\n{log}");
@@ -310,13 +371,17 @@ fn error_replies_and_ctrl_c_end_the_python_clients_as_they_end_the_cli() {
     );
     assert_eq!(output.status.code(), Some(2), "the spring was left behind");
 
-    // The CLI interrupted while it waits for a reply.
+    // The CLI interrupted while it waits for a reply: the daemon, paused, steps again only
+    // once the CLI's run_until has reached it.
+    let paused = observer.control(ControlCmd::Pause {});
     let mut command = Command::new(env!("CARGO_BIN_EXE_particled"));
     command
         .args(["ctl", "run-until", "1e6", "--timeout", "600"])
         .args(connection);
     let mut waiting = Background::spawn(command, dir.join("cli.log"));
-    std::thread::sleep(Duration::from_millis(1500));
+    observer.until("the run_until reached the daemon", limit, |snapshot| {
+        (snapshot.tick > paused.tick).then_some(())
+    });
     let status = waiting.interrupt(limit);
     assert_eq!(
         status.signal(),

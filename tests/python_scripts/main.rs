@@ -206,7 +206,8 @@ fn start_daemon(port: u16, dir: &Path) -> Daemon {
     Daemon { child, log }
 }
 
-/// Polls the daemon with the shared client until it answers (up to ~10 s).
+/// Polls the daemon with the shared client until it answers (up to a minute: a loaded machine
+/// can be slow to start it, and the wait ends as soon as it answers).
 fn wait_until_ready(daemon: &mut Daemon, endpoint: &str) {
     let start = Instant::now();
     loop {
@@ -223,9 +224,9 @@ fn wait_until_ready(daemon: &mut Daemon, endpoint: &str) {
             assert_eq!(info["protocol"], 1);
             return;
         }
-        if start.elapsed() > Duration::from_secs(10) {
+        if start.elapsed() > Duration::from_secs(60) {
             panic!(
-                "particled did not answer on {endpoint} within 10 s:\n{}\n--- daemon log\n{}",
+                "particled did not answer on {endpoint} within 60 s:\n{}\n--- daemon log\n{}",
                 text(&output.stderr),
                 daemon.log()
             );

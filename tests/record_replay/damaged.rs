@@ -6,24 +6,37 @@ use crate::temp;
 use particled::daemon::record::{read_bytes, Entry, ReadError};
 use particled::replay::{replay, replay_bytes, replay_with, ReplayError, ReplayOptions};
 
-/// Where each MCAP message record ends, walking the records as the specification lays them
-/// out (8 magic bytes, then opcode u8, length u64 LE, body).
-fn message_ends(bytes: &[u8]) -> Vec<usize> {
-    let mut ends = Vec::new();
+/// Where each MCAP record ends, and where each message record on a channel replay reads
+/// ends, walking the records as the specification lays them out (8 magic bytes, then opcode
+/// u8, length u64 LE, body); the Foxglove channels (topics starting with `/`) are left out
+/// of the second.
+fn record_ends(bytes: &[u8]) -> (Vec<usize>, Vec<usize>) {
+    let (mut records, mut messages) = (vec![8], Vec::new());
+    let mut foxglove = Vec::new();
     let mut i = 8;
     while i + 9 <= bytes.len() {
         let op = bytes[i];
         let len = u64::from_le_bytes(bytes[i + 1..i + 9].try_into().unwrap()) as usize;
+        let body = &bytes[i + 9..i + 9 + len];
         let end = i + 9 + len;
-        if op == 0x05 {
-            ends.push(end);
+        let u16_at = |k: usize| u16::from_le_bytes([body[k], body[k + 1]]);
+        if op == 0x04 {
+            // A channel: id u16, schema id u16, topic as u32 LE length and bytes.
+            let n = u32::from_le_bytes(body[4..8].try_into().unwrap()) as usize;
+            if body[8..8 + n].starts_with(b"/") {
+                foxglove.push(u16_at(0));
+            }
         }
+        if op == 0x05 && !foxglove.contains(&u16_at(0)) {
+            messages.push(end);
+        }
+        records.push(end);
         if op == 0x02 {
             break; // the footer
         }
         i = end;
     }
-    ends
+    (records, messages)
 }
 
 #[test]
@@ -31,11 +44,17 @@ fn a_file_cut_anywhere_reads_every_complete_record_before_the_cut() {
     let (path, stats) = recorded("cut.mcap");
     let bytes = std::fs::read(&path).expect("file");
     let full = read_bytes(&bytes).expect("reads");
-    let ends = message_ends(&bytes);
+    let (records, ends) = record_ends(&bytes);
     // scene, the entries, end.
     assert_eq!(ends.len(), full.entries.len() + 2);
     let mut replayed = 0;
-    for cut in 0..=bytes.len() {
+    // Some 200 replays, at cuts spread over the file.
+    let stride = (bytes.len() / 200) | 1;
+    // Every cut within 16 bytes of a record boundary (the opcode, the length, the start of
+    // the body), and one in 31 of those inside a record, which differ only in where the
+    // body is cut: the Foxglove schemas and frames make the file long.
+    let near = |cut: usize| records.iter().any(|&r| cut.abs_diff(r) <= 16);
+    for cut in (0..=bytes.len()).filter(|&c| near(c) || c % 31 == 0 || c % stride == 0) {
         let part = &bytes[..cut];
         let complete = ends.iter().filter(|&&e| e <= cut).count();
         if complete == 0 {
@@ -52,7 +71,7 @@ fn a_file_cut_anywhere_reads_every_complete_record_before_the_cut() {
         let has_end = complete == ends.len();
         assert_eq!(recording.end.is_some(), has_end, "cut at {cut}");
         assert_eq!(recording.stopped_early.is_some(), !has_end, "cut at {cut}");
-        if cut % 97 == 0 || cut == bytes.len() {
+        if cut % stride == 0 || cut == bytes.len() {
             let report = replay_bytes(part, ReplayOptions::default())
                 .unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
             assert!(report.matched(), "cut at {cut}: {report}");
@@ -67,9 +86,10 @@ fn a_file_cut_anywhere_reads_every_complete_record_before_the_cut() {
         }
     }
     assert!(replayed > 10);
-    // The same on disk, through the path API.
+    // The same on disk, through the path API, cut two thirds of the way through the records.
     let cut_path = temp("cut-on-disk.mcap");
-    std::fs::write(&cut_path, &bytes[..bytes.len() * 2 / 3]).expect("write");
+    let (first, last) = (ends[0], ends[ends.len() - 1]);
+    std::fs::write(&cut_path, &bytes[..first + (last - first) * 2 / 3]).expect("write");
     let report = replay(&cut_path).expect("replays");
     assert!(report.matched() && !report.complete && report.stopped_early.is_some());
     assert!(report.states_matched > 0 && report.states_matched < stats.counts.states);

@@ -1,9 +1,10 @@
-//! Recordings replay bit for bit, tampering is found at its tick, a cut file reads up to the cut, a lossy one is refused.
+//! Recordings replay bit for bit, tampering is found at its tick, a cut file reads up to the cut, a lossy one is refused, and Foxglove reads what they show.
 //!
 //! This file holds what the modules share (the allocation counter, the scene, temporary
 //! paths) and the kill -9 test, whose child process runs `recording_child` by its exact name.
 
 mod damaged;
+mod foxglove;
 mod replays;
 mod session;
 mod tampering;

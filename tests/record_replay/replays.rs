@@ -49,11 +49,39 @@ fn an_interactive_session_replays_bit_for_bit() {
         .expect("summary reads")
         .expect("a summary");
     let mcap_stats = summary.stats.expect("statistics");
-    assert_eq!(mcap_stats.message_count, recording.entries.len() as u64 + 2);
-    assert_eq!(mcap_stats.channel_count, 5);
+    assert_eq!(mcap_stats.channel_count, 8);
     let mut topics: Vec<_> = summary.channels.values().map(|c| c.topic.clone()).collect();
     topics.sort();
-    assert_eq!(topics, ["command", "end", "scene", "state", "step_failure"]);
+    assert_eq!(
+        topics,
+        [
+            "/scene",
+            "/stats",
+            "/tf",
+            "command",
+            "end",
+            "scene",
+            "state",
+            "step_failure"
+        ]
+    );
+    // The replay channels hold the entries, the scene and the end; the Foxglove ones a view
+    // frame each (every state here comes from a simulation, so each has its stats).
+    let frames = |topic: &str| {
+        summary
+            .channels
+            .iter()
+            .find(|(_, c)| c.topic == topic)
+            .and_then(|(id, _)| mcap_stats.channel_message_counts.get(id).copied())
+            .unwrap_or(0)
+    };
+    let view = frames("/scene");
+    assert!(view > 0);
+    assert_eq!((frames("/tf"), frames("/stats")), (view, view));
+    assert_eq!(
+        mcap_stats.message_count,
+        recording.entries.len() as u64 + 2 + 3 * view
+    );
     let log_times: Vec<u64> = mcap::MessageStream::new(&bytes)
         .expect("stream")
         .map(|m| m.expect("message"))

@@ -12,7 +12,7 @@ pub const FORMAT_VERSION: u32 = 1;
 /// The MCAP header's profile.
 pub const PROFILE: &str = "particled";
 
-/// The message encoding of every channel.
+/// The message encoding of every channel replay reads.
 pub const MESSAGE_ENCODING: &str = "msgpack";
 
 /// Topic names.
@@ -22,6 +22,12 @@ pub mod topic {
     pub const STEP_FAILURE: &str = "step_failure";
     pub const STATE: &str = "state";
     pub const END: &str = "end";
+    /// The Foxglove channels (JSON), which replay skips: the 3D scene,
+    pub const VIEW: &str = "/scene";
+    /// the frame it is drawn in,
+    pub const TRANSFORM: &str = "/tf";
+    /// and the figures to plot.
+    pub const STATS: &str = "/stats";
 }
 
 /// The index of each topic in the arrays kept per topic (sequence numbers, records read).

@@ -1,18 +1,20 @@
 //! The stepping thread's side of a recording: [`Recorder`] stamps each record and hands it to
 //! the writer thread without ever waiting, dropping and counting what does not fit.
 
-use std::io;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
 use std::thread::JoinHandle;
 
+use super::error::RecordError;
 use super::format::{
     CommandRecord, Counts, SceneRecord, StateRecord, StepFailureRecord, COMMAND, FORMAT_VERSION,
     STATE, STEP_FAILURE,
 };
-use super::writer::{wall_ns, Item, Output, Stamp};
+use super::foxglove::Sample;
+use super::look::Look;
+use super::writer::{wall_ns, Frame, Item, Output, Stamp};
 use super::RecordedCommand;
-use crate::sim::{Scene, SceneError, Simulation, Vec3};
+use crate::sim::{Scene, Simulation, Vec3};
 
 /// What a finished recording holds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -20,35 +22,6 @@ pub struct Stats {
     pub counts: Counts,
     /// Size of the file.
     pub bytes: u64,
-}
-
-/// Why a recording could not be made.
-#[derive(Debug, thiserror::Error)]
-pub enum RecordError {
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: io::Error,
-    },
-    #[error("{path}: mcap: {source}")]
-    Mcap {
-        path: PathBuf,
-        #[source]
-        source: mcap::McapError,
-    },
-    #[error("cannot encode a {what} record: {source}")]
-    Encode {
-        what: &'static str,
-        #[source]
-        source: rmp_serde::encode::Error,
-    },
-    #[error("the recorded scene does not parse: {0}")]
-    Scene(#[from] SceneError),
-    #[error("the state rate must be at least 1 tick")]
-    ZeroRate,
-    #[error("the recording's writer thread panicked")]
-    WriterPanicked,
 }
 
 /// How to record.
@@ -65,10 +38,17 @@ pub struct RecorderOptions {
     /// default holds a quarter of a minute of 1 kHz states of 100 particles: a writer stalled
     /// that long has a problem that a larger queue would not fix.
     pub state_memory: usize,
+    /// View frames (the Foxglove channels `/scene`, `/tf`, `/stats`) per second of simulated
+    /// time, at most: a recorded state gets one when its time reaches the next multiple of
+    /// `1 / view_rate`, and so does the last. 0: none (the channels are declared but empty).
+    pub view_rate: u32,
 }
 
 /// States in flight at most, whatever the memory allows.
 pub const MAX_STATE_BUFFERS: usize = 8192;
+
+/// View frames per simulated second by default: smooth playback at real time.
+pub const DEFAULT_VIEW_RATE: u32 = 60;
 
 impl Default for RecorderOptions {
     fn default() -> Self {
@@ -76,8 +56,18 @@ impl Default for RecorderOptions {
             every: 1,
             queue: 8192,
             state_memory: 64 << 20,
+            view_rate: DEFAULT_VIEW_RATE,
         }
     }
+}
+
+/// How a state is pushed: due by the state rate, the last one, or only a view frame for the
+/// last one, which is already recorded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Push {
+    Due,
+    Last,
+    FrameOnly,
 }
 
 /// Simulation time as a monotone `log_time`: after a reset the time continues from where it
@@ -126,8 +116,12 @@ pub struct Recorder {
     sequence: [u32; 3],
     counts: Counts,
     clock: LogClock,
-    /// The tick of the last record when it was a state (so a final state is not doubled).
-    last_state: Option<u64>,
+    /// The tick of the last record when it was a state, and whether it had a view frame (so
+    /// that a final state is not doubled, and has one).
+    last_state: Option<(u64, bool)>,
+    /// Simulated time between view frames (ns; 0: none), and the `log_time` the next is due.
+    view_period: u64,
+    next_view: u64,
     warned: bool,
     writer: Option<JoinHandle<Result<(), RecordError>>>,
 }
@@ -176,7 +170,7 @@ impl Recorder {
             return Err(RecordError::ZeroRate);
         }
         // A recording that cannot be replayed is worth nothing: check the scene now.
-        Scene::parse(scene_text, scene_name)?;
+        let look = Look::of(&Scene::parse(scene_text, scene_name)?);
         let scene = SceneRecord {
             format: FORMAT_VERSION,
             name: scene_name.to_string(),
@@ -184,7 +178,7 @@ impl Recorder {
             every: options.every,
             version: env!("CARGO_PKG_VERSION").to_string(),
         };
-        let out = Output::create(path, &scene)?;
+        let out = Output::create(path, &scene, look)?;
         // Room for the most states that can be in flight (those of one particle) besides the
         // commands.
         let state_slots = (options.state_memory / 48).clamp(1, MAX_STATE_BUFFERS);
@@ -213,6 +207,11 @@ impl Recorder {
             counts: Counts::default(),
             clock: LogClock::default(),
             last_state: None,
+            view_period: match options.view_rate {
+                0 => 0,
+                rate => (1_000_000_000 / u64::from(rate)).max(1),
+            },
+            next_view: 0,
             warned: false,
             writer: Some(writer),
         })
@@ -263,48 +262,71 @@ impl Recorder {
         self.last_state = None;
     }
 
-    /// Records the state at `tick` if it is due.
+    /// Records the state at `tick` if it is due (its view frames have no `/stats`: there is
+    /// no simulation to take them from).
     pub fn state(&mut self, tick: u64, t: f64, x: &[[f64; 3]], v: &[[f64; 3]]) {
         if self.is_due(tick) {
-            self.push_state(tick, t, (x.len(), v.len()), |bx, bv| {
+            let fill = |bx: &mut [[f64; 3]], bv: &mut [[f64; 3]]| {
                 bx.copy_from_slice(x);
                 bv.copy_from_slice(v);
-            });
+            };
+            self.push_state(tick, t, (x.len(), v.len()), fill, None, Push::Due);
         }
     }
 
     /// Records the simulation's state if it is due.
     pub fn state_of(&mut self, sim: &Simulation) {
         if self.is_due(sim.tick()) {
-            self.push_sim(sim);
+            self.push_sim(sim, Push::Due);
         }
     }
 
     /// Records the simulation's state whether or not it is due (the last state before
-    /// [`finish`](Self::finish)), unless the last record already is the state at this tick.
+    /// [`finish`](Self::finish)), with a view frame; if the last record already is the state
+    /// at this tick, only its view frame, if it had none.
     pub fn final_state_of(&mut self, sim: &Simulation) {
-        if self.last_state != Some(sim.tick()) {
-            self.push_sim(sim);
+        match self.last_state {
+            Some((tick, framed)) if tick == sim.tick() => {
+                if !framed && self.view_period > 0 {
+                    self.push_sim(sim, Push::FrameOnly);
+                }
+            }
+            _ => self.push_sim(sim, Push::Last),
         }
     }
 
-    fn push_sim(&mut self, sim: &Simulation) {
+    fn push_sim(&mut self, sim: &Simulation, push: Push) {
         let (x, v) = (sim.x(), sim.v());
-        self.push_state(sim.tick(), sim.time(), (x.len(), v.len()), |bx, bv| {
+        let fill = |bx: &mut [[f64; 3]], bv: &mut [[f64; 3]]| {
             copy_vec3(bx, x);
             copy_vec3(bv, v);
-        });
+        };
+        let sizes = (x.len(), v.len());
+        self.push_state(sim.tick(), sim.time(), sizes, fill, Some(sim), push);
     }
 
-    /// Fills a buffer from the pool (or a new one while the pool may grow) and queues it.
+    /// Fills a buffer from the pool (or a new one while the pool may grow) and queues it,
+    /// with a view frame if one is due (or it is the last), its sample taken from `sim`.
     fn push_state(
         &mut self,
         tick: u64,
         t: f64,
         (nx, nv): (usize, usize),
         fill: impl FnOnce(&mut [[f64; 3]], &mut [[f64; 3]]),
+        sim: Option<&Simulation>,
+        push: Push,
     ) {
-        let stamp = self.stamp(STATE, t);
+        let frame_only = push == Push::FrameOnly;
+        let stamp = if frame_only {
+            // No state record: no state sequence number either.
+            Stamp {
+                sequence: 0,
+                log_time: self.clock.at(t),
+                publish_time: wall_ns(),
+            }
+        } else {
+            self.stamp(STATE, t)
+        };
         let buffer = match self.free.try_recv() {
             Ok(buffer) => Some(buffer),
             Err(_) if self.buffers < self.max_buffers(nx.max(nv)) => {
@@ -319,8 +341,10 @@ impl Recorder {
             Err(_) => None,
         };
         let Some(mut record) = buffer else {
-            self.counts.lost_states += 1;
-            self.warn_lost();
+            if !frame_only {
+                self.counts.lost_states += 1;
+                self.warn_lost();
+            }
             return;
         };
         record.tick = tick;
@@ -328,14 +352,47 @@ impl Recorder {
         record.x.resize(nx, [0.0; 3]);
         record.v.resize(nv, [0.0; 3]);
         fill(&mut record.x, &mut record.v);
-        if self.send(Item::State(stamp, record)) {
-            self.counts.states += 1;
-            self.last_state = Some(tick);
-        } else {
+        let frame = self
+            .view_due(stamp.log_time, push != Push::Due)
+            .then(|| Frame {
+                sample: sim.map(Sample::of),
+            });
+        let framed = frame.is_some();
+        let item = match frame {
+            Some(frame) if frame_only => Item::Frame(stamp, record, frame),
+            None if frame_only => {
+                // No views recorded: the buffer goes, and the pool may allocate another.
+                self.buffers -= 1;
+                return;
+            }
+            frame => Item::State(stamp, record, frame),
+        };
+        let sent = self.send(item);
+        if !sent {
             // The buffer went with the item: the pool may allocate another.
             self.buffers -= 1;
+        }
+        if frame_only {
+            if sent {
+                self.last_state = Some((tick, true));
+            }
+        } else if sent {
+            self.counts.states += 1;
+            self.last_state = Some((tick, framed));
+        } else {
             self.counts.lost_states += 1;
         }
+    }
+
+    /// Whether a state at `log_time` gets a view frame; if so, schedules the next one at the
+    /// following multiple of the period.
+    fn view_due(&mut self, log_time: u64, last: bool) -> bool {
+        if self.view_period == 0 || (log_time < self.next_view && !last) {
+            return false;
+        }
+        let period = self.view_period;
+        self.next_view = (log_time / period).saturating_add(1).saturating_mul(period);
+        true
     }
 
     /// States that may be in flight, for `n` particles.
@@ -447,6 +504,29 @@ fn copy_vec3(dst: &mut [[f64; 3]], src: &[Vec3]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn view_frames_fall_on_the_first_state_at_or_past_each_multiple_of_the_period() {
+        let path = std::env::temp_dir().join(format!("particled-view-{}.mcap", std::process::id()));
+        let scene = "name = \"view\"\n[[particles]]\nx = [0.0, 0.0, 0.0]\nmass = 1.0\n";
+        let options = RecorderOptions {
+            view_rate: 60,
+            ..RecorderOptions::default()
+        };
+        let mut rec = Recorder::start_with(&path, scene, "view.toml", options).expect("start");
+        // States 5 ms apart against a 16.67 ms period: a frame at the first state at or past
+        // each multiple, 0, 20 (16.7), 35 (33.3), 50 (50.0), 70 (66.7) ms.
+        let due: Vec<u64> = (0..15u64)
+            .map(|k| k * 5_000_000)
+            .filter(|&t| rec.view_due(t, false))
+            .collect();
+        assert_eq!(due, [0, 20, 35, 50, 70].map(|ms| ms * 1_000_000));
+        // The last state gets one whenever it comes.
+        assert!(!rec.view_due(51_000_000, false));
+        assert!(rec.view_due(51_000_000, true));
+        drop(rec);
+        let _ = std::fs::remove_file(&path);
+    }
 
     #[test]
     fn log_time_stays_monotone_across_resets() {

@@ -144,6 +144,7 @@ fn a_full_queue_drops_and_counts_without_blocking() {
         queue: 4,
         // Two states of two particles.
         state_memory: 2 * 48 * 2,
+        ..RecorderOptions::default()
     };
     let mut rec =
         Recorder::start_gated(&path, SCENE, "record.toml", options, Some(gate)).expect("start");
@@ -196,5 +197,42 @@ fn a_full_queue_drops_and_counts_without_blocking() {
         ),
         "{err}"
     );
+    let _ = std::fs::remove_file(&path);
+}
+
+/// The last state always gets a view frame: recorded with one, or, when it was recorded
+/// before its frame was due, with a frame of its own and no second state record.
+#[test]
+fn the_last_state_gets_a_view_frame_and_is_not_doubled() {
+    let path = temp("last-frame.mcap");
+    let mut rec = Recorder::start(&path, SCENE, "record.toml", 1).expect("start");
+    let mut s = sim();
+    rec.state_of(&s);
+    for _ in 0..6 {
+        s.step().expect("step");
+        rec.state_of(&s);
+    }
+    rec.final_state_of(&s);
+    rec.final_state_of(&s);
+    let stats = rec.finish().expect("finish");
+    assert_eq!(stats.counts.states, 7);
+    let recording = read_all(&path).expect("reads");
+    assert_eq!(recording.entries.len(), 7);
+    let bytes = std::fs::read(&path).expect("file");
+    let times = |topic: &str| -> Vec<u64> {
+        mcap::MessageStream::new(&bytes)
+            .expect("stream")
+            .map(|m| m.expect("message"))
+            .filter(|m| m.channel.topic == topic)
+            .map(|m| m.log_time)
+            .collect()
+    };
+    // dt = 10 ms against 1/60 s: the first state at or past each multiple (0, 20, 40, 50
+    // ms), then the last (60 ms), which was not due.
+    let ms = |t: &[u64]| t.iter().map(|t| t / 1_000_000).collect::<Vec<_>>();
+    assert_eq!(ms(&times(topic::STATE)), [0, 10, 20, 30, 40, 50, 60]);
+    assert_eq!(ms(&times(topic::VIEW)), [0, 20, 40, 50, 60]);
+    assert_eq!(times(topic::STATS), times(topic::VIEW));
+    assert_eq!(times(topic::TRANSFORM), times(topic::VIEW));
     let _ = std::fs::remove_file(&path);
 }

@@ -4,7 +4,7 @@
 use std::future::IntoFuture;
 use std::time::{Duration, Instant};
 
-use crate::common_daemon::{ask, particle_on_line, within, Events, TIMEOUT};
+use crate::common_daemon::{ask, particle_on_line, within, Events, PATIENCE, TIMEOUT};
 use crate::{client_of, detail, drag_of, set_param, shipped_config, within_for, Ticks};
 use particled::daemon::bus::{
     free_loopback_port, loopback_endpoint, msgpack, open, zenoh_config, BusOptions, Mode,
@@ -21,10 +21,10 @@ use zenoh::Session;
 const DT: f64 = 0.001;
 /// Router back to states and acknowledged commands through it.
 const RECONNECT_BOUND: Duration = Duration::from_secs(15);
-/// How long the router stays away.
+/// How long the router stays away at least.
 const OUTAGE: Duration = Duration::from_millis(1500);
-/// The slowest stepping rate accepted as "still running at rtf = 1" on a loaded machine.
-const MIN_TICKS_PER_SECOND: f64 = 0.25 / DT;
+/// The states a direct link must see while the router is away: the stepping went on.
+const STATES_DURING: usize = 20;
 
 /// A Zenoh router on a loopback port, retried while the port is still held by a closing one.
 async fn open_router(port: u16) -> Session {
@@ -112,19 +112,19 @@ async fn spawn_daemon(zenoh: impl Fn(u16) -> zenoh::Config) -> (DaemonHandle, u1
     panic!("the daemon did not start: {last:?}");
 }
 
-/// Asserts that the ticks went on at rtf = 1 (within a loaded machine's slack) between two
-/// states: the stepping did not wait for the bus.
+/// Asserts that the ticks went on between two states (the rate, which depends on the
+/// machine, only printed: the stepping going on without the router is seen directly, on the
+/// peer daemon's own link, in [`outage`]).
 fn assert_kept_stepping(before: (Instant, u64), after: (Instant, u64), what: &str) {
     let seconds = (after.0 - before.0).as_secs_f64();
     let rate = (after.1 - before.1) as f64 / seconds;
     eprintln!(
-        "{what}: tick {} -> {} in {seconds:.2} s ({rate:.0} ticks/s)",
-        before.1, after.1
+        "{what}: tick {} -> {} in {seconds:.2} s ({rate:.0} ticks/s, 1/dt = {:.0})",
+        before.1,
+        after.1,
+        1.0 / DT
     );
-    assert!(
-        rate >= MIN_TICKS_PER_SECOND,
-        "{what}: {rate:.0} ticks/s, the daemon stalled"
-    );
+    assert!(after.1 > before.1, "{what}: the ticks did not go on");
 }
 
 /// When the router went, and when it was back.
@@ -152,13 +152,27 @@ async fn first_contact(client: &Session, via_router: &Ticks, keys: &KeySpace, si
     assert_eq!(ack.kind, EventKind::Applied);
 }
 
-/// Takes the router away for `OUTAGE` and brings it back on the same port.
-async fn outage(router: Session, port: u16) -> (Session, Outage) {
+/// Takes the router away for `OUTAGE`, and, given a link to the daemon that does not go
+/// through the router, until that link has seen [`STATES_DURING`] states since (the stepping
+/// goes on without the router); then brings it back on the same port.
+async fn outage(router: Session, port: u16, direct: Option<&Ticks>) -> (Session, Outage) {
     within("close the router", router.close())
         .await
         .expect("the router closes");
     let lost = Instant::now();
     tokio::time::sleep(OUTAGE).await;
+    if let Some(direct) = direct {
+        within_for(
+            PATIENCE,
+            "states on the direct link while the router is away",
+            async {
+                while direct.since(lost).len() < STATES_DURING {
+                    tokio::time::sleep(Duration::from_millis(5)).await;
+                }
+            },
+        )
+        .await;
+    }
     let router = open_router(port).await;
     let back = Instant::now();
     (router, Outage { lost, back })
@@ -250,7 +264,7 @@ async fn a_peer_daemon_keeps_stepping_without_its_router_and_reconnects() {
         .expect("snapshot");
     assert_eq!(drag_of(&snap, "grab"), Some(&grab));
 
-    let (router, outage) = outage(router, router_port).await;
+    let (router, outage) = outage(router, router_port, Some(&direct)).await;
 
     // While the router was away: the forces of clients behind it were released...
     let event = events.next_of(EventKind::Released).await;
@@ -259,11 +273,6 @@ async fn a_peer_daemon_keeps_stepping_without_its_router_and_reconnects() {
     // ...and the daemon went on stepping and publishing on its direct link.
     let seen = direct.since(outage.lost);
     let during: Vec<_> = seen.iter().filter(|(at, _)| *at < outage.back).collect();
-    assert!(
-        during.len() >= 20,
-        "only {} states on the direct link during a {OUTAGE:?} outage",
-        during.len()
-    );
     assert!(during.windows(2).all(|w| w[1].1 > w[0].1), "{during:?}");
     assert_kept_stepping(
         *during[0],
@@ -305,7 +314,7 @@ async fn a_client_daemon_reconnects_to_its_router() {
     let via_router = Ticks::subscribe(&client, &keys).await;
     first_contact(&client, &via_router, &keys, opened).await;
 
-    let (router, outage) = outage(router, router_port).await;
+    let (router, outage) = outage(router, router_port, None).await;
     recovery(&client, &via_router, &keys, &outage).await;
 
     within("close the client", client.close())

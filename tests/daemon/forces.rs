@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use crate::common_daemon::{ask, within, Rig, TIMEOUT};
+use crate::common_daemon::{ask, within, Rig, PATIENCE};
 use crate::{constant, set_params, DAMPING, DT, MASS, PENALTY_K};
 use particled::daemon::protocol::{self, Code, ControlCmd, Event, EventKind, ForceCmd, WireValue};
 use serde_json::json;
@@ -150,7 +150,7 @@ async fn a_client_s_forces_go_when_its_session_closes() {
     let mut forces = snap.forces;
     while forces.contains(&drag) {
         assert!(
-            closed.elapsed() < Duration::from_secs(5),
+            closed.elapsed() < PATIENCE,
             "the drag force outlived its client: {forces:?}"
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
@@ -200,7 +200,11 @@ async fn a_force_of_a_client_that_is_not_alive_is_refused() {
         if snap.forces.is_empty() {
             break;
         }
-        assert!(start.elapsed() < TIMEOUT, "not released: {:?}", snap.forces);
+        assert!(
+            start.elapsed() < PATIENCE,
+            "not released: {:?}",
+            snap.forces
+        );
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
     let refused = rig.force(&again).await.expect_err("token gone: refused");
@@ -208,7 +212,7 @@ async fn a_force_of_a_client_that_is_not_alive_is_refused() {
     rig.shutdown().await;
 }
 
-/// Retries `f` until it succeeds, for at most [`TIMEOUT`].
+/// Retries `f` until it succeeds, for at most [`PATIENCE`].
 async fn eventually_ok<T, F, Fut>(mut f: F) -> T
 where
     F: FnMut() -> Fut,
@@ -218,7 +222,7 @@ where
     loop {
         match f().await {
             Ok(out) => return out,
-            Err(e) => assert!(start.elapsed() < TIMEOUT, "still refused: {e}"),
+            Err(e) => assert!(start.elapsed() < PATIENCE, "still refused: {e}"),
         }
         tokio::time::sleep(Duration::from_millis(5)).await;
     }

@@ -1,5 +1,6 @@
 //! A recorded interactive session with the real daemon (forces, parameter changes, pauses,
-//! steps, a reset) replays bit for bit, and so does the `particled replay` command.
+//! steps, a reset) replays bit for bit, and so does the `particled replay` command; its
+//! Foxglove channels follow the session.
 
 mod common_daemon;
 
@@ -7,7 +8,7 @@ use common_daemon::{ask, connect, within};
 use particled::daemon::bus::{free_loopback_port, loopback_config};
 use particled::daemon::config::Settings;
 use particled::daemon::protocol::{self, ControlCmd, Event, ForceCmd, ParamCmd, WireValue};
-use particled::daemon::record::Recorder;
+use particled::daemon::record::{Recorder, StatsMessage};
 use particled::daemon::{Daemon, DaemonConfig};
 use particled::sim::Scene;
 use std::path::Path;
@@ -129,4 +130,46 @@ async fn an_interactive_session_replays_bit_for_bit() {
         String::from_utf8_lossy(&out.stderr)
     );
     println!("{}", String::from_utf8_lossy(&out.stdout));
+
+    // The daemon's view frames: a sphere per particle of the chain, and stats that name the
+    // integrators the session switched between. The 47 steps under RK4 are 47 ms of
+    // simulated time, which hold at least one view frame (1/30 s apart) whatever the
+    // machine's pace; the last state always has one, after the switch to implicit Euler.
+    let bytes = std::fs::read(&path).unwrap();
+    let mut integrators: Vec<String> = Vec::new();
+    let (mut frames, mut stats) = (0, 0);
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        match message.channel.topic.as_str() {
+            "/scene" => {
+                let update: serde_json::Value = serde_json::from_slice(&message.data).unwrap();
+                let particles = &update["entities"][0];
+                assert_eq!(particles["id"], "particles");
+                assert_eq!(particles["spheres"].as_array().unwrap().len(), 20);
+                frames += 1;
+            }
+            "/stats" => {
+                let s: StatsMessage = serde_json::from_slice(&message.data).unwrap();
+                assert_eq!(s.particles, 20);
+                if integrators.last() != Some(&s.integrator) {
+                    integrators.push(s.integrator);
+                }
+                stats += 1;
+            }
+            _ => {}
+        }
+    }
+    assert!(
+        frames >= 3 && frames == stats,
+        "{frames} frames, {stats} stats"
+    );
+    assert_eq!(
+        integrators.first().map(String::as_str),
+        Some("implicit_euler")
+    );
+    assert!(integrators.iter().any(|i| i == "rk4"), "{integrators:?}");
+    assert_eq!(
+        integrators.last().map(String::as_str),
+        Some("implicit_euler")
+    );
 }

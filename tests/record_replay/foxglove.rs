@@ -222,10 +222,19 @@ fn check_frame(update: &Value, state: &StateRecord, log_time: u64) {
     assert_eq!(lines.len(), 1, "springs only, no rods");
     assert_eq!(lines[0]["type"], 2, "LINE_LIST");
     let points = lines[0]["points"].as_array().expect("points");
-    let ends: Vec<[f64; 3]> = (0..4).flat_map(|k| [state.x[k], state.x[k + 1]]).collect();
-    assert_eq!(points.len(), ends.len());
-    for (p, want) in points.iter().zip(ends) {
-        assert_v3(p, want, "spring end");
+    let indices: Vec<u64> = lines[0]["indices"]
+        .as_array()
+        .expect("indices")
+        .iter()
+        .map(|i| i.as_u64().expect("an index"))
+        .collect();
+    assert_eq!(indices, [0, 1, 1, 2, 2, 3, 3, 4], "the chain's springs");
+    // The list's segments run between the springs' particles as the state has them.
+    assert_eq!(points.len(), state.x.len());
+    for (k, &i) in indices.iter().enumerate() {
+        let spring = k / 2;
+        let end = state.x[spring + k % 2];
+        assert_v3(&points[i as usize], end, &format!("spring {spring}'s end"));
     }
     let colliders = entity(update, "colliders").expect("a colliders entity");
     let cubes = colliders["cubes"].as_array().expect("cubes");
@@ -360,7 +369,7 @@ fn a_recording_opens_in_foxglove_and_draws_the_recorded_states() {
     }
     assert_eq!(state_times.len(), 151);
     assert_eq!((transforms, stats), (frame_times.len(), frame_times.len()));
-    // One frame for every 1/60 s of simulated time that holds a state, on the first state
+    // One frame for every 1/30 s of simulated time that holds a state, on the first state
     // in it, and one more on the last state; none in between.
     let bucket = |t: u64| t / period;
     let last = *state_times.last().expect("states");
@@ -374,9 +383,10 @@ fn a_recording_opens_in_foxglove_and_draws_the_recorded_states() {
         due.push(last);
     }
     assert_eq!(frame_times, due);
-    // 0.3 s of simulated time: a frame in each 1/60 s from the first to the 19th, which
+    // 0.3 s of simulated time: a frame in each 1/30 s from the first to the tenth, which
     // starts with the last state.
-    assert_eq!(frame_times.len(), 19, "{frame_times:?}");
+    assert_eq!(DEFAULT_VIEW_RATE, 30);
+    assert_eq!(frame_times.len(), 10, "{frame_times:?}");
     // The solver figures changed with the integrator: RK4 takes four derivEvals a step.
     assert_eq!(truth[&30].report.deriv_evals, 4);
     assert!(truth[&120].report.cg_iters > 0);

@@ -261,9 +261,9 @@ const LINE_STRIP: u8 = 0;
 const LINE_LOOP: u8 = 1;
 const LINE_LIST: u8 = 2;
 
-/// `foxglove.LinePrimitive`.
+/// `foxglove.LinePrimitive`; `indices` into `points` (empty: the points in order).
 #[derive(Serialize)]
-struct Line<P> {
+struct Line<P, I> {
     #[serde(rename = "type")]
     kind: u8,
     pose: Pose,
@@ -272,11 +272,11 @@ struct Line<P> {
     points: P,
     color: Rgba,
     colors: Empty,
-    indices: Empty,
+    indices: I,
 }
 
-impl<P> Line<P> {
-    fn new(kind: u8, points: P, color: Rgba, px: f64) -> Line<P> {
+impl<P, I> Line<P, I> {
+    fn new(kind: u8, (points, indices): (P, I), color: Rgba, px: f64) -> Line<P, I> {
         Line {
             kind,
             pose: Pose {
@@ -288,7 +288,7 @@ impl<P> Line<P> {
             points,
             color,
             colors: Empty,
-            indices: Empty,
+            indices,
         }
     }
 }
@@ -428,7 +428,9 @@ impl Serialize for Slabs<'_> {
     }
 }
 
-/// The springs' line list and the rods', each only if there are any.
+/// The springs' line list and the rods', each only if there are any: every particle's
+/// position as the points, and the pairs as indices into them, which is a third of the size
+/// of both ends of every pair written out for a cloth's springs.
 struct Links<'a> {
     look: &'a Look,
     x: &'a [[f64; 3]],
@@ -443,30 +445,35 @@ impl Serialize for Links<'_> {
         ];
         for (pairs, color, px) in kinds {
             if !pairs.is_empty() {
-                let points = Endpoints { pairs, x: self.x };
-                seq.serialize_element(&Line::new(LINE_LIST, points, color, px))?;
+                let list = (
+                    Points(self.x),
+                    Pairs {
+                        pairs,
+                        n: self.x.len(),
+                    },
+                );
+                seq.serialize_element(&Line::new(LINE_LIST, list, color, px))?;
             }
         }
         seq.end()
     }
 }
 
-/// Both ends of every pair, in order: a line list's points. A pair naming a particle the
+/// Both ends of every pair, in order: a line list's indices. A pair naming a particle the
 /// state does not have is left out.
-struct Endpoints<'a> {
+struct Pairs<'a> {
     pairs: &'a [[u32; 2]],
-    x: &'a [[f64; 3]],
+    n: usize,
 }
 
-impl Serialize for Endpoints<'_> {
+impl Serialize for Pairs<'_> {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        let x = self.x;
+        let n = self.n;
         s.collect_seq(
             self.pairs
                 .iter()
-                .filter_map(|&[a, b]| Some([*x.get(a as usize)?, *x.get(b as usize)?]))
-                .flatten()
-                .map(V3::from),
+                .filter(|&&[a, b]| (a as usize) < n && (b as usize) < n)
+                .flatten(),
         )
     }
 }
@@ -477,7 +484,7 @@ impl Serialize for Wires<'_> {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         s.collect_seq(self.0.iter().map(|w| {
             let kind = if w.closed { LINE_LOOP } else { LINE_STRIP };
-            Line::new(kind, Points(&w.points), look::WIRE, look::WIRE_PX)
+            Line::new(kind, (Points(&w.points), Empty), look::WIRE, look::WIRE_PX)
         }))
     }
 }

@@ -171,8 +171,9 @@ fn arr(v: &Vec3) -> [f64; 3] {
     [v.x, v.y, v.z]
 }
 
-/// The side of the square drawn for an infinite plane (or the length of a line) through
-/// `point`: three times the farthest particle's distance from it in the plane, at least 2 m.
+/// The side of the square drawn for an infinite plane through `point` with unit `normal`:
+/// three times the farthest particle's distance from it in the plane (without a normal, in
+/// space), at least 2 m.
 fn plane_side(x0: &[Vec3], point: &Vec3, normal: Option<&Vec3>) -> f64 {
     let spread = x0
         .iter()
@@ -220,10 +221,10 @@ fn z_onto(n: &Vec3) -> [f64; 4] {
     q.map(|c| c / norm)
 }
 
-/// A stretch of the line through `point` along `direction`, centred on `point`, as long as
-/// a plane's side.
+/// A stretch of the line through `point` along `direction`, centred on `point`: five times
+/// as long as a plane's side, at least 10 m, room for a particle dragged along it.
 fn segment(x0: &[Vec3], point: &Vec3, direction: &Vec3) -> Wire {
-    let half = 0.5 * plane_side(x0, point, None);
+    let half = 0.5 * (5.0 * plane_side(x0, point, None)).max(10.0);
     let d = direction.normalize();
     Wire {
         points: vec![arr(&(point - d * half)), arr(&(point + d * half))],
@@ -305,7 +306,7 @@ mod tests {
         let [a, b] = [line.wires[0].points[0], line.wires[0].points[1]];
         assert!(!line.wires[0].closed);
         assert_eq!((a[1], a[2], b[1], b[2]), (0.0, 0.0, 0.0, 0.0));
-        assert!(a[0] == -b[0] && b[0] >= 1.0);
+        assert!(a[0] == -b[0] && b[0] >= 5.0);
         // The bead's wire: a closed circle of radius 1 in the xy plane.
         let bead = look(include_str!("../../../config/scenes/bead_on_wire.toml"));
         assert_eq!(bead.wires.len(), 1);

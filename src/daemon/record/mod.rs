@@ -37,7 +37,7 @@
 //! Beside those, for Foxglove, three JSON channels (message encoding `json`, schema encoding
 //! `jsonschema`) that replay skips. A recorded state gets a view frame, one message on each,
 //! when its `log_time` reaches the next multiple of `1 / view_rate` ([`RecorderOptions`],
-//! 60 per simulated second by default), and so does the last state:
+//! 30 per simulated second by default), and so does the last state:
 //!
 //! | topic | schema | payload |
 //! |---|---|---|

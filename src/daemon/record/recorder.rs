@@ -47,8 +47,9 @@ pub struct RecorderOptions {
 /// States in flight at most, whatever the memory allows.
 pub const MAX_STATE_BUFFERS: usize = 8192;
 
-/// View frames per simulated second by default: smooth playback at real time.
-pub const DEFAULT_VIEW_RATE: u32 = 60;
+/// View frames per simulated second by default: video's rate, smooth enough at real-time
+/// playback, and half the size of 60.
+pub const DEFAULT_VIEW_RATE: u32 = 30;
 
 impl Default for RecorderOptions {
     fn default() -> Self {

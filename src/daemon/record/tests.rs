@@ -227,11 +227,12 @@ fn the_last_state_gets_a_view_frame_and_is_not_doubled() {
             .map(|m| m.log_time)
             .collect()
     };
-    // dt = 10 ms against 1/60 s: the first state at or past each multiple (0, 20, 40, 50
-    // ms), then the last (60 ms), which was not due.
+    // dt = 10 ms against the default 1/30 s: the first state at or past each multiple (0,
+    // 40 ms), then the last (60 ms), which was not due.
+    assert_eq!(DEFAULT_VIEW_RATE, 30);
     let ms = |t: &[u64]| t.iter().map(|t| t / 1_000_000).collect::<Vec<_>>();
     assert_eq!(ms(&times(topic::STATE)), [0, 10, 20, 30, 40, 50, 60]);
-    assert_eq!(ms(&times(topic::VIEW)), [0, 20, 40, 50, 60]);
+    assert_eq!(ms(&times(topic::VIEW)), [0, 40, 60]);
     assert_eq!(times(topic::STATS), times(topic::VIEW));
     assert_eq!(times(topic::TRANSFORM), times(topic::VIEW));
     let _ = std::fs::remove_file(&path);

@@ -17,7 +17,7 @@ For each k this script
      --dt-lo and --dt-hi: each trial pauses, resets, sets integrator and dt, runs enough
      steps to cover --periods oscillation periods (2 pi / w) and at least --min-steps
      (at most --max-steps), and calls the dt stable if no step failed (a step reply with
-     code `internal`: a blow-up to a non-finite state, or a failed implicit solve) and the
+     code `blowup`: a step the guard stopped, or one that failed outright) and the
      deviation amplitude sqrt((y - f/k)^2 + (v_y / w)^2), read after 16, 32, 64, ...
      steps and at the end, stayed below --bound * f/k (it starts at f/k); a trial whose
      amplitude has decayed below 1e-12 f/k ends early as stable. The reported h_max is the largest dt
@@ -268,14 +268,14 @@ class Sweep:
 
     def run_steps(self, n):
         """`step n` while paused; None when done, else the daemon's failure message (a
-        step reply with code `internal`: a blow-up or a failed solve)."""
+        step reply with code `blowup`: a blow-up or a failed step)."""
         # Allow for slow steps: a generous timeout that grows with n.
         timeout = max(self.c.timeout, 10.0 + n * 1e-4)
         try:
             self.c.step(n, timeout=timeout)
             return None
         except pc.DaemonError as e:
-            if e.code == "internal":
+            if e.code == "blowup":
                 return e.message
             raise
 

@@ -1,6 +1,8 @@
 //! The `particled` command line: run the daemon, run scenes headless, talk to a daemon.
 //!
-//! Parsing and dispatch only; the verbs live in [`cli`].
+//! Parsing and dispatch only; the verbs live in [`cli`]. An error ends the process with one
+//! line on stderr, `error: <what>: <why>`, and status 1; its backtrace follows only when the
+//! CLI is asked for it (`--backtrace` or `PARTICLED_BACKTRACE=1`), whatever RUST_BACKTRACE says.
 
 mod cli;
 
@@ -9,10 +11,24 @@ use clap::Parser;
 use cli::client::{self, Verb};
 use cli::{bench, daemon, simulate, Cli, Command};
 
-fn main() -> Result<()> {
+fn main() {
     let cli = Cli::parse();
+    let backtrace = cli::backtrace_wanted(cli.backtrace);
+    // anyhow captures a backtrace when RUST_LIB_BACKTRACE (else RUST_BACKTRACE) asks for
+    // one; this says it, before any thread starts, so the CLI's own switch decides.
+    std::env::set_var("RUST_LIB_BACKTRACE", if backtrace { "1" } else { "0" });
     cli::init_logging(cli.command.default_log_filter());
-    match cli.command {
+    if let Err(e) = run(cli.command) {
+        eprintln!("{}", cli::error_line(&e));
+        if backtrace {
+            eprintln!("{}", e.backtrace());
+        }
+        std::process::exit(1);
+    }
+}
+
+fn run(command: Command) -> Result<()> {
+    match command {
         Command::Run(args) => daemon::run(args),
         Command::Replay(args) => daemon::replay(args),
         Command::Simulate(args) => simulate::simulate(args),

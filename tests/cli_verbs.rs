@@ -1,4 +1,5 @@
-//! The client verbs of the `particled` binary (info, watch, force, param, ctl) against a daemon started in-process.
+//! The client verbs of the `particled` binary (info, watch, force, param, ctl) against a daemon
+//! started in-process, and the errors and log of `particled run` itself.
 
 use std::path::Path;
 use std::process::Output;
@@ -154,6 +155,14 @@ async fn info_finds_the_only_daemon_and_prints_its_parameters() {
         penalty.contains("penalty stiffness"),
         "the doc is shown: {penalty}"
     );
+    // dt must be above 0: its range is the half-open interval, and nothing else says so.
+    let dt = out
+        .lines()
+        .find(|l| l.starts_with("  dt "))
+        .unwrap_or_else(|| panic!("no dt row in\n{out}"));
+    let cells: Vec<&str> = dt.split_whitespace().collect();
+    assert_eq!(&cells[..5], ["dt", "float", "0.001", "(0,", "1]"], "{dt}");
+    assert!(!dt.contains("must be"), "{dt}");
 
     // Naming the simulation skips discovery; a wrong name finds nobody.
     let named = ok(port, &["info", "--sim", "particle_on_line"]).await;
@@ -240,6 +249,62 @@ async fn ctl_steps_exactly_n_ticks_and_only_while_paused() {
         "reset goes back to t = 0: {reset} after {resumed}"
     );
 
+    handle.shutdown().await.expect("clean shutdown");
+}
+
+/// A `ctl step` that the simulation stops at a blow-up is answered with the code `blowup`,
+/// one line, status 2; the daemon is paused at its last good state and steps on from there.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ctl_step_into_a_blow_up_is_answered_with_the_blowup_code() {
+    let (handle, port) = daemon().await;
+    let look = observer(port, &handle).await;
+    tick(&ok(port, &["ctl", "pause"]).await, "paused");
+    // Explicit Euler at h w = 0.5 * 31.6 on the pulled penalty particle: the amplitude
+    // grows about 16 times a step.
+    ok(
+        port,
+        &[
+            "force",
+            "set",
+            "--id",
+            "pull",
+            "--particles",
+            "0",
+            "--force",
+            "0,10,0",
+        ],
+    )
+    .await;
+    ok(port, &["param", "set", "integrator=euler", "dt=0.5"]).await;
+    let before = look.snapshot().await.expect("a snapshot");
+    let err = fails(port, &["ctl", "step", "1000"], 2).await;
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.starts_with("error: blowup: energy "), "{err}");
+    let after = look.snapshot().await.expect("a snapshot");
+    assert!(
+        err.trim_end()
+            .ends_with(&format!("; rolled back to tick {} and paused", after.tick)),
+        "{err}"
+    );
+    assert!(
+        after.tick >= before.tick && after.tick < before.tick + 10,
+        "rolled back to a good state within a few steps: {} after {}",
+        after.tick,
+        before.tick
+    );
+    assert!(after
+        .x
+        .iter()
+        .chain(&after.v)
+        .flatten()
+        .all(|c| c.is_finite()));
+    ok(
+        port,
+        &["param", "set", "integrator=implicit_euler", "dt=0.001"],
+    )
+    .await;
+    let stepped = tick(&ok(port, &["ctl", "step", "5"]).await, "applied");
+    assert_eq!(stepped, after.tick + 5);
     handle.shutdown().await.expect("clean shutdown");
 }
 
@@ -344,4 +409,152 @@ async fn watch_prints_one_line_per_message() {
     assert!(started.elapsed() < Duration::from_secs(5));
 
     handle.shutdown().await.expect("clean shutdown");
+}
+
+/// `particled run --scene <particle_on_line> <args>`, its output piped, its environment
+/// without RUST_LOG, NO_COLOR and the backtrace switches unless `env` sets them.
+fn daemon_command(args: &[&str], env: &[(&str, &str)]) -> std::process::Command {
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes/particle_on_line.toml");
+    let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_particled"));
+    command
+        .args(["run", "--scene"])
+        .arg(scene)
+        .args(args)
+        .env_remove("RUST_LOG")
+        .env_remove("NO_COLOR")
+        .env_remove("RUST_BACKTRACE")
+        .env_remove("RUST_LIB_BACKTRACE")
+        .env_remove("PARTICLED_BACKTRACE")
+        .envs(env.iter().copied())
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    command
+}
+
+/// Runs `command` to its end, within the deadline.
+fn finish(mut command: std::process::Command) -> Output {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = tx.send(command.output().expect("particled runs"));
+    });
+    rx.recv_timeout(DEADLINE)
+        .expect("particled finishes in time")
+}
+
+/// A child process that is killed and reaped if the test fails before it ends it.
+struct Reaped(Option<std::process::Child>);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// The line `particled run` fails with: the only `error: ` line on its stderr, which (with
+/// the log lines before it) holds no location in Zenoh's (or any) source.
+fn run_error(o: &Output) -> String {
+    let err = stderr(o);
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "stdout {:?}, stderr {err:?}",
+        stdout(o)
+    );
+    let errors: Vec<&str> = err.lines().filter(|l| l.starts_with("error: ")).collect();
+    assert_eq!(errors.len(), 1, "one error line: {err:?}");
+    assert!(!err.contains(".rs:"), "{err}");
+    assert!(!stdout(o).contains("error"), "{:?}", stdout(o));
+    errors[0].to_string()
+}
+
+/// A second daemon on a port a first one listens on says whose the port probably is and
+/// what to do, in one line without Zenoh's source locations, even with RUST_BACKTRACE=1;
+/// and a daemon's log to a pipe has no colours (ANSI escapes) in it.
+#[test]
+fn a_second_daemon_on_a_taken_port_says_what_to_do_and_the_log_has_no_colours() {
+    let port = free_loopback_port().expect("a free port");
+    let endpoint = loopback_endpoint(port);
+    let mut first = Reaped(Some(
+        daemon_command(&["--listen", &endpoint], &[])
+            .spawn()
+            .expect("particled run starts"),
+    ));
+    let child = first.0.as_mut().expect("started");
+    // Started once it says so on stdout (its session is open, its endpoint taken).
+    let out = child.stdout.take().expect("piped");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(out).lines() {
+            let Ok(line) = line else { break };
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let started = rx
+        .recv_timeout(DEADLINE)
+        .expect("the first daemon says it started");
+    assert!(started.starts_with("particled: simulating"), "{started}");
+    let pid = child.id();
+
+    let second = finish(daemon_command(
+        &["--listen", &endpoint, "--name", "second"],
+        &[("RUST_BACKTRACE", "1")],
+    ));
+    let line = run_error(&second);
+    assert!(
+        line.starts_with(&format!(
+            "error: cannot listen on {endpoint}: the address is in use"
+        )),
+        "{line}"
+    );
+    assert!(line.contains("another particled daemon"), "{line}");
+    assert!(line.contains("--listen"), "{line}");
+    assert!(!stderr(&second).contains('\x1b'), "{:?}", stderr(&second));
+
+    // SIGTERM stops the first cleanly; what it logged on the way is plain text.
+    // SAFETY: kill(2) on the pid of a child this test started and has not waited for.
+    let sent = unsafe { libc::kill(pid as libc::pid_t, libc::SIGTERM) };
+    assert_eq!(sent, 0, "SIGTERM sent");
+    let first = first.0.take().expect("not reaped yet");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = tx.send(first.wait_with_output());
+    });
+    let ended = rx
+        .recv_timeout(DEADLINE)
+        .expect("the first daemon stops in time")
+        .expect("its output");
+    assert!(
+        ended.status.success(),
+        "{:?}: {}",
+        ended.status,
+        stderr(&ended)
+    );
+    let log = stderr(&ended);
+    assert!(
+        log.contains("INFO") && log.contains("stopping"),
+        "it logged: {log:?}"
+    );
+    assert!(
+        !log.contains('\x1b'),
+        "ANSI escapes in a piped log: {log:?}"
+    );
+}
+
+/// An endpoint of a protocol Zenoh does not speak is refused in one line, naming it, without
+/// the file and line in Zenoh's source its own error carries.
+#[test]
+fn an_unknown_endpoint_is_refused_without_zenohs_source_location() {
+    let o = finish(daemon_command(
+        &["--listen", "foo/bar"],
+        &[("RUST_BACKTRACE", "1")],
+    ));
+    let line = run_error(&o);
+    assert!(line.contains("foo"), "{line}");
 }

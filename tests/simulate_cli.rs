@@ -24,10 +24,42 @@ fn out_path(name: &str) -> PathBuf {
 }
 
 fn run(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_particled"))
+    run_with(args, &[])
+}
+
+/// Runs `particled <args>` with `env` added to the environment, and without the
+/// backtrace switches of the environment the tests run in, unless `env` sets them.
+fn run_with(args: &[&str], env: &[(&str, &str)]) -> std::process::Output {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_particled"));
+    command
         .args(args)
-        .output()
-        .expect("particled runs")
+        .env_remove("RUST_BACKTRACE")
+        .env_remove("RUST_LIB_BACKTRACE")
+        .env_remove("PARTICLED_BACKTRACE");
+    for (key, value) in env {
+        command.env(key, value);
+    }
+    command.output().expect("particled runs")
+}
+
+/// The one line an error ends with: `error: ...`, alone on stderr, with nothing on stdout
+/// (unless `stdout_too`, for a run that wrote a summary first).
+fn error_line(o: &std::process::Output, stdout_too: bool) -> String {
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "stdout {stdout:?}, stderr {stderr:?}"
+    );
+    assert_eq!(stderr.lines().count(), 1, "one line on stderr: {stderr:?}");
+    assert!(stderr.starts_with("error: "), "{stderr:?}");
+    assert!(
+        stdout_too || stdout.is_empty(),
+        "nothing on stdout: {stdout:?}"
+    );
+    assert!(!stdout.contains("error"), "no error on stdout: {stdout:?}");
+    stderr
 }
 
 #[test]
@@ -123,6 +155,47 @@ fn bad_arguments_are_refused_with_a_reason() {
     ]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--dt must be in"));
+    // A negative value after a space reaches dt's range too, not clap's "unexpected
+    // argument '-1'"; so do the other numeric flags'.
+    for (flag, value, reason) in [
+        ("--dt", "-1", "--dt must be in (0, 1] s, got -1"),
+        ("--dt", "-1e-3", "--dt must be in (0, 1] s, got -0.001"),
+        (
+            "--duration",
+            "-2",
+            "--duration must be a non-negative number of seconds, got -2",
+        ),
+        (
+            "--guard-factor",
+            "-1",
+            "--guard-factor must be a non-negative number, got -1",
+        ),
+    ] {
+        let mut args = vec!["simulate", "--scene", scene.to_str().unwrap(), flag, value];
+        if flag != "--duration" {
+            args.extend(["--steps", "3"]);
+        }
+        args.extend(["--out", out.to_str().unwrap()]);
+        let o = run(&args);
+        let line = error_line(&o, false);
+        assert_eq!(
+            line.trim_end(),
+            format!("error: {reason}"),
+            "{flag} {value}"
+        );
+    }
+    let o = run(&[
+        "simulate",
+        "--scene",
+        scene.to_str().unwrap(),
+        "--steps",
+        "-3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("invalid value '-3' for '--steps"), "{err}");
+    assert!(!std::path::Path::new(&out).exists(), "nothing was written");
     let o = run(&[
         "simulate",
         "--scene",
@@ -161,7 +234,7 @@ fn csv_values(text: &str) -> Vec<f64> {
 /// The exploding run: midpoint on the stiff chain (ks = 1e6, m = 0.01, fastest mode near
 /// 2e4 rad/s) at its dt of 0.1 s, h w ~ 2000 past midpoint's limit. Unguarded, this wrote
 /// values growing past 1e160 and then NaN, and exited 0.
-fn exploding_run(out: &Path, extra: &[&str]) -> std::process::Output {
+fn exploding_run(out: &Path, extra: &[&str], env: &[(&str, &str)]) -> std::process::Output {
     let scene = hard_scene_path("stiff_chain");
     let mut args = vec![
         "simulate",
@@ -175,19 +248,28 @@ fn exploding_run(out: &Path, extra: &[&str]) -> std::process::Output {
         out.to_str().unwrap(),
     ];
     args.extend_from_slice(extra);
-    run(&args)
+    run_with(&args, env)
 }
 
 #[test]
 fn exploding_run_stops_at_the_blowup_with_exit_1_and_only_finite_numbers_written() {
     let out = out_path("exploding.csv");
-    let o = exploding_run(&out, &[]);
+    // RUST_BACKTRACE=1 in the user's shell changes nothing: the reason is one line.
+    let o = exploding_run(&out, &[], &[("RUST_BACKTRACE", "1")]);
     let summary = String::from_utf8_lossy(&o.stdout);
     println!("{summary}");
-    assert_eq!(o.status.code(), Some(1), "{summary}");
-    // The guard's reason, as its Display gives it, and that nothing was written after it.
-    assert!(summary.contains("blew up: energy"), "{summary}");
-    assert!(summary.contains("stopped before writing it"), "{summary}");
+    // The guard's reason, as its Display gives it, on stderr with exit 1, and that nothing
+    // was written after it; the summary of what was kept on stdout.
+    let reason = error_line(&o, true);
+    assert!(
+        reason.starts_with("error: step 1 blew up: energy"),
+        "{reason}"
+    );
+    assert!(
+        reason.trim_end().ends_with("; stopped before writing it"),
+        "{reason}"
+    );
+    assert!(!summary.contains("blew up"), "{summary}");
     let text = std::fs::read_to_string(&out).unwrap();
     let values = csv_values(&text);
     assert!(!values.is_empty());
@@ -216,13 +298,11 @@ fn exploding_run_stops_at_the_blowup_with_exit_1_and_only_finite_numbers_written
 #[test]
 fn exploding_run_with_the_energy_check_off_stops_at_the_first_non_finite_state() {
     let out = out_path("exploding.jsonl");
-    let o = exploding_run(&out, &["--guard-factor", "0"]);
-    let summary = String::from_utf8_lossy(&o.stdout);
-    println!("{summary}");
-    assert_eq!(o.status.code(), Some(1), "{summary}");
+    let o = exploding_run(&out, &["--guard-factor", "0"], &[]);
+    let reason = error_line(&o, true);
     assert!(
-        summary.contains("blew up: non-finite state at tick"),
-        "{summary}"
+        reason.contains("blew up: non-finite state at tick"),
+        "{reason}"
     );
     let text = std::fs::read_to_string(&out).unwrap();
     let mut samples = 0;
@@ -277,6 +357,46 @@ fn stable_run_is_guarded_and_exits_0() {
     let values = csv_values(&std::fs::read_to_string(&out).unwrap());
     assert_eq!(values.len(), 41 * 20 * 9);
     assert!(values.iter().all(|v| v.is_finite()));
+}
+
+/// A failed command ends with one line on stderr and nothing on stdout, even when the
+/// user's shell has RUST_BACKTRACE=1 (anyhow would print its backtrace); the backtrace comes
+/// only when asked for with --backtrace or PARTICLED_BACKTRACE=1, after the same line.
+#[test]
+fn errors_are_one_line_and_backtraces_come_only_when_asked_for() {
+    let out = out_path("never3.csv");
+    let args = [
+        "simulate",
+        "--scene",
+        "/nonexistent/scene.toml",
+        "--steps",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let plain = error_line(&run_with(&args, &[]), false);
+    assert!(
+        plain.contains("/nonexistent/scene.toml: cannot read"),
+        "{plain}"
+    );
+    for env in [
+        &[("RUST_BACKTRACE", "1")][..],
+        &[("RUST_BACKTRACE", "full"), ("RUST_LIB_BACKTRACE", "1")],
+    ] {
+        assert_eq!(error_line(&run_with(&args, env), false), plain, "{env:?}");
+    }
+    let with_flag: Vec<&str> = args.iter().copied().chain(["--backtrace"]).collect();
+    for (args, env) in [
+        (&with_flag[..], &[][..]),
+        (&args[..], &[("PARTICLED_BACKTRACE", "1")][..]),
+    ] {
+        let o = run_with(args, env);
+        assert_eq!(o.status.code(), Some(1));
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        let mut lines = stderr.lines();
+        assert_eq!(lines.next(), Some(plain.trim_end()), "{stderr}");
+        assert!(lines.count() > 1, "a backtrace follows: {stderr}");
+    }
 }
 
 #[test]

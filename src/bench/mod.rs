@@ -9,7 +9,7 @@
 //! - [`floor`]: a hand-written flat-array step, the floor particled's step cost is held to.
 //! - [`tax`]: the floor's work-precision points, and particled's step cost against it.
 //! - [`metrics`]: errors, quantiles, the cost of reaching an error level, ratios.
-//! - [`plot`]: SVG plots.
+//! - [`plot`]: SVG plots; [`plot_style`]: each integrator's colour and marker in all of them.
 //! - [`report`]: the CSV, the tables and index.md.
 //! - [`stability`], [`penalty`]: stability maps and the penalty-stiffness report.
 //! - [`scale`]: step cost against system size, and steps per second of large cloths.
@@ -23,6 +23,7 @@ pub mod metrics;
 pub mod peer;
 pub mod penalty;
 pub mod plot;
+pub mod plot_style;
 pub mod report;
 pub mod run;
 pub mod scale;

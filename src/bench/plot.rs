@@ -1,7 +1,9 @@
 //! Work-precision plots: log-log error against wall time and against derivative
-//! evaluations, one curve per integrator (particled's, ode_solvers' and the floor's), as SVG.
+//! evaluations, one curve per integrator (particled's, ode_solvers' and the floor's, drawn
+//! as [`plot_style`](super::plot_style) says), as SVG.
 
 use super::measure::Point;
+use super::plot_style::{draw_curve, method_of, Stroke};
 use anyhow::{anyhow, Result};
 use plotters::prelude::*;
 use std::path::Path;
@@ -80,37 +82,18 @@ pub fn work_precision(path: &Path, scene: &str, points: &[Point]) -> Result<()> 
             .y_label_formatter(&|v| format!("{v:.0e}"))
             .draw()
             .map_err(|e| anyhow!("{e}"))?;
-        for (i, c) in curves.iter().enumerate() {
-            let color = Palette99::pick(i).to_rgba();
+        for c in &curves {
+            let method = method_of(c.solver)
+                .ok_or_else(|| anyhow!("no integrator for the curve {}", c.solver))?;
+            // particled's curves solid and thick; ode_solvers' dashed and the floor's
+            // dotted, thin, in the same method's colour.
+            let stroke = match c.library {
+                "particled" => Stroke::Own,
+                super::tax::LIBRARY => Stroke::Floor,
+                _ => Stroke::Peer,
+            };
             let data: Vec<(f64, f64)> = c.points.iter().map(|p| (p.0, cost(p))).collect();
-            // particled's curves thick with circles; ode_solvers' thin with triangles; the
-            // floor's thin with crosses.
-            let dashed = c.library != "particled";
-            let style = color.stroke_width(if dashed { 1 } else { 2 });
-            chart
-                .draw_series(LineSeries::new(data.clone(), style))
-                .map_err(|e| anyhow!("{e}"))?
-                .label(c.solver)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], style));
-            if c.library == super::tax::LIBRARY {
-                chart
-                    .draw_series(
-                        data.iter()
-                            .map(|&p| Cross::new(p, 4, color.stroke_width(2))),
-                    )
-                    .map_err(|e| anyhow!("{e}"))?;
-            } else if dashed {
-                chart
-                    .draw_series(
-                        data.iter()
-                            .map(|&p| TriangleMarker::new(p, 4, color.filled())),
-                    )
-                    .map_err(|e| anyhow!("{e}"))?;
-            } else {
-                chart
-                    .draw_series(data.iter().map(|&p| Circle::new(p, 3, color.filled())))
-                    .map_err(|e| anyhow!("{e}"))?;
-            }
+            draw_curve(&mut chart, &data, method, stroke, c.solver)?;
         }
         chart
             .configure_series_labels()

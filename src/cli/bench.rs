@@ -13,7 +13,7 @@ pub struct BenchArgs {
     #[arg(long)]
     quick: bool,
     /// Timed runs per point after the warm-up (their median is reported).
-    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
     repeats: u64,
     /// Only these scenes, comma-separated (oscillator, particle_on_line, chain_1e4,
     /// chain_1e6, cloth, bouncing).

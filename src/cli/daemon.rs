@@ -35,7 +35,13 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
     /// With --record: write the state every K ticks.
-    #[arg(long, value_name = "K", default_value_t = 1, requires = "record")]
+    #[arg(
+        long,
+        value_name = "K",
+        default_value_t = 1,
+        requires = "record",
+        allow_negative_numbers = true
+    )]
     record_every: u64,
 }
 

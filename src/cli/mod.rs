@@ -8,6 +8,9 @@ pub mod daemon;
 pub mod simulate;
 
 use clap::{Parser, Subcommand};
+use tracing_subscriber::field::RecordFields;
+use tracing_subscriber::fmt::format::{DefaultFields, Writer};
+use tracing_subscriber::fmt::FormatFields;
 
 #[derive(Parser)]
 #[command(
@@ -18,6 +21,25 @@ use clap::{Parser, Subcommand};
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
+    /// On an error, print its backtrace after the one-line message (as PARTICLED_BACKTRACE=1
+    /// does; RUST_BACKTRACE does not).
+    #[arg(long, global = true)]
+    pub backtrace: bool,
+}
+
+/// The environment variable that asks for an error's backtrace, as `--backtrace` does.
+pub const BACKTRACE_ENV: &str = "PARTICLED_BACKTRACE";
+
+/// Whether an error's backtrace is printed: `--backtrace`, or PARTICLED_BACKTRACE set to
+/// anything but empty or 0.
+pub fn backtrace_wanted(flag: bool) -> bool {
+    flag || std::env::var_os(BACKTRACE_ENV).is_some_and(|v| !v.is_empty() && v != "0")
+}
+
+/// The line an error ends the process with: `error: ` and its chain of causes, each after a
+/// colon (never the backtrace that anyhow's `Debug` adds).
+pub fn error_line(e: &anyhow::Error) -> String {
+    format!("error: {e:#}")
 }
 
 #[derive(Subcommand)]
@@ -53,15 +75,37 @@ impl Command {
     }
 }
 
-/// Logs to stderr, as RUST_LOG says, else as `default_filter` does.
+/// Logs to stderr, as RUST_LOG says, else as `default_filter` does; in colour only when
+/// stderr is a terminal and NO_COLOR is unset (a file or a pipe gets plain text), and
+/// without the locations in Zenoh's source that Zenoh's errors carry.
 pub fn init_logging(default_filter: &str) {
+    use std::io::IsTerminal;
+    let no_color = std::env::var_os("NO_COLOR").is_some_and(|v| !v.is_empty());
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter)),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal() && !no_color)
+        .fmt_fields(WithoutSourceLocations)
         .init();
+}
+
+/// A log line's fields as tracing's default formats them, less the ` at <file>.rs:<line>.`
+/// that Zenoh appends to the errors it logs (`Unable to open listener ...`).
+struct WithoutSourceLocations;
+
+impl<'w> FormatFields<'w> for WithoutSourceLocations {
+    fn format_fields<R: RecordFields>(
+        &self,
+        mut writer: Writer<'w>,
+        fields: R,
+    ) -> std::fmt::Result {
+        let mut text = String::new();
+        DefaultFields::new().format_fields(Writer::new(&mut text), fields)?;
+        writer.write_str(&particled::daemon::bus::without_source_locations(&text))
+    }
 }
 
 /// Resolves on SIGINT or SIGTERM.

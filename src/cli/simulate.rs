@@ -16,16 +16,16 @@ pub struct SimulateArgs {
     #[arg(long)]
     integrator: Option<Method>,
     /// Step size in seconds; the scene's when absent.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     dt: Option<f64>,
     /// Simulated time in seconds.
-    #[arg(long, conflicts_with = "steps")]
+    #[arg(long, conflicts_with = "steps", allow_hyphen_values = true)]
     duration: Option<f64>,
     /// Number of steps.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     steps: Option<u64>,
     /// Write every K-th step (and the start).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
     every: u64,
     /// Output file: CSV, or JSON lines when it ends in .jsonl.
     #[arg(long)]
@@ -34,11 +34,12 @@ pub struct SimulateArgs {
     /// stops (exit status 1) when its energy passes the reference plus the external work by
     /// more than this many times the scene's energy scale; 0 checks only for non-finite
     /// states.
-    #[arg(long, value_name = "F", default_value_t = particled::daemon::config::Guard::default().energy_factor)]
+    #[arg(long, value_name = "F", allow_hyphen_values = true, default_value_t = particled::daemon::config::Guard::default().energy_factor)]
     guard_factor: f64,
 }
 
-/// Runs the scene and writes its trajectory; exit status 1 when the guard stops the run.
+/// Runs the scene and writes its trajectory; an error (exit status 1) when a step fails or
+/// the guard stops the run, after the summary of what was written.
 pub fn simulate(args: SimulateArgs) -> Result<()> {
     let scene = headless::load_scene(&args.scene)?;
     if let Some(dt) = args.dt {
@@ -80,11 +81,13 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
         every: args.every,
         guard_factor: args.guard_factor,
     };
-    let summary = headless::simulate(&scene, &opts, &mut out, Format::for_path(&args.out))
+    let mut summary = headless::simulate(&scene, &opts, &mut out, Format::for_path(&args.out))
         .with_context(|| format!("writing {}", args.out.display()))?;
+    // The summary of what was kept goes to stdout; why the run stopped is an error.
+    let failure = summary.failure.take();
     println!("{summary}");
-    if summary.failure.is_some() {
-        std::process::exit(1);
+    if let Some((tick, why)) = failure {
+        bail!("step {tick} {why}; stopped before writing it");
     }
     Ok(())
 }

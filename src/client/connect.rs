@@ -38,7 +38,7 @@ pub struct ConnectArgs {
     pub sim: Option<String>,
     /// How long to wait for each reply, in seconds (`ctl step` and `ctl run-until` reply only
     /// when done: give long runs more).
-    #[arg(long, value_name = "SECONDS", default_value = "5", value_parser = parse_seconds, global = true)]
+    #[arg(long, value_name = "SECONDS", default_value = "5", value_parser = parse_seconds, global = true, allow_hyphen_values = true)]
     pub timeout: Duration,
 }
 

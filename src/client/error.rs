@@ -1,6 +1,6 @@
 //! Why a client request failed, and the exit status the CLI gives each reason.
 
-use crate::daemon::bus::BusError;
+use crate::daemon::bus::{without_source_locations, BusError};
 use crate::daemon::protocol::{self, ProtocolError};
 use std::time::Duration;
 
@@ -59,26 +59,4 @@ impl ClientError {
 
 pub(super) fn zenoh_error(e: impl std::fmt::Display) -> ClientError {
     ClientError::Zenoh(without_source_locations(&e.to_string()))
-}
-
-/// A Zenoh error message without the ` at /path/to/file.rs:123.` suffixes Zenoh appends.
-pub(super) fn without_source_locations(message: &str) -> String {
-    let end = message.find(" at /").unwrap_or(message.len());
-    message[..end].trim_end().to_string()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn zenoh_messages_lose_their_source_locations() {
-        assert_eq!(
-            without_source_locations(
-                "Unable to connect to any of [Single(tcp/127.0.0.1:1)]!  at /root/x/orchestrator.rs:447."
-            ),
-            "Unable to connect to any of [Single(tcp/127.0.0.1:1)]!"
-        );
-        assert_eq!(without_source_locations("plain"), "plain");
-    }
 }

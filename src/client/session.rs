@@ -13,7 +13,7 @@ use zenoh::sample::Sample;
 use zenoh::Session;
 
 use super::connect::ConnectArgs;
-use super::error::{without_source_locations, zenoh_error, ClientError};
+use super::error::{zenoh_error, ClientError};
 use crate::daemon::bus::{self, msgpack, BusError};
 use crate::daemon::protocol::{
     self, ControlCmd, Event, ForceCmd, Info, KeySpace, Message, ParamCmd, Snapshot, WireValue,
@@ -39,10 +39,7 @@ impl Client {
         let session = match bus::open(args.zenoh_config()?).await {
             Ok(session) => session,
             Err(BusError::Open { message }) => {
-                return Err(ClientError::Unreachable {
-                    place,
-                    message: without_source_locations(&message),
-                })
+                return Err(ClientError::Unreachable { place, message })
             }
             Err(e) => return Err(e.into()),
         };

@@ -84,11 +84,17 @@ fn position_text(v: &Vec3) -> String {
     format!("[{:.6}, {:.6}, {:.6}]", v[0], v[1], v[2])
 }
 
-/// A parameter's valid range: `[min, max]`, `>= min`, `<= max`, or `-`.
+/// A parameter's valid range, as an interval: `[min, max]`, or `(min, max]` when the value
+/// must be above min; `>= min` (`> min`), `<= max`, or `-`.
 pub fn range_text(p: &ParamInfo) -> String {
+    let (open, above) = if p.min_exclusive {
+        ("(", ">")
+    } else {
+        ("[", ">=")
+    };
     match (&p.min, &p.max) {
-        (Some(min), Some(max)) => format!("[{}, {}]", value_text(min), value_text(max)),
-        (Some(min), None) => format!(">= {}", value_text(min)),
+        (Some(min), Some(max)) => format!("{open}{}, {}]", value_text(min), value_text(max)),
+        (Some(min), None) => format!("{above} {}", value_text(min)),
         (None, Some(max)) => format!("<= {}", value_text(max)),
         (None, None) => "-".to_string(),
     }
@@ -254,6 +260,42 @@ pub fn event_line(event: &Event) -> String {
 mod tests {
     use super::*;
     use crate::daemon::protocol::{self, Energy, Quantiles};
+
+    fn float_param(min: Option<f64>, max: Option<f64>, min_exclusive: bool) -> ParamInfo {
+        ParamInfo {
+            name: "x".into(),
+            kind: ParamKind::Float,
+            value: WireValue::Float(0.5),
+            min: min.map(WireValue::Float),
+            max: max.map(WireValue::Float),
+            min_exclusive,
+            doc: String::new(),
+        }
+    }
+
+    #[test]
+    fn ranges_show_whether_min_is_allowed() {
+        // dt: above 0, up to 1.
+        assert_eq!(
+            range_text(&float_param(Some(0.0), Some(1.0), true)),
+            "(0, 1]"
+        );
+        assert_eq!(
+            range_text(&float_param(Some(0.0), Some(1e9), false)),
+            "[0, 1000000000]"
+        );
+        assert_eq!(range_text(&float_param(Some(0.0), None, true)), "> 0");
+        assert_eq!(range_text(&float_param(Some(1e-9), None, false)), ">= 1e-9");
+        assert_eq!(range_text(&float_param(None, Some(5.0), false)), "<= 5");
+        assert_eq!(range_text(&float_param(None, None, false)), "-");
+        let cg = ParamInfo {
+            kind: ParamKind::Int,
+            min: Some(WireValue::Int(1)),
+            max: Some(WireValue::Int(100_000)),
+            ..float_param(None, None, false)
+        };
+        assert_eq!(range_text(&cg), "[1, 100000]");
+    }
 
     #[test]
     fn lines_show_what_matters() {

@@ -53,6 +53,8 @@ pub enum DaemonError {
     Pacing(#[from] super::clock::ClockError),
     #[error("zenoh: {0}")]
     Zenoh(String),
+    #[error(transparent)]
+    Bus(#[from] super::bus::BusError),
     #[error("the stepping thread could not start: {0}")]
     Thread(std::io::Error),
     #[error("the stepping thread panicked")]
@@ -69,7 +71,7 @@ pub enum DaemonError {
 }
 
 pub(super) fn zenoh_error(e: impl std::fmt::Display) -> DaemonError {
-    DaemonError::Zenoh(e.to_string())
+    DaemonError::Zenoh(super::bus::without_source_locations(&e.to_string()))
 }
 
 /// The longest shutdown waits for the events publisher to send what is queued.
@@ -168,7 +170,7 @@ impl Daemon {
         zconfig
             .insert_json5("transport/link/tx/queue/batching/enabled", batching)
             .map_err(zenoh_error)?;
-        let session = zenoh::open(zconfig).await.map_err(zenoh_error)?;
+        let session = super::bus::open(zconfig).await?;
         if let Some(holder) = name::holder(&session, &keys).await? {
             return Err(DaemonError::NameTaken {
                 name,

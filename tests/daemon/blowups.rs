@@ -23,7 +23,7 @@ async fn pull_under_euler(rig: &Rig, dt: f64) {
 }
 
 /// A step that blows up leaves the simulation at its last good state, paused, with a
-/// `blowup` event carrying the diagnostics; it never holds or publishes a NaN. Found by the
+/// `blowup` event carrying the diagnostics, and the `step` is answered with code `blowup`; it never holds or publishes a NaN. Found by the
 /// penalty sweep: a NaN used to stay in the state after the blow-up, so every later step
 /// failed too. The energy guard now catches the growth within a few steps, long before any
 /// overflow, so the state it rolls back to is still a sane one to go on from.
@@ -37,9 +37,17 @@ async fn regression_a_blow_up_rolls_back_to_the_last_good_state() {
         .control(ControlCmd::Step { n: 1000 })
         .await
         .expect_err("the run blows up");
-    assert_eq!(err.code, Code::Internal, "{err}");
+    // The simulation's verdict, with its own code; the message gives the guard's reason
+    // and where the run stopped.
+    assert_eq!(err.code, Code::Blowup, "{err}");
     let blowup = events.next_of(EventKind::Blowup).await;
     let snap = rig.snapshot().await;
+    assert!(err.message.starts_with("energy "), "{err}");
+    assert!(
+        err.message
+            .ends_with(&format!("; rolled back to tick {} and paused", snap.tick)),
+        "{err}"
+    );
     assert!(snap.tick < 10, "caught late, at tick {}", snap.tick);
     assert_eq!(
         blowup.tick, snap.tick,

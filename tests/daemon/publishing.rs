@@ -155,7 +155,9 @@ async fn info_and_snapshot_describe_the_run() {
     assert_eq!(dt.value, WireValue::Float(DT));
     assert_eq!(dt.min, Some(WireValue::Float(0.0)));
     assert_eq!(dt.max, Some(WireValue::Float(1.0)));
-    assert!(dt.doc.contains("> min"), "dt excludes 0: {}", dt.doc);
+    assert!(dt.min_exclusive, "dt excludes 0");
+    assert!(!k.min_exclusive, "penalty.k may be 0");
+    assert!(info.additions.iter().any(|a| a == "info.min_exclusive"));
     let integrator = param(&info, "integrator");
     assert_eq!(integrator.kind, ParamKind::String);
     assert_eq!(integrator.value, WireValue::from("rk4"));

@@ -325,7 +325,7 @@ fn apply_one(lp: &mut Loop, kind: Kind, bytes: &[u8]) -> Result<(), TestCaseErro
         }
         Err(e) => {
             count(&TALLY.blowups);
-            prop_assert_eq!(e.code, Code::Internal, "{} after {}", e, shown);
+            prop_assert_eq!(e.code, Code::Blowup, "{} after {}", e, shown);
             let blowup = lp
                 .events()
                 .into_iter()

@@ -33,7 +33,9 @@ def main(argv=None):
             for p in info["params"]:
                 rng = ""
                 if "min" in p or "max" in p:
-                    rng = f" [{p.get('min', '')}, {p.get('max', '')}]"
+                    # `(` when the value must be above min (info.min_exclusive), as dt's (0, 1].
+                    opening = "(" if p.get("min_exclusive") else "["
+                    rng = f" {opening}{p.get('min', '')}, {p.get('max', '')}]"
                 print(f"  {p['name']:<24} {p['type']:<6} {json.dumps(p['value']):<18}{rng}  "
                       f"{p['doc']}")
             return 0

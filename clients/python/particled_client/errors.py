@@ -1,6 +1,6 @@
 """Why a request failed, and the exit statuses the Python clients share with the particled CLI.
 
-The statuses are the `particled` binary's (src/client.rs, `ClientError::exit_code`, and clap's
+The statuses are the `particled` binary's (src/client/error.rs, `ClientError::exit_code`, and clap's
 usage errors), so a shell script can treat `particled force ...` and `scripts/drag.py ...`
 alike:
 
@@ -42,8 +42,10 @@ class ClientError(Exception):
 
 
 class DaemonError(ClientError):
-    """The daemon's error reply {code, message}; `code` is one of PROTOCOL.md's (bad_request,
-    not_found, out_of_range, incorrect_state, unsupported, internal). Exit status 2."""
+    """The daemon's error reply {code, message}; `code` is one of docs/messages.md's
+    (bad_request, not_found, out_of_range, incorrect_state, unsupported, blowup, internal):
+    `blowup` when the simulation stopped a `step` or `run_until` at a step that blew up or
+    failed. Exit status 2."""
 
     exit_code = EXIT_REJECTED
 

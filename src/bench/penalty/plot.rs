@@ -1,20 +1,10 @@
 //! The largest step that holds against k, per method.
 
 use super::experiment::{Bound, Case, Experiment, Row, H_CAP};
+use crate::bench::plot_style::{draw_curve, draw_guide, Stroke};
 use crate::sim::Method;
 use plotters::prelude::*;
 use std::path::Path;
-
-const PALETTE: [RGBColor; 8] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(127, 127, 127),
-];
 
 pub fn draw(path: &Path, exp: &Experiment, table: &[(Case, Vec<Row>)]) -> anyhow::Result<()> {
     let mut ks: Vec<f64> = table.iter().map(|(c, _)| c.k()).collect();
@@ -57,24 +47,17 @@ pub fn draw(path: &Path, exp: &Experiment, table: &[(Case, Vec<Row>)]) -> anyhow
         .x_label_formatter(&|v| format!("{v:.0e}"))
         .y_label_formatter(&|v| format!("{v:.0e}"))
         .draw()?;
-    for (c, grey) in [
-        (2.0, RGBColor(60, 60, 60)),
-        (2.8284, RGBColor(150, 150, 150)),
-    ] {
+    for (c, stroke) in [(2.0, Stroke::Own), (2.8284, Stroke::Floor)] {
         let line: Vec<(f64, f64)> = (0..=100)
             .map(|i| k_lo * (k_hi / k_lo).powf(i as f64 / 100.0))
             .map(|k| (k, c / exp.rate(k)))
             .collect();
-        chart
-            .draw_series(LineSeries::new(line, grey.stroke_width(1)))?
-            .label(format!("h = {c} / w"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], grey));
+        draw_guide(&mut chart, &line, stroke, &format!("h = {c} / w"))?;
     }
     for (m, method) in Method::ALL.iter().enumerate() {
         if method.is_adaptive() {
             continue;
         }
-        let colour = PALETTE[m % PALETTE.len()];
         let p = points(m);
         let capped = table
             .iter()
@@ -84,13 +67,7 @@ pub fn draw(path: &Path, exp: &Experiment, table: &[(Case, Vec<Row>)]) -> anyhow
         } else {
             method.to_string()
         };
-        chart
-            .draw_series(LineSeries::new(p.clone(), colour.stroke_width(2)))?
-            .label(label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour));
-        chart.draw_series(PointSeries::of_element(p, 4, colour, &|c, s, st| {
-            EmptyElement::at(c) + Circle::new((0, 0), s, st.filled())
-        }))?;
+        draw_curve(&mut chart, &p, *method, Stroke::Own, &label)?;
     }
     chart
         .configure_series_labels()

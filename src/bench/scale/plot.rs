@@ -1,8 +1,9 @@
 //! scale.svg: ns per particle-step against particles, log-log, one curve per integrator (the
-//! linearized implicit steps thinner), one thread.
+//! variant implicit solves thin and dashed in their method's colour), one thread.
 
 use super::report::curves;
 use super::{Options, Timing};
+use crate::bench::plot_style::{draw_curve, method_of, Stroke};
 use anyhow::{anyhow, Result};
 use plotters::prelude::*;
 use std::path::Path;
@@ -55,27 +56,17 @@ pub fn draw(path: &Path, timings: &[Timing], opts: &Options) -> Result<()> {
         .y_label_formatter(&|v| format!("{v:.0e}"))
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
-    for (i, (name, data)) in curves.iter().enumerate() {
-        let color = Palette99::pick(i).to_rgba();
-        let thin = name.contains("linearized");
-        let style = color.stroke_width(if thin { 1 } else { 2 });
-        chart
-            .draw_series(LineSeries::new(data.clone(), style))
-            .map_err(|e| anyhow!("{e}"))?
-            .label(name.as_str())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], style));
-        if thin {
-            chart
-                .draw_series(
-                    data.iter()
-                        .map(|&p| TriangleMarker::new(p, 4, color.filled())),
-                )
-                .map_err(|e| anyhow!("{e}"))?;
+    for (name, data) in &curves {
+        let method =
+            method_of(name).ok_or_else(|| anyhow!("no integrator for the curve {name}"))?;
+        // A variant solve (linearized, exact curvature) in its method's colour, thin and
+        // dashed.
+        let stroke = if name.contains(" (") {
+            Stroke::Peer
         } else {
-            chart
-                .draw_series(data.iter().map(|&p| Circle::new(p, 3, color.filled())))
-                .map_err(|e| anyhow!("{e}"))?;
-        }
+            Stroke::Own
+        };
+        draw_curve(&mut chart, data, method, stroke, name)?;
     }
     chart
         .configure_series_labels()

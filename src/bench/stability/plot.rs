@@ -2,13 +2,15 @@
 
 use super::map::{Bound, Cell, Class};
 use super::mode::{theoretical_limit, theoretical_onset, Limit, Mode, H_RANGE};
+use crate::bench::plot_style::{ORANGE, SKY_BLUE, VERMILLION};
 use crate::sim::Method;
 use plotters::prelude::*;
 use std::path::Path;
 
-const STABLE: RGBColor = RGBColor(140, 200, 140);
-const OSCILLATING: RGBColor = RGBColor(245, 190, 80);
-const EXPLODING: RGBColor = RGBColor(215, 85, 75);
+// Okabe-Ito's, apart in hue and lightness for every common colour-vision deficiency.
+const STABLE: RGBColor = SKY_BLUE;
+const OSCILLATING: RGBColor = ORANGE;
+const EXPLODING: RGBColor = VERMILLION;
 
 fn colour(class: Class) -> RGBColor {
     match class {
@@ -50,7 +52,7 @@ pub fn draw(
     let root = SVGBackend::new(path, (1260, 60 + 400 * rows as u32)).into_drawing_area();
     root.fill(&WHITE)?;
     let title = format!(
-        "stability_{}: green stable, orange oscillating, red exploding; \
+        "stability_{}: sky blue stable, orange oscillating, vermillion exploding; \
          black: theoretical limit h = c / w, grey: oscillation onset h = 1 / w",
         mode.name()
     );

@@ -24,7 +24,7 @@ pub enum CtlOp {
     Reset,
     /// Run N steps (only while paused); replies after they ran, with the final tick.
     Step {
-        #[arg(default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+        #[arg(default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
         n: u64,
     },
     /// Run, then pause at the first tick with time >= T (seconds); replies when reached.

@@ -48,14 +48,19 @@ pub enum ForceOp {
         #[arg(long, value_name = "X,Y,Z", value_parser = parse_vec3, allow_hyphen_values = true)]
         target: Vec3,
         /// Stiffness per unit mass k, in 1/s^2.
-        #[arg(long, value_name = "K")]
+        #[arg(long, value_name = "K", allow_hyphen_values = true)]
         stiffness: f64,
         /// Damping ratio zeta (1 is critical).
-        #[arg(long, value_name = "Z", default_value_t = 1.0)]
+        #[arg(
+            long,
+            value_name = "Z",
+            default_value_t = 1.0,
+            allow_hyphen_values = true
+        )]
         damping_ratio: f64,
         /// Release the spring this many milliseconds after this drag unless another drag
         /// of the id renews it (a deadman). None by default.
-        #[arg(long, value_name = "MS")]
+        #[arg(long, value_name = "MS", allow_negative_numbers = true)]
         ttl_ms: Option<u64>,
         #[command(flatten)]
         tag: ClientTag,

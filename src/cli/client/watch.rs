@@ -18,10 +18,10 @@ pub struct WatchArgs {
     #[arg(value_enum, default_value_t = Stream::State)]
     pub stream: Stream,
     /// Stop after N messages.
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
     pub count: Option<u64>,
     /// Stop after S seconds.
-    #[arg(long, value_name = "S", value_parser = parse_seconds)]
+    #[arg(long, value_name = "S", value_parser = parse_seconds, allow_hyphen_values = true)]
     pub seconds: Option<Duration>,
     /// Print each message as one JSON object per line.
     #[arg(long)]

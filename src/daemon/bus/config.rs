@@ -5,14 +5,14 @@ use std::str::FromStr;
 
 use zenoh::config::EndPoint;
 
-use super::{BusError, BusOptions, Mode};
+use super::{without_source_locations, BusError, BusOptions, Mode};
 
 /// Builds the configuration `options` describe.
 pub fn zenoh_config(options: &BusOptions) -> Result<zenoh::Config, BusError> {
     let mut config = match &options.config_file {
         Some(path) => zenoh::Config::from_file(path).map_err(|e| BusError::ConfigFile {
             path: path.clone(),
-            message: e.to_string(),
+            message: without_source_locations(&e.to_string()),
         })?,
         None => {
             let mut config = zenoh::Config::default();
@@ -85,7 +85,7 @@ fn endpoints(list: &[String]) -> Result<String, BusError> {
     for endpoint in list {
         let parsed = EndPoint::from_str(endpoint).map_err(|e| BusError::Endpoint {
             endpoint: endpoint.clone(),
-            message: e.to_string(),
+            message: without_source_locations(&e.to_string()),
         })?;
         checked.push(parsed.to_string());
     }
@@ -105,7 +105,7 @@ pub(super) fn set(
         .insert_json5(key, json5)
         .map_err(|e| BusError::Setting {
             key,
-            message: e.to_string(),
+            message: without_source_locations(&e.to_string()),
         })
 }
 

@@ -11,6 +11,7 @@ use std::path::PathBuf;
 use std::str::FromStr;
 
 pub use config::{free_loopback_port, loopback_config, loopback_endpoint, zenoh_config};
+pub use session::listen_endpoints;
 pub use session::{is_msgpack_or_unset, msgpack, open};
 
 /// Where a session sits in the Zenoh network.
@@ -83,6 +84,49 @@ pub enum BusError {
 
     #[error("cannot open a Zenoh session: {message}")]
     Open { message: String },
+
+    #[error(
+        "cannot listen on {endpoint}: the address is in use, most likely by another particled \
+         daemon; stop that one, or listen elsewhere with `--listen tcp/127.0.0.1:<another \
+         port>` (and clients' `--connect` to match)"
+    )]
+    AddressInUse { endpoint: String },
+}
+
+/// A Zenoh error's message as users see it: without the ` at /path/to/file.rs:123.` that
+/// Zenoh appends to every error it makes (nested ones included), which names a file in
+/// Zenoh's source and says nothing to a user.
+pub fn without_source_locations(message: &str) -> String {
+    const MARK: &str = ".rs:";
+    const AT: &str = " at ";
+    let mut out = String::with_capacity(message.len());
+    let mut rest = message;
+    while let Some(i) = rest.find(MARK) {
+        let after = i + MARK.len();
+        let digits = rest[after..].bytes().take_while(u8::is_ascii_digit).count();
+        // The path runs from the last ` at ` to `.rs:`; it may hold blanks, not the
+        // punctuation of a message.
+        let location = rest[..i].rfind(AT).filter(|&at| {
+            let path = &rest[at + AT.len()..i];
+            !path.is_empty() && !path.contains(": ") && !path.contains(['\n', '[', ']', '{', '}'])
+        });
+        match location {
+            Some(at) if digits > 0 => {
+                out.push_str(rest[..at].trim_end());
+                let mut end = after + digits;
+                if rest[end..].starts_with('.') {
+                    end += 1;
+                }
+                rest = &rest[end..];
+            }
+            _ => {
+                out.push_str(&rest[..after]);
+                rest = &rest[after..];
+            }
+        }
+    }
+    out.push_str(rest);
+    out.trim_end().to_string()
 }
 
 /// Helpers for the bus's tests: the shipped configurations, deadlines, loopback peers.

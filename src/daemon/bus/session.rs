@@ -2,15 +2,54 @@
 
 use zenoh::bytes::Encoding;
 
-use super::BusError;
+use super::{without_source_locations, BusError};
 use crate::daemon::protocol::MSGPACK_ENCODING;
 
 /// Opens a session. Zenoh needs a multi-thread tokio runtime: inside a current-thread one it
-/// panics.
+/// panics. An endpoint to listen on that is taken is [`BusError::AddressInUse`], naming it;
+/// any other failure is [`BusError::Open`], with Zenoh's message less its source locations.
 pub async fn open(config: zenoh::Config) -> Result<zenoh::Session, BusError> {
-    zenoh::open(config).await.map_err(|e| BusError::Open {
-        message: e.to_string(),
-    })
+    let listen = listen_endpoints(&config);
+    zenoh::open(config)
+        .await
+        .map_err(|e| opening_error(&e.to_string(), &listen))
+}
+
+/// The endpoints `config` listens on, whether given as a list or per mode.
+pub fn listen_endpoints(config: &zenoh::Config) -> Vec<String> {
+    fn strings(value: &serde_json::Value, out: &mut Vec<String>) {
+        match value {
+            serde_json::Value::String(s) => out.push(s.clone()),
+            serde_json::Value::Array(items) => items.iter().for_each(|v| strings(v, out)),
+            serde_json::Value::Object(map) => map.values().for_each(|v| strings(v, out)),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    if let Some(value) = config
+        .get_json("listen/endpoints")
+        .ok()
+        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
+    {
+        strings(&value, &mut out);
+    }
+    out.dedup();
+    out
+}
+
+/// What a failed `zenoh::open` means to a user: an address in use names the endpoint.
+fn opening_error(message: &str, listen: &[String]) -> BusError {
+    let message = without_source_locations(message);
+    let lower = message.to_ascii_lowercase();
+    if lower.contains("addrinuse") || lower.contains("address already in use") {
+        let endpoint = listen
+            .iter()
+            .find(|e| message.contains(e.as_str()))
+            .cloned()
+            .unwrap_or_else(|| listen.join(", "));
+        return BusError::AddressInUse { endpoint };
+    }
+    BusError::Open { message }
 }
 
 /// The encoding every payload is sent with (`application/msgpack`; Zenoh has no constant
@@ -33,6 +72,85 @@ mod tests {
         decode, encode, Code, ControlCmd, Error, Info, KeySpace, Keys, State, PROTOCOL_VERSION,
     };
     use zenoh::sample::SampleKind;
+
+    #[test]
+    fn zenoh_messages_lose_their_source_locations() {
+        use crate::daemon::bus::without_source_locations as clean;
+        assert_eq!(
+            clean(
+                "Unable to connect to any of [Single(tcp/127.0.0.1:1)]!  at /root/x/orchestrator.rs:447."
+            ),
+            "Unable to connect to any of [Single(tcp/127.0.0.1:1)]!"
+        );
+        // Nested, as Zenoh's listener errors are, with a relative path and a cause.
+        assert_eq!(
+            clean(
+                "Can not create a new TCP listener bound to tcp/127.0.0.1:7447: [Can not bind \
+                 TCP socket 127.0.0.1:7447: Os { code: 98 } at src/unicast.rs:300.] at \
+                 /home/a b/.cargo/zenoh-link-tcp-1.10.2/src/unicast.rs:339. - Caused by x at \
+                 C:\\zenoh\\lib.rs:1."
+            ),
+            "Can not create a new TCP listener bound to tcp/127.0.0.1:7447: [Can not bind \
+             TCP socket 127.0.0.1:7447: Os { code: 98 }] - Caused by x"
+        );
+        // Only a location goes: a file named in the message itself stays.
+        assert_eq!(
+            clean("cannot read main.rs:3 here"),
+            "cannot read main.rs:3 here"
+        );
+        assert_eq!(clean("plain"), "plain");
+    }
+
+    /// An endpoint of a protocol nobody speaks: Zenoh's own error names a file of its
+    /// source, the bus's does not.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_unknown_endpoint_is_refused_without_zenohs_source_location() {
+        let options = crate::daemon::bus::BusOptions {
+            listen: vec!["foo/bar".into()],
+            multicast_scouting: Some(false),
+            ..Default::default()
+        };
+        let config = crate::daemon::bus::zenoh_config(&options).expect("the endpoint parses");
+        let raw = within("zenoh::open", zenoh::open(config.clone()))
+            .await
+            .expect_err("no such protocol")
+            .to_string();
+        assert!(
+            raw.contains(".rs:"),
+            "Zenoh's own message has a location: {raw}"
+        );
+        let err = within("open", open(config))
+            .await
+            .expect_err("no such protocol");
+        let text = err.to_string();
+        assert!(matches!(err, BusError::Open { .. }), "{text}");
+        assert!(!text.contains(".rs:"), "{text}");
+        assert!(text.contains("foo"), "{text}");
+    }
+
+    /// A second session listening where a first one does: the error names the endpoint and
+    /// says what to do, without Zenoh's source locations.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_taken_endpoint_is_named_with_what_to_do() {
+        let (_first, port) = listening_peer().await;
+        let config = crate::daemon::bus::loopback_config(port, &[]).expect("config");
+        assert_eq!(
+            listen_endpoints(&config),
+            [crate::daemon::bus::loopback_endpoint(port)]
+        );
+        let err = within("open", open(config))
+            .await
+            .expect_err("the port is taken");
+        let text = err.to_string();
+        assert!(
+            matches!(&err, BusError::AddressInUse { endpoint }
+                if *endpoint == crate::daemon::bus::loopback_endpoint(port)),
+            "{text}"
+        );
+        assert!(text.contains("another particled daemon"), "{text}");
+        assert!(text.contains("--listen"), "{text}");
+        assert!(!text.contains(".rs:"), "{text}");
+    }
 
     #[test]
     fn payloads_without_an_encoding_count_as_msgpack() {

@@ -27,6 +27,11 @@ pub enum Code {
     /// The command is valid but this daemon does not do it (e.g. a parameter of an integrator
     /// that is not in use).
     Unsupported,
+    /// The simulation stopped a `step` or `run_until`: a step blew up or failed (the
+    /// `blowup` event says why), and the run is paused at the last good state. A verdict of
+    /// the simulation on its own numbers, not a fault of the daemon (a protocol addition,
+    /// `error.blowup`).
+    Blowup,
     /// A fault in the daemon.
     Internal,
 }
@@ -40,6 +45,7 @@ impl Code {
             Code::OutOfRange => "out_of_range",
             Code::IncorrectState => "incorrect_state",
             Code::Unsupported => "unsupported",
+            Code::Blowup => "blowup",
             Code::Internal => "internal",
         }
     }
@@ -79,7 +85,38 @@ impl Error {
         Self::new(Code::Unsupported, message)
     }
 
+    pub fn blowup(message: impl Into<String>) -> Self {
+        Self::new(Code::Blowup, message)
+    }
+
     pub fn internal(message: impl Into<String>) -> Self {
         Self::new(Code::Internal, message)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each code is sent by the name `as_str` gives and read back from it.
+    #[test]
+    fn codes_go_on_the_wire_by_their_names() {
+        let codes = [
+            (Code::BadRequest, "bad_request"),
+            (Code::NotFound, "not_found"),
+            (Code::OutOfRange, "out_of_range"),
+            (Code::IncorrectState, "incorrect_state"),
+            (Code::Unsupported, "unsupported"),
+            (Code::Blowup, "blowup"),
+            (Code::Internal, "internal"),
+        ];
+        for (code, name) in codes {
+            assert_eq!(code.as_str(), name);
+            assert_eq!(serde_json::to_value(code).expect("encodes"), name);
+            let back: Code = serde_json::from_value(name.into()).expect("decodes");
+            assert_eq!(back, code);
+        }
+        let error = Error::blowup("step failed: blew up");
+        assert_eq!(error.to_string(), "blowup: step failed: blew up");
     }
 }

@@ -43,6 +43,10 @@ pub struct ParamInfo {
     pub min: Option<WireValue>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max: Option<WireValue>,
+    /// The value must be above `min`, not at it (a protocol addition, `info.min_exclusive`;
+    /// absent means false): `dt` is in (0, 1].
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub min_exclusive: bool,
     pub doc: String,
 }
 

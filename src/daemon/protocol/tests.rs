@@ -178,6 +178,7 @@ fn every_reply_and_publication_round_trips() {
                 value: WireValue::Float(1000.0),
                 min: Some(WireValue::Float(0.0)),
                 max: None,
+                min_exclusive: true,
                 doc: "penalty stiffness".into(),
             },
             ParamInfo {
@@ -186,6 +187,7 @@ fn every_reply_and_publication_round_trips() {
                 value: WireValue::Int(100),
                 min: Some(WireValue::Int(1)),
                 max: Some(WireValue::Int(100_000)),
+                min_exclusive: false,
                 doc: "CG iteration cap".into(),
             },
         ],

@@ -113,9 +113,6 @@ fn param_info(p: &Param) -> ParamInfo {
     if let Some(choices) = &p.choices {
         doc = format!("{doc} (one of: {})", choices.join(", "));
     }
-    if p.min_exclusive {
-        doc = format!("{doc} (must be > min)");
-    }
     ParamInfo {
         name: p.name.clone(),
         kind: match p.kind {
@@ -128,6 +125,7 @@ fn param_info(p: &Param) -> ParamInfo {
         value: to_wire(&p.value),
         min: bound(p.min),
         max: bound(p.max),
+        min_exclusive: p.min_exclusive,
         doc,
     }
 }

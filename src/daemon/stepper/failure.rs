@@ -21,7 +21,8 @@ impl Stepper {
             .with_detail("dt", self.sim.dt())
             .with_detail("action", "paused");
         self.emit(event);
-        self.stop_runs(&reason);
+        let tick = self.sim.tick();
+        self.stop_runs(format!("step failed: {reason}; paused at tick {tick}"));
     }
 
     /// A blow-up: back to the last good state, then pause or (policy `halve_dt`) halve dt
@@ -78,6 +79,7 @@ impl Stepper {
             }
         }
         self.emit(event.with_detail("action", "paused"));
-        self.stop_runs(&blowup.to_string());
+        let tick = self.sim.tick();
+        self.stop_runs(format!("{blowup}; rolled back to tick {tick} and paused"));
     }
 }

@@ -2,7 +2,7 @@
 //! the loop's moves between them.
 
 use super::{Reply, Stepper};
-use crate::daemon::protocol::{self, Code, ControlCmd, Error, EventKind};
+use crate::daemon::protocol::{self, ControlCmd, Error, EventKind};
 use crate::daemon::sync::lock;
 use crate::sim::Simulation;
 
@@ -93,15 +93,13 @@ impl Stepper {
         self.reply(run.reply, Ok(protocol::encode(&event)));
     }
 
-    /// Pauses, and answers a `step` or `run_until` in progress with the failure.
-    pub(super) fn stop_runs(&mut self, reason: &str) {
+    /// Pauses, and answers a `step` or `run_until` in progress with `message`, code
+    /// `blowup`: the simulation's verdict on a step that blew up or failed.
+    pub(super) fn stop_runs(&mut self, message: String) {
         let previous = std::mem::replace(&mut self.state, RunState::Paused);
         self.enter(RunState::Paused);
         if let Some(run) = previous.into_run() {
-            self.reply(
-                run.reply,
-                Err(Error::new(Code::Internal, format!("step failed: {reason}"))),
-            );
+            self.reply(run.reply, Err(Error::blowup(message)));
         }
     }
 

@@ -13,6 +13,8 @@ pub enum DaemonError {
     Pacing(#[from] ClockError),
     #[error("zenoh: {0}")]
     Zenoh(String),
+    #[error(transparent)]
+    Bus(#[from] crate::daemon::bus::BusError),
     #[error("the stepping thread could not start: {0}")]
     Thread(std::io::Error),
     #[error("the stepping thread panicked")]
@@ -30,5 +32,5 @@ pub enum DaemonError {
 
 /// A Zenoh error as a [`DaemonError`].
 pub(crate) fn zenoh_error(e: impl std::fmt::Display) -> DaemonError {
-    DaemonError::Zenoh(e.to_string())
+    DaemonError::Zenoh(crate::daemon::bus::without_source_locations(&e.to_string()))
 }

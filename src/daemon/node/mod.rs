@@ -211,7 +211,7 @@ async fn open_session(
     zconfig
         .insert_json5("transport/link/tx/queue/batching/enabled", batching)
         .map_err(zenoh_error)?;
-    zenoh::open(zconfig).await.map_err(zenoh_error)
+    Ok(crate::daemon::bus::open(zconfig).await?)
 }
 
 /// The stepping thread before it starts, what it shares with the bus side, and the ends of

@@ -3,7 +3,7 @@
 
 use super::{Reply, Stepper};
 use crate::daemon::stepper::sync::lock;
-use crate::protocol::{self, Code, ControlCmd, Error, EventKind};
+use crate::protocol::{self, ControlCmd, Error, EventKind};
 use crate::sim::Simulation;
 
 /// What the loop is doing between commands: exactly one of these at a time.
@@ -93,15 +93,13 @@ impl Stepper {
         self.hold_reply(run.reply, Ok(protocol::encode(&event)));
     }
 
-    /// Pauses, and answers a `step` or `run_until` in progress with the failure.
-    pub(super) fn stop_runs(&mut self, reason: &str) {
+    /// Pauses, and answers a `step` or `run_until` in progress with `message`, code
+    /// `blowup`: the simulation's verdict on a step that blew up or failed.
+    pub(super) fn stop_runs(&mut self, message: String) {
         let previous = std::mem::replace(&mut self.state, RunState::Paused);
         self.enter(RunState::Paused);
         if let Some(run) = previous.into_run() {
-            self.hold_reply(
-                run.reply,
-                Err(Error::new(Code::Internal, format!("step failed: {reason}"))),
-            );
+            self.hold_reply(run.reply, Err(Error::blowup(message)));
         }
     }
 

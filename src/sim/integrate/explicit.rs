@@ -6,7 +6,7 @@ use crate::sim::Vec3;
 
 /// `offset` (out = x + h d) over the arrays as 3n f64 in a row: the same sums as per Vec3,
 /// in fewer instructions (the compiler pairs components across particles). RK4 and
-/// symplectic Euler, the methods `bench::floor` holds to a hand-written step, use these.
+/// symplectic Euler, the methods `bench::baseline` holds to a hand-written step, use these.
 #[inline]
 fn offset_flat(out: &mut [Vec3], x: &[Vec3], h: f64, d: &[Vec3]) {
     let out: &mut [f64] = bytemuck::cast_slice_mut(out);

@@ -24,7 +24,8 @@ struct Truth {
 }
 
 /// Within 1e-12, relative: JSON carries the shortest decimal that reads back as the same
-/// `f64`, and a best-effort decimal parser may still land an ulp away.
+/// `f64`, but `serde_json`'s default parser (best effort, not exact) may land an ulp away;
+/// [`sphere_positions_as_written`] checks the text itself exactly.
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() <= 1e-12 * b.abs().max(1.0)
 }
@@ -191,6 +192,29 @@ fn messages(bytes: &[u8]) -> Vec<(String, u64, Vec<u8>)> {
         .collect()
 }
 
+/// The particles' sphere positions as the text of a `/scene` message has them, read with the
+/// standard library's exact parser.
+fn sphere_positions_as_written(text: &str) -> Vec<[f64; 3]> {
+    let start = text.find("\"spheres\":[").expect("spheres");
+    let end = start
+        + text[start..]
+            .find("],\"cylinders\"")
+            .expect("the end of the spheres");
+    text[start..end]
+        .split("\"position\":{")
+        .skip(1)
+        .map(|p| {
+            let body = &p[..p.find('}').expect("a closed position")];
+            let mut xyz = [f64::NAN; 3];
+            for (k, field) in body.split(',').enumerate() {
+                let (_, number) = field.split_once(':').expect("a field");
+                xyz[k] = number.parse().expect("a number");
+            }
+            xyz
+        })
+        .collect()
+}
+
 fn entity<'a>(update: &'a Value, id: &str) -> Option<&'a Value> {
     update["entities"]
         .as_array()
@@ -325,6 +349,12 @@ fn a_recording_opens_in_foxglove_and_draws_the_recorded_states() {
         match topic.as_str() {
             "/scene" => {
                 check_frame(&value, record, log_time);
+                // Bit for bit in the file.
+                let text = std::str::from_utf8(&data).expect("UTF-8");
+                let bits = |x: &[[f64; 3]]| -> Vec<u64> {
+                    x.iter().flatten().map(|c| c.to_bits()).collect()
+                };
+                assert_eq!(bits(&sphere_positions_as_written(text)), bits(&record.x));
                 frame_times.push(log_time);
             }
             "/tf" => {

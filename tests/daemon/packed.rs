@@ -4,7 +4,7 @@
 
 use std::sync::{Arc, Mutex};
 
-use crate::common_daemon::{within, Rig, TIMEOUT};
+use crate::common_daemon::{until, within, Rig, PATIENCE, TIMEOUT};
 use crate::eventually;
 use particled::daemon::config::Settings;
 use particled::daemon::protocol::{self, ControlCmd, PackedState, State};
@@ -61,6 +61,20 @@ async fn packed_states_carry_the_snapshot_s_bits_at_its_tick() {
     let (_packed_sub, packed) = collect::<PackedState>(&rig, rig.keys.state_packed()).await;
     let (_plain_sub, plain) = collect::<State>(&rig, rig.keys.state()).await;
     let (_f32_sub, f32s) = collect::<PackedState>(&rig, rig.keys.state_packed_f32()).await;
+    // The publisher learns of each subscriber a moment after it is declared, and sends a
+    // state in the encodings it knows to be wanted when the state is taken; paused, the same
+    // state is not sent again. So step until a state has come in all three encodings: from
+    // then on, each state goes out in all three.
+    until("a state in each encoding", PATIENCE, || async {
+        rig.control(ControlCmd::Step { n: 1 })
+            .await
+            .expect("a step");
+        (!packed.lock().unwrap().is_empty()
+            && !plain.lock().unwrap().is_empty()
+            && !f32s.lock().unwrap().is_empty())
+        .then_some(())
+    })
+    .await;
 
     for n in [7, 1, 25] {
         rig.control(ControlCmd::Step { n }).await.expect("steps");

@@ -9,27 +9,42 @@ use crate::sim::Method;
 use anyhow::{anyhow, Result};
 use plotters::chart::SeriesAnno;
 use plotters::coord::CoordTranslate;
+use plotters::element::{Drawable, PointCollection};
 use plotters::prelude::*;
+use plotters_backend::{BackendCoord, DrawingErrorKind};
 
-/// Okabe and Ito's palette, in their order, with the grey R's `palette.colors()` adds.
-pub const OKABE_ITO: [RGBColor; 9] = [
-    BLACK_OI, ORANGE, SKY_BLUE, GREEN, YELLOW, BLUE, VERMILLION, PURPLE, GREY,
-];
+/// Okabe and Ito's palette, by their names.
+pub mod okabe_ito {
+    use plotters::style::RGBColor;
 
-pub const BLACK_OI: RGBColor = RGBColor(0x00, 0x00, 0x00);
-pub const ORANGE: RGBColor = RGBColor(0xE6, 0x9F, 0x00);
-pub const SKY_BLUE: RGBColor = RGBColor(0x56, 0xB4, 0xE9);
-/// Bluish green.
-pub const GREEN: RGBColor = RGBColor(0x00, 0x9E, 0x73);
-pub const YELLOW: RGBColor = RGBColor(0xF0, 0xE4, 0x42);
-pub const BLUE: RGBColor = RGBColor(0x00, 0x72, 0xB2);
-pub const VERMILLION: RGBColor = RGBColor(0xD5, 0x5E, 0x00);
-/// Reddish purple.
-pub const PURPLE: RGBColor = RGBColor(0xCC, 0x79, 0xA7);
-pub const GREY: RGBColor = RGBColor(0x99, 0x99, 0x99);
+    pub const BLACK: RGBColor = RGBColor(0x00, 0x00, 0x00);
+    pub const ORANGE: RGBColor = RGBColor(0xE6, 0x9F, 0x00);
+    pub const SKY_BLUE: RGBColor = RGBColor(0x56, 0xB4, 0xE9);
+    pub const BLUISH_GREEN: RGBColor = RGBColor(0x00, 0x9E, 0x73);
+    pub const YELLOW: RGBColor = RGBColor(0xF0, 0xE4, 0x42);
+    pub const BLUE: RGBColor = RGBColor(0x00, 0x72, 0xB2);
+    pub const VERMILLION: RGBColor = RGBColor(0xD5, 0x5E, 0x00);
+    pub const REDDISH_PURPLE: RGBColor = RGBColor(0xCC, 0x79, 0xA7);
+    pub const GREY: RGBColor = RGBColor(0x99, 0x99, 0x99);
+
+    /// The palette in Okabe and Ito's order, with the grey R's `palette.colors()` adds.
+    pub const ALL: [RGBColor; 9] = [
+        BLACK,
+        ORANGE,
+        SKY_BLUE,
+        BLUISH_GREEN,
+        YELLOW,
+        BLUE,
+        VERMILLION,
+        REDDISH_PURPLE,
+        GREY,
+    ];
+}
+
+use okabe_ito::{BLUE, BLUISH_GREEN, GREY, ORANGE, REDDISH_PURPLE, SKY_BLUE, VERMILLION, YELLOW};
 
 /// The edge drawn around a colour too light to stand on white by itself.
-const EDGE: RGBColor = BLACK_OI;
+const EDGE: RGBColor = okabe_ito::BLACK;
 
 /// A marker's shape.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -56,12 +71,12 @@ pub struct Look {
 pub fn look(method: Method) -> Look {
     let (colour, marker) = match method {
         Method::Euler => (VERMILLION, Marker::Square),
-        Method::SymplecticEuler => (PURPLE, Marker::Diamond),
+        Method::SymplecticEuler => (REDDISH_PURPLE, Marker::Diamond),
         Method::Midpoint => (ORANGE, Marker::TriangleDown),
         Method::Rk4 => (BLUE, Marker::Circle),
         Method::Dopri5 => (SKY_BLUE, Marker::TriangleUp),
-        Method::Dop853 => (GREEN, Marker::Cross),
-        Method::ImplicitEuler => (BLACK_OI, Marker::Plus),
+        Method::Dop853 => (BLUISH_GREEN, Marker::Cross),
+        Method::ImplicitEuler => (okabe_ito::BLACK, Marker::Plus),
         Method::Bdf2 => (GREY, Marker::Star),
         Method::Xpbd => (YELLOW, Marker::Pentagon),
     };
@@ -184,7 +199,7 @@ fn marker_styles(look: Look, stroke: Stroke) -> (ShapeStyle, ShapeStyle) {
 }
 
 /// Marker radius in pixels.
-const MARKER: f64 = 3.5;
+const MARKER: f64 = 4.0;
 
 /// Draws `data` as `method`'s curve with `stroke`, its markers, and its legend entry
 /// `label`.
@@ -211,40 +226,80 @@ where
         draw_line(chart, data, casing, stroke)?;
     }
     let style = look.colour.stroke_width(width);
-    let shape = outline(look.marker, MARKER);
     let (fill, edge) = marker_styles(look, stroke);
-    let legend_shape = shape.clone();
+    let marker = MarkerShape {
+        marker: look.marker,
+        centre: (0, 0),
+        outline: outline(look.marker, MARKER),
+        fill,
+        edge,
+    };
+    let in_legend = MarkerShape {
+        centre: (9, 0),
+        ..marker.clone()
+    };
     let segments = stroke.legend_segments();
     draw_line(chart, data, style, stroke)?
         .label(label)
         .legend(move |(x, y)| {
             let segment = |k: usize| segments[k].to_vec();
-            let marker = legend_shape
-                .iter()
-                .map(|&(dx, dy)| (dx + 9, dy))
-                .collect::<Vec<_>>();
-            let mut closed = marker.clone();
-            closed.push(marker[0]);
             EmptyElement::at((x, y))
                 + PathElement::new(vec![(0, 0), (18, 0)], casing)
                 + PathElement::new(segment(0), style)
                 + PathElement::new(segment(1), style)
                 + PathElement::new(segment(2), style)
-                + Polygon::new(marker, fill)
-                + PathElement::new(closed, edge)
+                + in_legend.clone()
         });
-    let mut closed = shape.clone();
-    closed.push(shape[0]);
     let area = chart.plotting_area();
     for &p in data {
-        area.draw(
-            &(EmptyElement::at(p)
-                + Polygon::new(shape.clone(), fill)
-                + PathElement::new(closed.clone(), edge)),
-        )
-        .map_err(|e| anyhow!("{e}"))?;
+        area.draw(&(EmptyElement::at(p) + marker.clone()))
+            .map_err(|e| anyhow!("{e}"))?;
     }
     Ok(())
+}
+
+/// A marker as an element: drawn around the one point it is placed at (`centre`, in pixels
+/// from the element it is composed into), a circle round, any other shape as its outline.
+#[derive(Clone)]
+struct MarkerShape {
+    marker: Marker,
+    centre: BackendCoord,
+    outline: Vec<BackendCoord>,
+    fill: ShapeStyle,
+    edge: ShapeStyle,
+}
+
+impl<'b> PointCollection<'b, BackendCoord> for &'b MarkerShape {
+    type Point = &'b BackendCoord;
+    type IntoIter = std::iter::Once<&'b BackendCoord>;
+    fn point_iter(self) -> Self::IntoIter {
+        std::iter::once(&self.centre)
+    }
+}
+
+impl<DB: DrawingBackend> Drawable<DB> for MarkerShape {
+    fn draw<I: Iterator<Item = BackendCoord>>(
+        &self,
+        mut pos: I,
+        backend: &mut DB,
+        _: (u32, u32),
+    ) -> Result<(), DrawingErrorKind<DB::ErrorType>> {
+        let Some((x, y)) = pos.next() else {
+            return Ok(());
+        };
+        if self.marker == Marker::Circle {
+            let r = MARKER.round() as u32;
+            backend.draw_circle((x, y), r, &self.fill, true)?;
+            return backend.draw_circle((x, y), r, &self.edge, false);
+        }
+        let points: Vec<BackendCoord> = self
+            .outline
+            .iter()
+            .map(|&(dx, dy)| (x + dx, y + dy))
+            .collect();
+        backend.fill_polygon(points.iter().copied(), &self.fill)?;
+        backend.draw_path(points.iter().chain(points.first()).copied(), &self.edge)
+    }
 }
 
 /// The colour of guides (limits, reference slopes): a dark grey that is no method's.
@@ -317,7 +372,7 @@ mod tests {
     fn each_method_has_its_own_okabe_ito_colour_and_marker() {
         let looks: Vec<Look> = Method::EVERY.iter().map(|&m| look(m)).collect();
         for (i, a) in looks.iter().enumerate() {
-            assert!(OKABE_ITO.contains(&a.colour), "{:?}", Method::EVERY[i]);
+            assert!(okabe_ito::ALL.contains(&a.colour), "{:?}", Method::EVERY[i]);
             for (j, b) in looks.iter().enumerate().skip(i + 1) {
                 let (m, n) = (Method::EVERY[i], Method::EVERY[j]);
                 assert_ne!(a.colour, b.colour, "{m} and {n} share a colour");
@@ -325,7 +380,7 @@ mod tests {
             }
         }
         // The palette is Okabe and Ito's, by its published hex values.
-        let hex: Vec<String> = OKABE_ITO
+        let hex: Vec<String> = okabe_ito::ALL
             .iter()
             .map(|c| format!("#{:02X}{:02X}{:02X}", c.0, c.1, c.2))
             .collect();

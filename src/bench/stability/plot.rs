@@ -2,14 +2,15 @@
 
 use super::map::{Bound, Cell, Class};
 use super::mode::{theoretical_limit, theoretical_onset, Limit, Mode, H_RANGE};
-use crate::bench::plot_style::{ORANGE, SKY_BLUE, VERMILLION};
+use crate::bench::plot_style::okabe_ito::{SKY_BLUE, VERMILLION, YELLOW};
 use crate::sim::Method;
 use plotters::prelude::*;
 use std::path::Path;
 
-// Okabe-Ito's, apart in hue and lightness for every common colour-vision deficiency.
+// Okabe-Ito's, apart in hue and lightness for every common colour-vision deficiency (the
+// yellow fills cells between the others, never a line on white).
 const STABLE: RGBColor = SKY_BLUE;
-const OSCILLATING: RGBColor = ORANGE;
+const OSCILLATING: RGBColor = YELLOW;
 const EXPLODING: RGBColor = VERMILLION;
 
 fn colour(class: Class) -> RGBColor {
@@ -52,7 +53,7 @@ pub fn draw(
     let root = SVGBackend::new(path, (1260, 60 + 400 * rows as u32)).into_drawing_area();
     root.fill(&WHITE)?;
     let title = format!(
-        "stability_{}: sky blue stable, orange oscillating, vermillion exploding; \
+        "stability_{}: sky blue stable, yellow oscillating, vermillion exploding; \
          black: theoretical limit h = c / w, grey: oscillation onset h = 1 / w",
         mode.name()
     );

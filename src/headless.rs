@@ -71,6 +71,17 @@ impl std::fmt::Display for Failure {
     }
 }
 
+/// The hard constraints over a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DriftSummary {
+    pub max: f64,
+    pub unprojected: f64,
+    pub passes: u64,
+    pub cg_iters: u64,
+    /// Steps whose projection stopped above its tolerance.
+    pub short: u64,
+}
+
 /// What a run did.
 #[derive(Clone, Debug)]
 pub struct Summary {
@@ -94,6 +105,10 @@ pub struct Summary {
     pub energy_start: f64,
     /// Energy of the last kept state.
     pub energy_end: f64,
+    /// Scenes with hard constraints: the largest |C| after any kept step (m), the largest
+    /// the integrator left before the projection, and the projection's Newton passes and
+    /// CG iterations in all (see `Constraints::stabilize`).
+    pub drift: Option<DriftSummary>,
     /// The step that failed or blew up, if one did; the run stops there.
     pub failure: Option<(u64, Failure)>,
 }
@@ -133,6 +148,15 @@ impl std::fmt::Display for Summary {
             "energy {:.9e} J at start, {:.9e} J at end",
             self.energy_start, self.energy_end
         )?;
+        if let Some(d) = &self.drift {
+            write!(
+                f,
+                "\nconstraints: largest |C| {:.3e} m after the steps ({:.3e} m before their \
+                 projection), projection passes {}, projection CG iterations {}, steps it \
+                 left short {}",
+                d.max, d.unprojected, d.passes, d.cg_iters, d.short
+            )?;
+        }
         if let Some((tick, e)) = &self.failure {
             write!(f, "\nstep {tick} {e}; stopped before writing it")?;
         }
@@ -168,8 +192,11 @@ pub fn simulate(
         wall: Duration::ZERO,
         energy_start: sim.energy().total,
         energy_end: 0.0,
+        drift: None,
         failure: None,
     };
+    let constrained = !sim.system.constraints().is_empty();
+    let mut drift = DriftSummary::default();
     let mut kept = (sim.time(), summary.energy_start);
     if format == Format::Csv {
         writeln!(out, "tick,t,particle,x,y,z,vx,vy,vz")?;
@@ -198,6 +225,12 @@ pub fn simulate(
             summary.failure = Some((sim.tick(), Failure::Blowup(b)));
             break;
         }
+        let d = sim.last_report().drift;
+        drift.max = drift.max.max(d.max);
+        drift.unprojected = drift.unprojected.max(d.unprojected);
+        drift.passes += u64::from(d.passes);
+        drift.cg_iters += u64::from(d.cg_iters);
+        drift.short += u64::from(d.short);
         summary.steps += 1;
         kept = (sim.time(), sim.energy().total);
         if sim.tick() % every == 0 {
@@ -206,6 +239,7 @@ pub fn simulate(
         }
     }
     (summary.t, summary.energy_end) = kept;
+    summary.drift = constrained.then_some(drift);
     out.flush()?;
     Ok(summary)
 }

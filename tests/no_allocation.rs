@@ -76,8 +76,9 @@ fn stepping_allocates_nothing() {
 }
 
 /// The constrained scenes (Witkin's constraint force inside derivEval, its CG, the XPBD
-/// projection) step without allocating under every integrator, XPBD included, also after
-/// their constraint parameters change.
+/// projection, the projection onto the constraints after every step) step without
+/// allocating under every integrator, XPBD included, also after their constraint
+/// parameters change.
 #[test]
 fn constrained_stepping_allocates_nothing() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenes");

@@ -70,6 +70,9 @@ pub fn simulate(args: SimulateArgs) -> Result<()> {
             args.guard_factor
         );
     }
+    if let Some(warning) = scene.build_with(args.integrator, args.dt).warning() {
+        eprintln!("warning: {}: {warning}", scene.name);
+    }
     let file = std::fs::File::create(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let mut out = BufWriter::new(file);

@@ -497,6 +497,10 @@ pub(super) async fn matching(publisher: &Publisher<'_>) -> bool {
         .unwrap_or(true)
 }
 
+/// How long the stats publisher waits for the stepping thread to compute the energy it
+/// asked for: more than a paused loop's poll (20 ms), less than a stats period.
+const ENERGY_PATIENCE: Duration = Duration::from_millis(40);
+
 /// Publishes `Stats` at `period` when somebody listens.
 async fn publish_stats(
     publisher: Publisher<'static>,
@@ -508,10 +512,18 @@ async fn publish_stats(
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     loop {
         interval.tick().await;
-        // Ask for a fresh energy figure for the next round; it is computed between steps.
+        // Ask for a fresh energy figure; it is computed between steps.
         shared.energy_wanted.store(true, Ordering::Relaxed);
         if !matching(&publisher).await {
             continue;
+        }
+        // Wait for it (the next step boundary, or the paused loop's next poll), so that the
+        // energy sent is this moment's, not the last round's: a state that blew up to
+        // megajoules must not go out beside the energy it had before.
+        let asked = tokio::time::Instant::now();
+        let patience = (period / 2).min(ENERGY_PATIENCE);
+        while shared.energy_wanted.load(Ordering::Relaxed) && asked.elapsed() < patience {
+            tokio::time::sleep(Duration::from_millis(1)).await;
         }
         let mut stats = lock(&shared.board).stats();
         stats.queue = Some(admission.figures());

@@ -1,10 +1,16 @@
-//! Blow-up detection: a non-finite state, or energy growth that no external work explains.
+//! Blow-up detection: a non-finite state, energy growth that no external work explains, or
+//! hard constraints that have come apart.
 //!
 //! Explicit integrators past their step limit do not fail: they multiply the energy by a
 //! fixed factor every step until the numbers overflow. The guard catches that long before:
 //! after every step it compares the mechanical energy with its value at the last reference
 //! point (the start, a reset, a command) plus the work the external forces have done since,
 //! and calls it a blow-up when the excess passes `factor` times the scene's energy scale.
+//!
+//! Constraint forces are not external: on a constraint they do no work (Q_hat . q_dot = 0
+//! when C_dot = 0), and the work they do off it is drift, what a constrained blow-up is made
+//! of. Only a moving target's work (Q_hat . p_dot) is counted. A hard constraint whose
+//! violation after the step passes [`DRIFT_LIMIT`] of its length is a blow-up too.
 //!
 //! Impulses (forces for one step) are gone by the time a step has run: a caller that allows
 //! them calls [`Guard::before_step`] before every step, so that their work is counted too.
@@ -31,6 +37,14 @@ pub enum Blowup {
         /// that is larger).
         allowed: f64,
     },
+    /// A hard constraint is violated after the step by more than the limit: |C| (m), and
+    /// relative to the constraint's length.
+    Drift {
+        tick: u64,
+        drift: f64,
+        relative: f64,
+        limit: f64,
+    },
 }
 
 impl std::fmt::Display for Blowup {
@@ -48,16 +62,38 @@ impl std::fmt::Display for Blowup {
                 "energy {energy:.6e} J at tick {tick} exceeds the reference {reference:.6e} J \
                  plus external work {external_work:.6e} J by more than {allowed:.6e} J"
             ),
+            Blowup::Drift {
+                tick,
+                drift,
+                relative,
+                limit,
+            } => write!(
+                f,
+                "constraint drift {drift:.6e} m at tick {tick} is {relative:.3e} of the \
+                 constraint's length, past the limit {limit}"
+            ),
         }
     }
 }
 
-/// Watches one simulation's energy. All memory is allocated in [`Guard::new`].
+/// The largest violation of a hard constraint after a step, as a fraction of its length
+/// (a rod's length, a circle's radius, 1 m for a line, a plane or a target), that is not a
+/// blow-up: a rod stretched by half its length has come apart. With the projection after
+/// the step a held constraint is within 1e-9 of it; without, Witkin's feedback holds drift
+/// to the integrator's error (2.4e-3 of the bead's radius under symplectic Euler at 60 Hz,
+/// 0.28 of a rod chain's links under backward Euler).
+pub const DRIFT_LIMIT: f64 = 1.0;
+
+/// Watches one simulation's energy and constraints. All memory is allocated in
+/// [`Guard::new`].
 #[derive(Clone, Debug)]
 pub struct Guard {
-    /// Allowed energy excess, as a multiple of the energy scale; 0 turns the energy check
-    /// off (non-finite states are still caught).
+    /// Allowed energy excess, as a multiple of the energy scale; 0 turns the energy and
+    /// drift checks off (non-finite states are still caught).
     pub factor: f64,
+    /// The hard constraints' largest violation after a step, relative to their lengths,
+    /// that is not a blow-up ([`DRIFT_LIMIT`] by default).
+    pub drift_limit: f64,
     reference: f64,
     scale: f64,
     external_work: f64,
@@ -80,6 +116,7 @@ impl Guard {
     pub fn new(sim: &Simulation, factor: f64) -> Self {
         let mut guard = Guard {
             factor,
+            drift_limit: DRIFT_LIMIT,
             reference: 0.0,
             scale: FLOOR,
             external_work: 0.0,
@@ -144,7 +181,8 @@ impl Guard {
         }
     }
 
-    /// Checks the state after a step of `dt`. On `Err` the caller should roll back.
+    /// Checks the state after a step of `dt` (taken by `sim.step()`, whose report carries
+    /// the constraints' drift). On `Err` the caller should roll back.
     pub fn check(&mut self, sim: &Simulation, dt: f64) -> Result<(), Blowup> {
         let tick = sim.tick();
         let finite = sim
@@ -161,6 +199,18 @@ impl Guard {
             } else {
                 Err(Blowup::NonFinite { tick })
             };
+        }
+        let drift = sim.last_report().drift;
+        if !(drift.relative <= self.drift_limit) {
+            if std::mem::take(&mut self.has_impulses) {
+                self.impulses.fill(Vec3::zeros());
+            }
+            return Err(Blowup::Drift {
+                tick,
+                drift: drift.max,
+                relative: drift.relative,
+                limit: self.drift_limit,
+            });
         }
         let energy = sim.system.energy().total;
         self.history[self.recorded % HISTORY] = (tick, energy);
@@ -189,6 +239,12 @@ impl Guard {
             self.work_scale += work.abs() + f.dot(v).abs() * dt;
         }
         self.x_prev.copy_from_slice(sim.x());
+        let constraints = sim.system.constraints();
+        if constraints.has_moving() {
+            let work = constraints.target_work(dt);
+            self.external_work += work;
+            self.work_scale += work.abs();
+        }
         let allowed = self.factor * self.scale.max(self.work_scale);
         let excess = energy - self.reference - self.external_work;
         if !energy.is_finite() || excess > allowed {

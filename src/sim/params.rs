@@ -88,6 +88,14 @@ impl Param {
         }
     }
 
+    pub fn bool(name: impl Into<String>, value: bool, doc: &str) -> Self {
+        Param {
+            kind: Kind::Bool,
+            value: Value::Bool(value),
+            ..Param::float(name, 0.0, doc)
+        }
+    }
+
     pub fn choice(name: impl Into<String>, value: &str, choices: &[&str], doc: &str) -> Self {
         Param {
             kind: Kind::Str,

@@ -29,7 +29,14 @@ pub struct Simulation {
     initial_v: Vec<Vec3>,
     initial_t: f64,
     v_before: Vec<Vec3>,
+    /// The positions at the step's start, for the projection onto the constraints (empty
+    /// without constraints).
+    x_before: Vec<Vec3>,
     last: StepReport,
+    /// The integrators the scene says cannot hold it at steps of `unfit_dt` or longer,
+    /// with what goes wrong.
+    unfit: Vec<(Method, String)>,
+    unfit_dt: f64,
 }
 
 impl Simulation {
@@ -44,23 +51,67 @@ impl Simulation {
             } else {
                 vec![Vec3::zeros(); system.len()]
             },
+            x_before: if system.constraints.is_empty() {
+                Vec::new()
+            } else {
+                vec![Vec3::zeros(); system.len()]
+            },
             system,
             integrator,
             settings,
             dt,
             tick: 0,
             last: StepReport::default(),
+            unfit: Vec::new(),
+            unfit_dt: f64::INFINITY,
         }
     }
 
-    /// Advances one tick of `dt`: integrate, then resolve plane contacts. On error the state
-    /// is what it was before the call. Inlined into callers' loops: on small systems the
+    /// Notes the integrators that cannot hold this scene at steps of `dt` or longer, with
+    /// what goes wrong (a scene's `[run.cannot_hold]`, measured at its own step).
+    pub fn set_cannot_hold(&mut self, unfit: Vec<(Method, String)>, dt: f64) {
+        self.unfit = unfit;
+        self.unfit_dt = dt;
+    }
+
+    /// A warning when the integrator is one the scene says cannot hold it at this step
+    /// (or a longer one), saying what goes wrong and which integrators do hold it: what
+    /// `simulate` prints and the daemon's reply to a `param set` carries.
+    pub fn warning(&self) -> Option<String> {
+        let method = self.method();
+        let (_, why) = self.unfit.iter().find(|(m, _)| *m == method)?;
+        // The scene measured its own step: a shorter one may well hold.
+        if self.dt < self.unfit_dt * (1.0 - 1e-12) {
+            return None;
+        }
+        let hold: Vec<&str> = Method::EVERY
+            .iter()
+            .filter(|m| !self.unfit.iter().any(|(u, _)| u == *m))
+            .map(|m| m.name())
+            .collect();
+        Some(format!(
+            "{method} cannot hold this scene at dt = {} s: {why} (the scene's \
+             run.cannot_hold); {} hold it",
+            self.dt,
+            hold.join(", ")
+        ))
+    }
+
+    /// Advances one tick of `dt`: integrate, project onto the hard constraints (when the
+    /// scene has any), then resolve plane contacts. On error the state is what it was
+    /// before the call. Inlined into callers' loops: on small systems the
     /// call and the moves of its report are a visible part of the step.
     #[inline]
     pub fn step(&mut self) -> Result<StepReport, StepError> {
         let has_planes = !self.system.planes.is_empty();
         if has_planes {
             self.v_before.copy_from_slice(&self.system.particles.v);
+        }
+        let project = self.system.constraints.feedback.project;
+        if project && !self.system.constraints.is_empty() {
+            // Sized when built; resized (once) only if constraints came after.
+            self.x_before.resize(self.system.len(), Vec3::zeros());
+            self.x_before.copy_from_slice(&self.system.particles.x);
         }
         let mut report = self
             .integrator
@@ -74,6 +125,9 @@ impl Simulation {
         }
         self.system.t += self.dt;
         self.tick += 1;
+        if !self.system.constraints.is_empty() {
+            self.hold_constraints(project, &mut report);
+        }
         if has_planes {
             let held = self.integrator.solve_contacts();
             let contacts = self.system.collide(&self.v_before, held);
@@ -88,6 +142,27 @@ impl Simulation {
         }
         self.last = report;
         Ok(report)
+    }
+
+    /// After the step, at its end time: projects the state onto the hard constraints
+    /// (`constraints.project`) or only measures their drift, into the report.
+    #[inline]
+    fn hold_constraints(&mut self, project: bool, report: &mut StepReport) {
+        let sys = &mut self.system;
+        let p = &mut sys.particles;
+        let c = &mut sys.constraints;
+        let drift = if project {
+            let x0 = &self.x_before;
+            c.stabilize(sys.t, self.dt, x0, &mut p.x, &mut p.v, &p.inv_mass)
+        } else {
+            c.drift(sys.t, &p.x, &p.v, &p.inv_mass)
+        };
+        if drift.moved {
+            self.integrator.adopt_projection(&self.system);
+        }
+        report.constraint_degraded |= drift.short;
+        report.converged &= !drift.short;
+        report.drift = drift;
     }
 
     pub fn tick(&self) -> u64 {

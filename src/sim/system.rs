@@ -439,7 +439,8 @@ impl ParticleSystem {
 
     /// The forces that do work from outside the mechanical energy (user forces, constant
     /// forces, mouse springs, wind, the swirl of radial fields), one per particle, into
-    /// `out` (zero on pinned particles).
+    /// `out` (zero on pinned particles). The constraint forces are not among them (see
+    /// `Constraints::target_work` for the one that is).
     pub fn external_forces(&self, out: &mut [Vec3]) {
         let p = &self.particles;
         let s = self.current();
@@ -452,13 +453,9 @@ impl ParticleSystem {
             }
         }
         self.user.apply(&s, out);
-        // The constraint force of the last solve: it does no work on a fixed constraint
-        // (to the step's order), but a moving target's and the drift feedback's do.
-        if !self.constraints.is_empty() {
-            for (o, q) in out.iter_mut().zip(self.constraints.force()) {
-                *o += q;
-            }
-        }
+        // Not the constraint force: it does no work on a constraint (Q_hat . q_dot = 0 when
+        // C_dot = 0), and the work it does off one (the drift feedback's) is drift, not
+        // work from outside. A moving target's work is `Constraints::target_work`.
         for (f, &pinned) in out.iter_mut().zip(&p.pinned) {
             if pinned {
                 *f = Vec3::zeros();

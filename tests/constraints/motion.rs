@@ -200,20 +200,32 @@ fn the_rod_chain_keeps_its_links_and_its_pin() {
 }
 
 /// A hard drag: a particle under gravity held to a target that starts moving at
-/// u = 0.5 m/s lags it as the feedback's critically damped response to a velocity step,
-/// C(t) = -u t e^(-w t) with w = sqrt(ks) = 20 rad/s, at most u / (w e) = 9.197e-3 m at
-/// t = 1/w; started at the target's velocity it follows exactly. The constraint force
-/// carries the weight; a target moved at run time through its parameters is reached.
+/// u = 0.5 m/s lags it, without the projection after the step, as the feedback's
+/// critically damped response to a velocity step, C(t) = -u t e^(-w t) with
+/// w = sqrt(ks) = 20 rad/s, at most u / (w e) = 9.197e-3 m at t = 1/w; with the projection
+/// (the default) it follows to 1e-9 m from the first step. Started at the target's velocity
+/// it follows exactly. The constraint force carries the weight; a target moved at run time
+/// through its parameters is reached.
 #[test]
 fn a_particle_held_to_a_moving_point_follows_it() {
-    let text = |v: f64| {
+    let projected = |v: f64, project: bool| {
         format!(
             "name = \"drag\"\n[run]\nintegrator = \"rk4\"\ndt = 0.016666666666666666\n\
+             constraints = {{ project = {project} }}\n\
              [[particles]]\nx = [0.0, 0.0, 0.0]\nv = [{v}, 0.0, 0.0]\nmass = 2.0\n\
              [constraints.hand]\ntype = \"to_point\"\nparticle = 0\nvelocity = [0.5, 0.0, 0.0]\n\
              [forces.gravity]\ntype = \"gravity\"\ng = [0.0, -9.81, 0.0]\n"
         )
     };
+    let text = |v: f64| projected(v, false);
+    let mut sim = parse(&projected(0.0, true)).build();
+    let mut worst = 0.0f64;
+    steps(&mut sim, 120, |sim| {
+        let target = Vec3::new(0.5 * sim.time(), 0.0, 0.0);
+        worst = worst.max((sim.x()[0] - target).norm());
+    });
+    println!("largest lag from rest with the projection {worst:.2e} m");
+    assert!(worst < 1e-9, "{worst:e}");
     let lag = |v: f64| {
         let mut sim = parse(&text(v)).build();
         let mut worst = 0.0f64;

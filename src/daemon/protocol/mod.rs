@@ -42,7 +42,7 @@ pub const MSGPACK_ENCODING: &str = "application/msgpack";
 
 /// The protocol additions beyond the core contract that this daemon speaks, as
 /// `info.additions` lists them.
-pub const ADDITIONS: [&str; 10] = [
+pub const ADDITIONS: [&str; 12] = [
     "stats.newton",
     packed::ADDITION,
     packed::ADDITION_F32,
@@ -53,6 +53,8 @@ pub const ADDITIONS: [&str; 10] = [
     "stats.reanchored",
     "stats.constraints",
     "stats.states",
+    "stats.constraints.drift",
+    "events.warning",
 ];
 
 /// A vector on the wire: `[x, y, z]`.

@@ -122,6 +122,18 @@ pub struct ConstraintStats {
     /// conflicting set, or hit `constraints.max_iter`) since the daemon started: marked,
     /// never a reason to stop.
     pub degraded: u64,
+    /// The largest |C| of a hard constraint after the last step (m), the projection onto
+    /// the constraints included: what the published state holds (a protocol addition,
+    /// `stats.constraints.drift`, as are the next two).
+    #[serde(default)]
+    pub drift: f64,
+    /// The same as the integrator left it, before the projection (m); `drift` itself when
+    /// `constraints.project` is off.
+    #[serde(default)]
+    pub drift_unprojected: f64,
+    /// The projection's Newton passes on the positions in the last step.
+    #[serde(default)]
+    pub projection_passes: u32,
 }
 
 /// What became of the states that were due: sent, or skipped because the publisher was a

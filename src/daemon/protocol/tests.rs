@@ -131,6 +131,9 @@ fn every_reply_and_publication_round_trips() {
             iters: 4,
             residual: 1e-11,
             degraded: 2,
+            drift: 3.5e-12,
+            drift_unprojected: 8e-5,
+            projection_passes: 2,
         }),
         energy: Energy {
             kinetic: 1.0,

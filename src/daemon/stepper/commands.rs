@@ -59,7 +59,16 @@ impl Stepper {
                             self.flush_info();
                         }
                         self.record(|| RecordedCommand::Param(cmd.clone()));
-                        self.answer(Ok(()), &key, &cmd, to)
+                        let warning = self.unfit_warning(&cmd);
+                        let event = self.event(EventKind::Applied, &key, &cmd);
+                        let event = match warning {
+                            Some(w) => event.with_detail("warning", w),
+                            None => event,
+                        };
+                        if to.is_some() {
+                            self.reply(to, Ok(protocol::encode(&event)));
+                        }
+                        self.emit(event);
                     }
                     Err(e) => self.answer(Err(e), &key, &cmd, to),
                 }
@@ -115,6 +124,22 @@ impl Stepper {
             .with_detail("code", e.code.as_str());
         self.emit(event);
         self.reply(to, Err(e));
+    }
+
+    /// The simulation's warning ([`crate::sim::Simulation::warning`]) after an applied
+    /// `param set` that chose the integrator or the step: the scene says the integrator
+    /// cannot hold it there. Logged, and carried by the `applied` event as
+    /// `detail.warning`.
+    fn unfit_warning(&self, cmd: &ParamCmd) -> Option<String> {
+        let ParamCmd::Set { values } = cmd else {
+            return None;
+        };
+        if !values.contains_key("integrator") && !values.contains_key("dt") {
+            return None;
+        }
+        let warning = self.sim.warning()?;
+        tracing::warn!("{}: {warning}", self.opts.name);
+        Some(warning)
     }
 
     /// An applied `param set` or a reset moved the energy at once: the guard takes a new

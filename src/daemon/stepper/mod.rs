@@ -453,6 +453,9 @@ impl Stepper {
                         iters: report.constraint_iters,
                         residual: report.constraint_residual,
                         degraded: degraded + u64::from(report.constraint_degraded),
+                        drift: report.drift.max,
+                        drift_unprojected: report.drift.unprojected,
+                        projection_passes: report.drift.passes,
                     });
                 }
                 board.newton = implicit.then_some(Newton {

@@ -143,6 +143,17 @@ impl Stepper {
         }
     }
 
+    /// The loop stops stepping (a pause, the end of a `step n`, a blow-up): the stats show
+    /// the state it stays at, its tick, time and energy, from now on, not the energy of
+    /// whatever moment the stats publisher last asked for it.
+    pub(super) fn board_at_rest(&mut self) {
+        let e = energy(&self.sim);
+        let mut board = lock(&self.shared.board);
+        board.tick = self.sim.tick();
+        board.t = self.sim.time();
+        board.energy = e;
+    }
+
     /// Refreshes what the stats show of the configuration.
     pub(super) fn refresh_board(&mut self) {
         let mut board = lock(&self.shared.board);

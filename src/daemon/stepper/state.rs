@@ -70,6 +70,8 @@ impl Stepper {
         }
         match std::mem::replace(&mut self.state, RunState::Paused) {
             RunState::Stepping { run, .. } => {
+                // Paused here: the stats show this state's energy from now on.
+                self.board_at_rest();
                 // Whoever sent the step as a put learns here that the steps are done.
                 let done = self
                     .event(EventKind::Paused, &run.key, &run.cmd)
@@ -113,6 +115,9 @@ impl Stepper {
         board.paused = self.state.is_paused();
         board.rtf.clear();
         drop(board);
+        if matches!(self.state, RunState::Paused) {
+            self.board_at_rest();
+        }
         self.pacer.restart();
     }
 }

@@ -1,6 +1,6 @@
 //! Constraints: geometric conditions C(q) = 0 on particles, held by a constraint force
 //! (Witkin's constrained particle dynamics, `solve`) or by position projection (XPBD,
-//! `integrate::xpbd`).
+//! `integrate::xpbd`), and projected back onto after every step (`stabilize`).
 //!
 //! Each kind (`kinds`) evaluates its scalar rows at a state: C, its gradient J (one
 //! 3-vector per particle the row touches, at most two), C_dot = J q_dot (plus dC/dt for a
@@ -12,10 +12,12 @@ mod kinds;
 mod project;
 mod rank;
 mod solve;
+mod stabilize;
 
 pub use kinds::{Distance, OnCircle, OnLine, OnPlane, Rods, ToPoint};
 pub use rank::{check_rank, ConstraintError, DENSE_RANK_MAX};
 pub use solve::{Constraints, Feedback, SolveStats};
+pub use stabilize::Drift;
 
 use super::force::vec3;
 use super::params::{Param, ParamError, Value};

@@ -2,7 +2,7 @@
 //! by conjugate gradient and add Q_hat = J^T lambda to the force accumulators, inside
 //! derivEval, after the applied forces and before the gather.
 
-use super::{NamedConstraint, Row};
+use super::{Constraint, NamedConstraint, Row};
 use crate::sim::params::{Param, ParamError, Value};
 use crate::sim::sparse::BlockSparse;
 use crate::sim::Vec3;
@@ -13,8 +13,10 @@ use serde::Serialize;
 /// has. CG stops there instead of dividing by it.
 const BREAKDOWN: f64 = 1e-13;
 
-/// The feedback that holds drift down, and the solve's limits: the scene-wide parameters
-/// `constraints.ks`, `constraints.kd`, `constraints.tol`, `constraints.max_iter`.
+/// The feedback that holds drift down, the solve's limits and the projection after the step:
+/// the scene-wide parameters `constraints.ks`, `constraints.kd`, `constraints.tol`,
+/// `constraints.max_iter`, `constraints.project`, `constraints.project_tol`,
+/// `constraints.project_max_iter`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Feedback {
     /// Restoring gain (1/s^2): the constraint error obeys C'' = -ks C - kd C' on its own.
@@ -27,6 +29,14 @@ pub struct Feedback {
     /// growing with the square of its length, takes about one iteration per rod even
     /// warm-started; 1000 by default.
     pub max_iter: u32,
+    /// Whether the positions and velocities are projected onto the hard constraints after
+    /// every step (see `Constraints::stabilize`).
+    pub project: bool,
+    /// The projection's tolerance: it stops once every hard row has |C| at most this
+    /// fraction of its length (and |C_dot| h as little).
+    pub project_tol: f64,
+    /// Most Newton passes on the positions per step.
+    pub project_max_iter: u32,
 }
 
 impl Default for Feedback {
@@ -43,6 +53,9 @@ impl Default for Feedback {
             kd: 40.0,
             tol: 1e-10,
             max_iter: 1000,
+            project: true,
+            project_tol: 1e-9,
+            project_max_iter: 20,
         }
     }
 }
@@ -79,22 +92,53 @@ pub struct Constraints {
     pub(super) starts: Vec<usize>,
     pub(super) rows: Vec<Row>,
     /// Per row: solved for (hard, alpha = 0, and able to act), or not.
-    hard: Vec<bool>,
+    pub(super) hard: Vec<bool>,
     pub(super) lambda: Vec<f64>,
-    b: Vec<f64>,
+    pub(super) b: Vec<f64>,
     r: Vec<f64>,
     z: Vec<f64>,
     p: Vec<f64>,
     q: Vec<f64>,
-    diag: Vec<f64>,
+    pub(super) diag: Vec<f64>,
     /// Per particle: J^T y during CG.
-    scratch: Vec<Vec3>,
+    pub(super) scratch: Vec<Vec3>,
     /// Per particle: the constraint force of the last solve (zero off `touched`).
     pub(super) force: Vec<Vec3>,
     /// The distinct particles any constraint touches.
     pub(super) touched: Vec<u32>,
+    /// Per row: the length its violation is measured against (a rod's length, a circle's
+    /// radius, 1 m for a line, a plane or a target), for the projection's tolerance and the
+    /// drift relative to the scene.
+    pub(super) reach: Vec<f64>,
+    /// The dynamics' multipliers, kept while the projection solves with `lambda`.
+    pub(super) held: Vec<f64>,
+    /// What the solve adds to J W J^T, as a multiple of its diagonal: 0 for the dynamics,
+    /// a little for the projection (see `stabilize`).
+    pub(super) shift: f64,
+    /// Per particle: the positions a projection pass starts from, and its move.
+    pub(super) base: Vec<Vec3>,
+    pub(super) step: Vec<Vec3>,
     pub feedback: Feedback,
     stats: SolveStats,
+}
+
+/// What one CG solve of J W J^T lambda = b did.
+#[derive(Clone, Copy, Debug, Default)]
+pub(super) struct Outcome {
+    pub iters: u32,
+    pub residual: f64,
+    pub breakdown: bool,
+    pub unconverged: bool,
+}
+
+/// The length row violations of `c` are measured against: its own length where it has one.
+fn reach_of(c: &NamedConstraint, row_in_constraint: usize) -> f64 {
+    match &c.constraint {
+        Constraint::Rods(r) => r.lengths[row_in_constraint],
+        Constraint::Distance(d) => d.length,
+        Constraint::OnCircle(k) => k.radius,
+        Constraint::OnLine(_) | Constraint::OnPlane(_) | Constraint::ToPoint(_) => 1.0,
+    }
 }
 
 impl Constraints {
@@ -120,7 +164,7 @@ impl Constraints {
             }
         }
         touched.sort_unstable();
-        Constraints {
+        let mut constraints = Constraints {
             list,
             starts,
             rows: vec![Row::zero(); m],
@@ -135,8 +179,24 @@ impl Constraints {
             scratch: vec![Vec3::zeros(); n],
             force: vec![Vec3::zeros(); n],
             touched,
+            reach: vec![1.0; m],
+            held: vec![0.0; m],
+            shift: 0.0,
+            base: vec![Vec3::zeros(); n],
+            step: vec![Vec3::zeros(); n],
             feedback: Feedback::default(),
             stats: SolveStats::default(),
+        };
+        constraints.measure_reach();
+        constraints
+    }
+
+    /// Fills [`Constraints::reach`] from the constraints' lengths and radii.
+    fn measure_reach(&mut self) {
+        for (k, c) in self.list.iter().enumerate() {
+            for (j, r) in (self.starts[k]..self.starts[k + 1]).enumerate() {
+                self.reach[r] = reach_of(c, j);
+            }
         }
     }
 
@@ -187,6 +247,22 @@ impl Constraints {
     /// Whether some constraint moves on its own (and so does work).
     pub fn has_moving(&self) -> bool {
         self.list.iter().any(|c| c.constraint.is_moving())
+    }
+
+    /// The work the moving constraints do over a step of `h`: for each moving `to_point`,
+    /// the force it holds its particle with (the last solve's multipliers, J = I) times the
+    /// target's displacement, lambda . velocity h. That is all the work a constraint force
+    /// does from outside: on a fixed constraint it does none (Q_hat . q_dot = lambda . C_dot
+    /// = 0 on the constraint), and what it does off it (the drift feedback's) is drift.
+    pub fn target_work(&self, h: f64) -> f64 {
+        let mut work = 0.0;
+        for (k, c) in self.list.iter().enumerate() {
+            if let Constraint::ToPoint(target) = &c.constraint {
+                let l = &self.lambda[self.starts[k]..self.starts[k + 1]];
+                work += Vec3::new(l[0], l[1], l[2]).dot(&target.velocity) * h;
+            }
+        }
+        work
     }
 
     /// The clock jumps from `from` to `to` (a reset, a restored state): moving targets keep
@@ -244,6 +320,29 @@ impl Constraints {
             .at_least(1.0)
             .at_most(1e6),
         );
+        out.push(Param::bool(
+            "constraints.project",
+            f.project,
+            "project positions and velocities onto the hard constraints after every step",
+        ));
+        out.push(
+            Param::float(
+                "constraints.project_tol",
+                f.project_tol,
+                "the projection's tolerance: |C| as a fraction of each constraint's length",
+            )
+            .at_least(1e-15)
+            .at_most(0.1),
+        );
+        out.push(
+            Param::int(
+                "constraints.project_max_iter",
+                f.project_max_iter as i64,
+                "most Newton passes of the projection per step",
+            )
+            .at_least(1.0)
+            .at_most(1000.0),
+        );
         for c in &self.list {
             c.params(out);
         }
@@ -265,6 +364,9 @@ impl Constraints {
                 "kd" => f.kd = value.as_f64(),
                 "tol" => f.tol = value.as_f64(),
                 "max_iter" => f.max_iter = value.as_f64() as u32,
+                "project" => f.project = matches!(value, Value::Bool(true)),
+                "project_tol" => f.project_tol = value.as_f64(),
+                "project_max_iter" => f.project_max_iter = value.as_f64() as u32,
                 _ => {
                     return Err(ParamError::NotFound {
                         name: format!("{object}.{field}"),
@@ -273,10 +375,12 @@ impl Constraints {
             }
             return Ok(true);
         }
-        match self.list.iter_mut().find(|c| c.name == object) {
-            Some(c) => c.set(field, value, t).map(|_| true),
-            None => Ok(false),
-        }
+        let Some(c) = self.list.iter_mut().find(|c| c.name == object) else {
+            return Ok(false);
+        };
+        c.set(field, value, t)?;
+        self.measure_reach();
+        Ok(true)
     }
 
     /// derivEval's constraint pass at (t, x, v), with `f` holding the applied forces Q:
@@ -325,7 +429,12 @@ impl Constraints {
                 0.0
             };
         }
-        self.solve(inv_mass);
+        let outcome = self.solve(inv_mass);
+        self.stats.solves += 1;
+        self.stats.iters += outcome.iters;
+        self.stats.residual = self.stats.residual.max(outcome.residual);
+        self.stats.breakdowns += u32::from(outcome.breakdown);
+        self.stats.unconverged += u32::from(outcome.unconverged);
         for &i in &self.touched {
             self.scratch[i as usize] = Vec3::zeros();
         }
@@ -388,7 +497,7 @@ impl Constraints {
         }
     }
 
-    /// out = J W J^T y over the hard rows (zero on the others).
+    /// out = (J W J^T + shift diag(J W J^T)) y over the hard rows (zero on the others).
     fn mul(&mut self, inv_mass: &[f64], which: Vector) {
         for &i in &self.touched {
             self.scratch[i as usize] = Vec3::zeros();
@@ -405,21 +514,23 @@ impl Constraints {
         for &i in &self.touched {
             self.scratch[i as usize] *= inv_mass[i as usize];
         }
+        let shift = self.shift;
         for (r, row) in self.rows.iter().enumerate() {
             self.q[r] = if self.hard[r] {
-                row.dot(&self.scratch)
+                row.dot(&self.scratch) + shift * self.diag[r] * y[r]
             } else {
                 0.0
             };
         }
     }
 
-    /// Jacobi-preconditioned CG for the hard rows' lambda, warm-started from the last
-    /// solve's. Never divides by a vanishing p^T A p: it stops there and counts a
-    /// breakdown, keeping the iterate it has.
-    fn solve(&mut self, inv_mass: &[f64]) {
+    /// Jacobi-preconditioned CG for the hard rows' lambda in J W J^T lambda = b (`b`,
+    /// `hard` and `diag` set by the caller), warm-started from `lambda` as it is. Never
+    /// divides by a vanishing p^T A p: it stops there and says so, keeping the iterate it
+    /// has.
+    pub(super) fn solve(&mut self, inv_mass: &[f64]) -> Outcome {
         let fb = self.feedback;
-        self.stats.solves += 1;
+        let mut outcome = Outcome::default();
         let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         let b_norm = dot(&self.b, &self.b).sqrt();
         if b_norm == 0.0 {
@@ -428,7 +539,7 @@ impl Constraints {
                     *l = 0.0;
                 }
             }
-            return;
+            return outcome;
         }
         if !self.lambda.iter().all(|l| l.is_finite()) {
             self.lambda.fill(0.0);
@@ -459,7 +570,7 @@ impl Constraints {
             // NaN fails the comparisons too.
             let healthy = pap > BREAKDOWN * pp * d_max && rz > 0.0;
             if !healthy {
-                self.stats.breakdowns += 1;
+                outcome.breakdown = true;
                 break;
             }
             iters += 1;
@@ -487,12 +598,10 @@ impl Constraints {
                 self.p[r] = self.z[r] + beta * self.p[r];
             }
         }
-        self.stats.iters += iters;
-        let residual = r_norm / b_norm;
-        self.stats.residual = self.stats.residual.max(residual);
-        if !converged && iters >= fb.max_iter {
-            self.stats.unconverged += 1;
-        }
+        outcome.iters = iters;
+        outcome.residual = r_norm / b_norm;
+        outcome.unconverged = !converged && iters >= fb.max_iter;
+        outcome
     }
 }
 

@@ -163,4 +163,10 @@ impl Bdf2 {
     ) -> Result<StepReport, StepError> {
         self.0.step(sys, h, settings)
     }
+
+    /// Takes the system's state, as the projection onto the constraints left it, for the
+    /// state this integrator left: the next step is still a BDF2 step.
+    pub fn adopt(&mut self, sys: &ParticleSystem) {
+        self.0.adopt(sys)
+    }
 }

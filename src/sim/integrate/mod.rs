@@ -23,6 +23,7 @@ pub use implicit::{Bdf2, ImplicitEuler};
 pub use matrix::{EdgeBlock, SystemMatrix};
 pub use xpbd::Xpbd;
 
+use super::constraint::Drift;
 use super::system::ParticleSystem;
 use super::Vec3;
 use serde::Serialize;
@@ -270,6 +271,11 @@ pub struct StepReport {
     /// the iteration cap): the step used the best multipliers it had, and is also marked
     /// `converged: false`. Never a failure: the guard judges the state.
     pub constraint_degraded: bool,
+    /// The hard constraints after the step: their drift as the integrator left it and after
+    /// the projection, with what the projection cost (see `Constraints::stabilize`; zero
+    /// without hard constraints). A projection that stops above its tolerance also marks
+    /// the step `constraint_degraded`.
+    pub drift: Drift,
 }
 
 impl Default for StepReport {
@@ -290,6 +296,7 @@ impl Default for StepReport {
             constraint_iters: 0,
             constraint_residual: 0.0,
             constraint_degraded: false,
+            drift: Drift::default(),
         }
     }
 }
@@ -381,6 +388,18 @@ impl Integrator {
         // BDF2 (`Bdf2`) needs no restart: it checks at every step that it starts
         // from the state it left, which covers a collision, a reset or a restore.
         match self {
+            Integrator::Dopri5(i) => i.restart(),
+            Integrator::Dop853(i) => i.restart(),
+            _ => {}
+        }
+    }
+
+    /// Continues from the system's state as it is after the projection onto the constraints
+    /// moved it: BDF2 takes it as the state it left (its history goes on), Dormand-Prince
+    /// restarts its trajectory from it; the others carry nothing.
+    pub fn adopt_projection(&mut self, system: &ParticleSystem) {
+        match self {
+            Integrator::Bdf2(i) => i.adopt(system),
             Integrator::Dopri5(i) => i.restart(),
             Integrator::Dop853(i) => i.restart(),
             _ => {}

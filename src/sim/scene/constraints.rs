@@ -248,6 +248,29 @@ pub(super) fn feedback(c: &Check, spec: &Option<FeedbackSpec>) -> Result<Feedbac
         }
         fb.max_iter = it;
     }
+    // The same ranges as the parameters constraints.project_tol, .project_max_iter.
+    if let Some(project) = spec.project {
+        fb.project = project;
+    }
+    if let Some(tol) = spec.project_tol {
+        c.finite("run.constraints.project_tol", tol)?;
+        if !(1e-15..=0.1).contains(&tol) {
+            return Err(c.err(
+                "run.constraints.project_tol",
+                format!("must be in [1e-15, 0.1], got {tol}"),
+            ));
+        }
+        fb.project_tol = tol;
+    }
+    if let Some(it) = spec.project_max_iter {
+        if !(1..=1000).contains(&it) {
+            return Err(c.err(
+                "run.constraints.project_max_iter",
+                format!("must be in [1, 1000], got {it}"),
+            ));
+        }
+        fb.project_max_iter = it;
+    }
     Ok(fb)
 }
 

@@ -39,6 +39,9 @@ pub struct Scene {
     pub dt: f64,
     pub rtf: f64,
     pub settings: Settings,
+    /// The integrators that cannot hold the scene at its step, with what goes wrong
+    /// (`[run.cannot_hold]`): [`Simulation::warning`] says so when one is chosen.
+    pub cannot_hold: Vec<(Method, String)>,
     system: ParticleSystem,
 }
 
@@ -151,6 +154,20 @@ impl Scene {
             settings.substeps = substeps;
         }
         let feedback = constraints::feedback(&c, &run.constraints)?;
+        let mut cannot_hold = Vec::with_capacity(run.cannot_hold.len());
+        for (name, why) in &run.cannot_hold {
+            let field = format!("run.cannot_hold.{name}");
+            let unfit: Method = name
+                .parse()
+                .map_err(|e: super::integrate::UnknownMethod| c.err(&field, e.to_string()))?;
+            if unfit == method {
+                return Err(c.err(&field, "is the scene's own integrator"));
+            }
+            if why.trim().is_empty() {
+                return Err(c.err(&field, "must say what goes wrong"));
+            }
+            cannot_hold.push((unfit, why.clone()));
+        }
 
         let bodies::Bodies {
             particles,
@@ -170,6 +187,7 @@ impl Scene {
             dt,
             rtf,
             settings,
+            cannot_hold,
             system,
         })
     }
@@ -181,17 +199,19 @@ impl Scene {
 
     /// A fresh simulation of the scene at t = 0 with its own integrator and step.
     pub fn build(&self) -> Simulation {
-        Simulation::new(self.system.clone(), self.method, self.dt, self.settings)
+        self.build_with(None, None)
     }
 
     /// The same, with another integrator or step.
     pub fn build_with(&self, method: Option<Method>, dt: Option<f64>) -> Simulation {
-        Simulation::new(
+        let mut sim = Simulation::new(
             self.system.clone(),
             method.unwrap_or(self.method),
             dt.unwrap_or(self.dt),
             self.settings,
-        )
+        );
+        sim.set_cannot_hold(self.cannot_hold.clone(), self.dt);
+        sim
     }
 }
 

@@ -29,6 +29,10 @@ pub struct RunSpec {
     pub substeps: Option<u32>,
     /// Witkin's constraint solve: drift feedback and CG limits (`constraints.*`).
     pub constraints: Option<FeedbackSpec>,
+    /// Integrators that cannot hold the scene at its step, each with what goes wrong: the
+    /// warning given when one is chosen.
+    #[serde(default)]
+    pub cannot_hold: BTreeMap<String, String>,
 }
 
 /// The constraint solve's scene-wide settings; the parameters `constraints.ks` and so on.
@@ -39,6 +43,10 @@ pub struct FeedbackSpec {
     pub kd: Option<f64>,
     pub tol: Option<f64>,
     pub max_iter: Option<u32>,
+    /// The projection after the step: on or off, its tolerance and pass cap.
+    pub project: Option<bool>,
+    pub project_tol: Option<f64>,
+    pub project_max_iter: Option<u32>,
 }
 
 fn default_integrator() -> String {
@@ -67,6 +75,7 @@ impl Default for RunSpec {
             newton_curvature: None,
             substeps: None,
             constraints: None,
+            cannot_hold: BTreeMap::new(),
         }
     }
 }

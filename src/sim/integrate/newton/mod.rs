@@ -154,6 +154,15 @@ impl Newton {
         self.contacts.held()
     }
 
+    /// Takes the system's state for the one this integrator left (the projection onto the
+    /// constraints moved it after the step), keeping the history.
+    pub(super) fn adopt(&mut self, sys: &ParticleSystem) {
+        if self.two_step && self.history_h.is_finite() {
+            self.left_x.copy_from_slice(&sys.particles.x);
+            self.left_v.copy_from_slice(&sys.particles.v);
+        }
+    }
+
     /// True when the system is exactly where this integrator left it, after a step of h.
     fn history_valid(&self, sys: &ParticleSystem, h: f64) -> bool {
         let p = &sys.particles;

@@ -42,7 +42,7 @@ pub const MSGPACK_ENCODING: &str = "application/msgpack";
 
 /// The protocol additions beyond the core contract that this daemon speaks, as
 /// `info.additions` lists them.
-pub const ADDITIONS: [&str; 12] = [
+pub const ADDITIONS: [&str; 14] = [
     "stats.newton",
     packed::ADDITION,
     packed::ADDITION_F32,
@@ -55,6 +55,8 @@ pub const ADDITIONS: [&str; 12] = [
     "stats.states",
     "error.blowup",
     "info.min_exclusive",
+    "stats.constraints.drift",
+    "events.warning",
 ];
 
 /// A vector on the wire: `[x, y, z]`.

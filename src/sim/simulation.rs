@@ -67,10 +67,16 @@ pub struct Simulation {
     initial_x: Vec<Vec3>,
     initial_v: Vec<Vec3>,
     initial_t: f64,
-    /// The state at the step's start, for the collision pass (empty without planes).
+    /// The positions at the step's start, for the collision pass and the projection onto
+    /// the constraints (empty without planes and constraints).
     x_before: Vec<Vec3>,
+    /// The velocities at the step's start, for the collision pass (empty without planes).
     v_before: Vec<Vec3>,
     last: StepReport,
+    /// The integrators the scene says cannot hold it at steps of `unfit_dt` or longer,
+    /// with what goes wrong.
+    unfit: Vec<(Method, String)>,
+    unfit_dt: f64,
 }
 
 impl Simulation {
@@ -80,7 +86,7 @@ impl Simulation {
             initial_x: system.particles.x.clone(),
             initial_v: system.particles.v.clone(),
             initial_t: system.t,
-            x_before: if system.planes.is_empty() {
+            x_before: if system.planes.is_empty() && system.constraints.is_empty() {
                 Vec::new()
             } else {
                 vec![Vec3::zeros(); system.len()]
@@ -98,18 +104,57 @@ impl Simulation {
             dt,
             tick: 0,
             last: StepReport::default(),
+            unfit: Vec::new(),
+            unfit_dt: f64::INFINITY,
         }
     }
 
-    /// Advances one tick of `dt`: integrate, then resolve plane contacts. On error the state
-    /// is what it was before the call. The time after it is the clock's for the next tick
-    /// (see [`Clock`]). Inlined into callers' loops: on small systems the call and the moves
-    /// of its report are a visible part of the step.
+    /// Notes the integrators that cannot hold this scene at steps of `dt` or longer, with
+    /// what goes wrong (a scene's `[run.cannot_hold]`, measured at its own step).
+    pub fn set_cannot_hold(&mut self, unfit: Vec<(Method, String)>, dt: f64) {
+        self.unfit = unfit;
+        self.unfit_dt = dt;
+    }
+
+    /// A warning when the integrator is one the scene says cannot hold it at this step
+    /// (or a longer one), saying what goes wrong and which integrators do hold it: what
+    /// `simulate` prints and the daemon's reply to a `param set` carries.
+    pub fn warning(&self) -> Option<String> {
+        let method = self.method();
+        let (_, why) = self.unfit.iter().find(|(m, _)| *m == method)?;
+        // The scene measured its own step: a shorter one may well hold.
+        if self.dt < self.unfit_dt * (1.0 - 1e-12) {
+            return None;
+        }
+        let hold: Vec<&str> = Method::EVERY
+            .iter()
+            .filter(|m| !self.unfit.iter().any(|(u, _)| u == *m))
+            .map(|m| m.name())
+            .collect();
+        Some(format!(
+            "{method} cannot hold this scene at dt = {} s: {why} (the scene's \
+             run.cannot_hold); {} hold it",
+            self.dt,
+            hold.join(", ")
+        ))
+    }
+
+    /// Advances one tick of `dt`: integrate, project onto the hard constraints (when the
+    /// scene has any), then resolve plane contacts. On error the state is what it was
+    /// before the call. The time after it is the clock's for the next tick (see
+    /// [`Clock`]). Inlined into callers' loops: on small systems the call and the moves of
+    /// its report are a visible part of the step.
     #[inline]
     pub fn step(&mut self) -> Result<StepReport, StepError> {
         let has_planes = !self.system.planes.is_empty();
-        if has_planes {
+        let project = self.system.constraints.feedback.project;
+        let projects = project && !self.system.constraints.is_empty();
+        if has_planes || projects {
+            // Sized when built; resized (once) only if constraints came after.
+            self.x_before.resize(self.system.len(), Vec3::zeros());
             self.x_before.copy_from_slice(&self.system.particles.x);
+        }
+        if has_planes {
             self.v_before.copy_from_slice(&self.system.particles.v);
         }
         let t_end = time_at((self.anchor_tick, self.anchor_t), self.tick + 1, self.dt);
@@ -125,6 +170,9 @@ impl Simulation {
         }
         self.system.t = t_end;
         self.tick += 1;
+        if !self.system.constraints.is_empty() {
+            self.hold_constraints(project, &mut report);
+        }
         if has_planes {
             let held = self.integrator.solve_contacts();
             let before = (&self.x_before[..], &self.v_before[..]);
@@ -140,6 +188,27 @@ impl Simulation {
         }
         self.last = report;
         Ok(report)
+    }
+
+    /// After the step, at its end time: projects the state onto the hard constraints
+    /// (`constraints.project`) or only measures their drift, into the report.
+    #[inline]
+    fn hold_constraints(&mut self, project: bool, report: &mut StepReport) {
+        let sys = &mut self.system;
+        let p = &mut sys.particles;
+        let c = &mut sys.constraints;
+        let drift = if project {
+            let x0 = &self.x_before;
+            c.stabilize(sys.t, self.dt, x0, &mut p.x, &mut p.v, &p.inv_mass)
+        } else {
+            c.drift(sys.t, &p.x, &p.v, &p.inv_mass)
+        };
+        if drift.moved {
+            self.integrator.adopt_projection(&self.system);
+        }
+        report.constraint_degraded |= drift.short;
+        report.converged &= !drift.short;
+        report.drift = drift;
     }
 
     pub fn tick(&self) -> u64 {

@@ -199,7 +199,7 @@ impl Constraints {
         let mut solved = true;
         let mut from_start = true;
         // NaN fails every comparison: a state that is not finite is left to the guard.
-        while !(now.relative <= tol) && now.relative.is_finite() {
+        while now.relative > tol && now.relative.is_finite() {
             if drift.passes >= fb.project_max_iter {
                 short = true;
                 break;
@@ -275,7 +275,7 @@ impl Constraints {
         self.mark_hard(inv_mass);
         drift.max = now.max;
         drift.relative = now.relative;
-        short |= !solved || !(now.relative <= tol);
+        short |= !solved || now.relative.is_nan() || now.relative > tol;
         if solved && now.relative.is_finite() && self.velocity_violation(h) > tol {
             self.set_rhs(true);
             let outcome = self.solve(inv_mass);

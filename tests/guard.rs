@@ -2,8 +2,9 @@
 //! wind) never trip it, and explicit Euler's growth on an undamped spring is caught at the
 //! step its energy passes the allowance; at a factor of 2, a chain driven by a dragging
 //! force, a moving mouse spring and impulses never trips it with any integrator, and the
-//! work of radial fields and impulses is counted as it should be. (Explosions past the step
-//! limits, caught before any NaN, are in tests/hard_cases/.)
+//! work of radial fields and impulses is counted as it should be; the constraint forces do
+//! no external work, and constrained blow-ups (drift or energy) are caught while young.
+//! (Explosions past the step limits, caught before any NaN, are in tests/hard_cases/.)
 
 use particled::headless::load_scene;
 use particled::sim::guard::{Blowup, Guard};
@@ -388,4 +389,117 @@ fn driven_chain_with_explicit_euler_past_its_limit_is_flagged() {
         "{caught:?}"
     );
     assert!(run.sim.x().iter().all(|x| x.iter().all(|c| c.is_finite())));
+}
+
+/// A scene read from config/scenes with its text edited by `edit`.
+fn scene_edited(name: &str, edit: impl Fn(String) -> String) -> Scene {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("config/scenes/{name}.toml"));
+    let text = edit(std::fs::read_to_string(&path).unwrap());
+    Scene::parse(&text, &path.display().to_string()).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// The rod chain without the projection after the step: Witkin's force and its drift
+/// feedback alone.
+fn unprojected_rod_chain() -> Scene {
+    scene_edited("rod_chain", |t| {
+        t.replace(
+            "rtf = 1.0\n",
+            "rtf = 1.0\nconstraints = { project = false }\n",
+        )
+    })
+}
+
+/// The constraint forces do no work from outside: with C = 0 they do none
+/// (Q_hat . q_dot = 0), and what they do off the constraints, the drift feedback's, is drift.
+/// On the rod chain and the bead, with gravity their only force, the guard's external work
+/// stays exactly zero through the chain's whip, under every integrator that holds them, with
+/// the projection and without. (It used to count the constraint force's work there: the
+/// energy a blow-up made out of drift went into the guard's allowance with it.)
+#[test]
+fn the_constraint_forces_do_no_external_work() {
+    for scene in [
+        scene("rod_chain"),
+        unprojected_rod_chain(),
+        scene("bead_on_wire"),
+    ] {
+        for method in [
+            Method::SymplecticEuler,
+            Method::Dopri5,
+            Method::ImplicitEuler,
+        ] {
+            let mut sim = scene.build_with(Some(method), None);
+            let mut guard = Guard::new(&sim, FACTOR);
+            for _ in 0..150 {
+                sim.step().unwrap();
+                if guard.check(&sim, sim.dt()).is_err() {
+                    break;
+                }
+                assert_eq!(guard.external_work(), 0.0, "{} {method}", scene.name);
+            }
+            assert!(sim.system.constraints().force_norm() > 0.0);
+        }
+    }
+}
+
+/// Blow-ups of constrained scenes are caught while they are young, at the default factor:
+/// - the rod chain without the projection, under symplectic Euler and rk4 at its 1/60 s: a
+///   link more than its own length off (the drift check) within 1.5 s, its energy still
+///   below 100 J. It used to run on to 2e6 J (symplectic Euler, never flagged) and 1e307 J
+///   (rk4, flagged only at the overflow, its allowance grown with it to 2.4e307 J);
+/// - the cloth of compliant rods (springs of 500 N/m on 10 g particles) under rk4 and
+///   symplectic Euler at 60 Hz: its energy within 0.1 s, below 1e6 J;
+/// - XPBD on a cloth of stiffer rods (alpha = 2e-4 m/N) with one substep, which gains
+///   energy: at 100 times the scene's energy scale, with the external work the wind's alone.
+#[test]
+fn blow_ups_of_constrained_scenes_are_caught_while_young() {
+    let cases: [(Scene, Method, u64); 4] = [
+        (unprojected_rod_chain(), Method::SymplecticEuler, 90),
+        (unprojected_rod_chain(), Method::Rk4, 90),
+        (scene("cloth_xpbd"), Method::Rk4, 6),
+        (scene("cloth_xpbd"), Method::SymplecticEuler, 6),
+    ];
+    for (scene, method, within) in cases {
+        let mut sim = scene.build_with(Some(method), None);
+        let mut guard = Guard::new(&sim, FACTOR);
+        let caught = (0..within).find_map(|_| {
+            sim.step().unwrap();
+            guard.check(&sim, sim.dt()).err()
+        });
+        let blowup = caught.unwrap_or_else(|| panic!("{} {method}: not caught", scene.name));
+        let energy = sim.energy().total;
+        println!(
+            "{} {method}: tick {}: {blowup} ({energy:.3e} J)",
+            scene.name,
+            sim.tick()
+        );
+        match scene.name.as_str() {
+            "rod_chain" => {
+                assert!(
+                    matches!(blowup, Blowup::Drift { relative, .. } if relative > 1.0),
+                    "{blowup:?}"
+                );
+                assert!(energy < 100.0, "{energy}");
+            }
+            _ => {
+                assert!(matches!(blowup, Blowup::EnergyGrowth { .. }), "{blowup:?}");
+                assert!(energy < 1e6, "{energy}");
+            }
+        }
+    }
+    let stiff = scene_edited("cloth_xpbd", |t| {
+        t.replace("substeps = 10", "substeps = 1")
+            .replace("alpha = 0.002 ", "alpha = 0.0002 ")
+    });
+    let mut sim = stiff.build();
+    let mut guard = Guard::new(&sim, FACTOR);
+    let caught = (0..600).find_map(|_| {
+        sim.step().unwrap();
+        guard.check(&sim, sim.dt()).err()
+    });
+    println!("xpbd cloth, one substep: {caught:?} at tick {}", sim.tick());
+    assert!(
+        matches!(caught, Some(Blowup::EnergyGrowth { energy, external_work, .. })
+            if energy > 100.0 * guard.scale() && external_work.abs() < 10.0),
+        "{caught:?}"
+    );
 }

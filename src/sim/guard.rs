@@ -201,7 +201,7 @@ impl Guard {
             };
         }
         let drift = sim.last_report().drift;
-        if !(drift.relative <= self.drift_limit) {
+        if drift.relative.is_nan() || drift.relative > self.drift_limit {
             if std::mem::take(&mut self.has_impulses) {
                 self.impulses.fill(Vec3::zeros());
             }

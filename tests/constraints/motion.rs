@@ -139,8 +139,10 @@ fn the_beads_small_swing_period_is_the_pendulums_within_half_a_percent() {
 
 /// Energy of the bead over 60 s at 60 Hz, released 0.5 rad from the bottom: the largest
 /// |E - E0| / E_swing, with E_swing = m g r (1 - cos 0.5) the swing's energy.
-fn bead_energy_drift(method: Method) -> f64 {
+fn bead_energy_drift(method: Method, project: bool) -> f64 {
     let mut sim = shipped("bead_on_wire").build_with(Some(method), Some(H));
+    sim.set_params(&[("constraints.project".into(), Value::Bool(project))])
+        .unwrap();
     let e0 = sim.energy().total;
     let swing = 0.1 * 9.81 * (1.0 - 0.5f64.cos());
     let mut worst = 0.0f64;
@@ -152,16 +154,27 @@ fn bead_energy_drift(method: Method) -> f64 {
 
 #[test]
 fn the_beads_energy_stays_bounded_over_60_seconds() {
-    // Measured with the default feedback (ks = 400, kd = 40): rk4 7.2e-5 of the swing's
-    // energy, growing slowly (the feedback does a little work every step); symplectic Euler
-    // 0.27, growing about 0.45 % of the swing's energy per second: with a constraint force
-    // that depends on the velocity (the centripetal J_dot q_dot, the kd feedback) the
-    // scheme is no longer symplectic, and the chord it steps along leaves the wire by
-    // O(h^2 v^2 / r) every step for the feedback to undo. The bounds leave a factor of about
-    // two; a doubling of either (a feedback or solve that did work) fails them.
-    for (method, bound) in [(Method::Rk4, 1.5e-4), (Method::SymplecticEuler, 0.5)] {
-        let worst = bead_energy_drift(method);
-        println!("{method}: largest |E - E0| over 60 s = {worst:.3e} of the swing's energy");
+    // Witkin's feedback alone (no projection), measured with the default feedback
+    // (ks = 400, kd = 40): rk4 7.2e-5 of the swing's energy, growing slowly (the feedback
+    // does a little work every step); symplectic Euler 0.27, growing about 0.45 % of the
+    // swing's energy per second: with a constraint force that depends on the velocity (the
+    // centripetal J_dot q_dot, the kd feedback) the scheme is no longer symplectic, and the
+    // chord it steps along leaves the wire by O(h^2 v^2 / r) every step for the feedback to
+    // undo. With the projection after the step (the default) symplectic Euler is RATTLE:
+    // 0.027 of the swing's energy, an oscillation that does not grow. The bounds leave a
+    // factor of about two; a doubling of any (a feedback, solve or projection that did work)
+    // fails them.
+    for (method, project, bound) in [
+        (Method::Rk4, false, 1.5e-4),
+        (Method::SymplecticEuler, false, 0.5),
+        (Method::Rk4, true, 1.5e-4),
+        (Method::SymplecticEuler, true, 0.05),
+    ] {
+        let worst = bead_energy_drift(method, project);
+        println!(
+            "{method}, projection {project}: largest |E - E0| over 60 s = {worst:.3e} of the \
+             swing's energy"
+        );
         assert!(worst < bound, "{method}: energy drift {worst:e}");
     }
 }
@@ -322,12 +335,13 @@ fn implicit_integrators_hold_the_bead_and_converge() {
     }
 }
 
-/// The blow-up guard counts the constraint force's work: a particle lifted 5 m by a
-/// target rising at 0.5 m/s gains 98 J of potential energy, five times the scene's energy
-/// scale, and the guard at a factor of 2 lets it (the work came from the constraint);
-/// the constrained scenes' stable runs never trip it.
+/// The blow-up guard counts a moving target's work, lambda . velocity h, and no other
+/// work of the constraint forces: a particle lifted 5 m by a target rising at 0.5 m/s gains
+/// 98 J of potential energy, five times the scene's energy scale, and the guard at a factor
+/// of 2 lets it (the work came from the constraint); the constrained scenes' stable runs
+/// never trip it.
 #[test]
-fn the_guard_counts_the_constraint_forces_work() {
+fn the_guard_counts_a_moving_targets_work() {
     use particled::sim::guard::Guard;
     let text = "name = \"lift\"\n[run]\nintegrator = \"rk4\"\ndt = 0.016666666666666666\n\
         [[particles]]\nx = [0.0, 0.0, 0.0]\nv = [0.0, 0.5, 0.0]\nmass = 2.0\n\

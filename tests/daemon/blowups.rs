@@ -1,5 +1,7 @@
 //! Steps that go wrong: a blow-up rolls back to the last good state, the `halve_dt` policy
-//! finds a stable step, and unconverged implicit steps are counted but never pause the run.
+//! finds a stable step, and unconverged implicit steps are counted but never pause the run;
+//! constrained blow-ups are caught at the same tick headless and in the daemon, and the
+//! stats carry the energy and drift of the state they report.
 
 use std::sync::{Arc, Mutex};
 
@@ -232,4 +234,225 @@ async fn unconverged_implicit_steps_are_counted_in_stats_and_never_pause() {
         .collect();
     assert!(stopped.is_empty(), "{stopped:?}");
     rig.shutdown().await;
+}
+
+/// A shipped scene, its text edited by `edit`.
+fn shipped_scene(name: &str, edit: impl Fn(String) -> String) -> particled::sim::Scene {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("config/scenes")
+        .join(format!("{name}.toml"));
+    let text = edit(std::fs::read_to_string(&path).expect("the scene reads"));
+    particled::sim::Scene::parse(&text, &path.display().to_string()).expect("the scene parses")
+}
+
+/// One sample of a headless run's JSON lines.
+#[derive(serde::Deserialize)]
+struct Sample {
+    tick: u64,
+    x: Vec<[f64; 3]>,
+    v: Vec<[f64; 3]>,
+}
+
+/// The same constrained blow-ups, run headless (`headless::simulate`, what `particled
+/// simulate` runs) and in the daemon after `param set integrator=...` and a long `step`:
+/// each is caught at the same tick, for the same reason to the last digit, and the daemon
+/// rolls back to the last state the headless run kept (as its file gives it), publishes a
+/// `blowup`
+/// event that names that tick and refuses the `step` with `internal`. The cases: the rod
+/// chain under rk4 (with the projection; energy, near t = 2.3 s) and under symplectic Euler
+/// without the projection (its drift: a link more than its length off), the bead under
+/// explicit Euler (its energy grows every swing), the compliant-rod cloth under rk4, and an
+/// XPBD cloth of stiffer rods at one substep, which gains energy. Choosing an integrator
+/// the scene flags also warns, in the reply.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn constrained_blow_ups_are_caught_at_the_same_tick_headless_and_in_the_daemon() {
+    use particled::headless::{self, Failure, Format, RunOptions};
+    use particled::sim::Method;
+    let unprojected = |t: String| {
+        t.replace(
+            "rtf = 1.0\n",
+            "rtf = 1.0\nconstraints = { project = false }\n",
+        )
+    };
+    let stiff = |t: String| {
+        t.replace("substeps = 10", "substeps = 1")
+            .replace("alpha = 0.002 ", "alpha = 0.0002 ")
+    };
+    let same = |t: String| t;
+    let cases: [(particled::sim::Scene, Method); 5] = [
+        (shipped_scene("rod_chain", same), Method::Rk4),
+        (
+            shipped_scene("rod_chain", unprojected),
+            Method::SymplecticEuler,
+        ),
+        (shipped_scene("bead_on_wire", same), Method::Euler),
+        (shipped_scene("cloth_xpbd", same), Method::Rk4),
+        (shipped_scene("cloth_xpbd", stiff), Method::Xpbd),
+    ];
+    for (scene, method) in cases {
+        let opts = RunOptions {
+            method: Some(method),
+            dt: None,
+            steps: 2000,
+            every: 1,
+            guard_factor: Settings::default().guard.energy_factor,
+        };
+        let mut out = Vec::new();
+        let summary = headless::simulate(&scene, &opts, &mut out, Format::JsonLines)
+            .expect("the headless run writes");
+        let Some((tick, Failure::Blowup(blowup))) = summary.failure.clone() else {
+            panic!("{} {method}: no blow-up headless: {summary}", scene.name);
+        };
+        let text = String::from_utf8(out).expect("utf-8");
+        let kept: Sample =
+            serde_json::from_str(text.lines().last().expect("samples")).expect("a sample");
+        assert_eq!(
+            kept.tick,
+            tick - 1,
+            "the last sample is the last good state"
+        );
+        eprintln!("{} {method}: headless, step {tick} {blowup}", scene.name);
+
+        let rig = Rig::start_scene(Settings::default(), scene.clone(), true).await;
+        let events = rig.events().await;
+        let applied = rig
+            .param(&set_params(&[(
+                "integrator",
+                WireValue::Str(method.name().into()),
+            )]))
+            .await
+            .expect("the integrator is set");
+        let flagged = scene.cannot_hold.iter().any(|(m, _)| *m == method);
+        let warning = applied
+            .detail
+            .as_ref()
+            .and_then(|d| d.get("warning"))
+            .and_then(|w| w.as_str().map(String::from));
+        assert_eq!(
+            warning.is_some(),
+            flagged,
+            "{} {method}: {warning:?}",
+            scene.name
+        );
+        if let Some(w) = &warning {
+            assert!(
+                w.starts_with(&format!("{method} cannot hold this scene")),
+                "{w}"
+            );
+        }
+        let err = rig
+            .control(ControlCmd::Step { n: 2000 })
+            .await
+            .expect_err("the run blows up");
+        assert_eq!(err.code, Code::Internal, "{err}");
+        let event = events.next_of(EventKind::Blowup).await;
+        assert_eq!(event.tick, tick - 1, "{} {method}", scene.name);
+        assert_eq!(event.reason.as_deref(), Some(blowup.to_string().as_str()));
+        let detail = event.detail.as_ref().expect("diagnostics");
+        assert_eq!(detail["rolled_back_to"], json!(tick - 1));
+        assert_eq!(detail["integrator"], json!(method.name()));
+        assert_eq!(detail["action"], json!("paused"));
+        let snap = rig.snapshot().await;
+        assert_eq!(snap.tick, tick - 1);
+        // The file's numbers are Rust's shortest round-trip form, but serde_json reads
+        // them back to within an ulp, not always exactly.
+        let near = |a: &[[f64; 3]], b: &[[f64; 3]]| {
+            a.len() == b.len()
+                && a.iter().flatten().zip(b.iter().flatten()).all(|(p, q)| {
+                    (p - q).abs() <= 2.0 * f64::EPSILON * p.abs().max(f64::MIN_POSITIVE)
+                })
+        };
+        let name = &scene.name;
+        assert!(
+            near(&snap.x, &kept.x),
+            "{name} {method}: {:?} against {:?}",
+            snap.x,
+            kept.x
+        );
+        assert!(
+            near(&snap.v, &kept.v),
+            "{name} {method}: {:?} against {:?}",
+            snap.v,
+            kept.v
+        );
+        rig.shutdown().await;
+    }
+}
+
+/// The stats carry the system's energy and drift, of the state they report: the rod chain
+/// steps 300 ticks in the daemon under its own dopri5 and under symplectic Euler (which the
+/// projection holds), no blow-up comes, and the first stats at tick 300 carry the energy,
+/// the constraint drift (after and before the projection) and the projection's passes of
+/// the same run taken in-process, bit for bit. (The energy used to be whatever the stats
+/// publisher had last asked for: 0 J, the chain's energy at rest, after a `step` that had
+/// taken it to 2e6 J.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_stats_carry_the_energy_and_drift_of_the_state_they_report() {
+    use particled::sim::Method;
+    let scene = shipped_scene("rod_chain", |t| t);
+    for method in [Method::Dopri5, Method::SymplecticEuler] {
+        let mut sim = scene.build_with(Some(method), None);
+        for _ in 0..300 {
+            sim.step().expect("a step");
+        }
+        let energy = sim.energy();
+        let drift = sim.last_report().drift;
+
+        let mut settings = Settings::default();
+        settings.publish.stats_hz = 50.0;
+        let rig = Rig::start_scene(settings, scene.clone(), true).await;
+        let events = rig.events().await;
+        let received: Arc<Mutex<Vec<protocol::Stats>>> = Arc::default();
+        let sink = received.clone();
+        let _subscriber = within(
+            "subscribe to stats",
+            rig.client
+                .declare_subscriber(rig.keys.stats())
+                .callback(move |sample| {
+                    let stats: protocol::Stats =
+                        protocol::decode(&sample.payload().to_bytes()).expect("Stats decodes");
+                    sink.lock().unwrap().push(stats);
+                }),
+        )
+        .await
+        .expect("stats subscriber");
+        rig.param(&set_params(&[(
+            "integrator",
+            WireValue::Str(method.name().into()),
+        )]))
+        .await
+        .expect("the integrator is set");
+        let done = rig
+            .control(ControlCmd::Step { n: 300 })
+            .await
+            .expect("the steps run");
+        assert_eq!(done.tick, 300);
+        let stats = eventually("stats at tick 300", TIMEOUT, || {
+            received
+                .lock()
+                .unwrap()
+                .iter()
+                .find(|s| s.tick == 300)
+                .cloned()
+        })
+        .await;
+        assert_eq!(stats.energy.total, energy.total, "{method}");
+        assert_eq!(stats.energy.kinetic, energy.kinetic, "{method}");
+        let c = stats.constraints.expect("stats.constraints");
+        assert_eq!(c.drift, drift.max, "{method}");
+        assert_eq!(c.drift_unprojected, drift.unprojected, "{method}");
+        assert_eq!(c.projection_passes, drift.passes, "{method}");
+        assert!(c.drift <= 1e-6 && c.degraded == 0, "{method}: {c:?}");
+        eprintln!(
+            "{method}: stats at tick 300: energy {:?}, {c:?}",
+            stats.energy
+        );
+        let stopped: Vec<Event> = events
+            .pending()
+            .into_iter()
+            .filter(|e| e.kind == EventKind::Blowup)
+            .collect();
+        assert!(stopped.is_empty(), "{stopped:?}");
+        rig.shutdown().await;
+    }
 }

@@ -23,7 +23,17 @@ async fn a_mouse_spring_pulls_against_the_constraint_and_the_stats_carry_its_for
     settings.publish.stats_hz = 50.0;
     let rig = Rig::start_scene(settings, constrained(), true).await;
     let info = rig.info().await;
-    assert!(info.additions.iter().any(|a| a == "stats.constraints"));
+    for addition in [
+        "stats.constraints",
+        "stats.constraints.drift",
+        "events.warning",
+    ] {
+        assert!(
+            info.additions.iter().any(|a| a == addition),
+            "{addition} in {:?}",
+            info.additions
+        );
+    }
     let names: Vec<&str> = info.params.iter().map(|p| p.name.as_str()).collect();
     for name in ["constraints.ks", "constraints.kd", "rail.alpha"] {
         assert!(names.contains(&name), "{name} in {names:?}");
@@ -68,6 +78,12 @@ async fn a_mouse_spring_pulls_against_the_constraint_and_the_stats_carry_its_for
         "the constraint force cancels the pull's 30 N across the axis: {constraints:?}"
     );
     assert_eq!(constraints.degraded, 0);
+    // A line is linear: the constraint force holds it exactly, with nothing to project.
+    assert_eq!(
+        (constraints.drift, constraints.projection_passes),
+        (0.0, 0),
+        "{constraints:?}"
+    );
     rig.shutdown().await;
 }
 

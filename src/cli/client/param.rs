@@ -49,6 +49,11 @@ pub async fn param(client: &Client, op: ParamOp) -> Result<(), ClientError> {
             let values: BTreeMap<String, WireValue> = values.into_iter().collect();
             let event = client.param(&ParamCmd::Set { values }).await?;
             emit(&outcome_line(&event));
+            // The scene says the integrator chosen cannot hold it at this step.
+            let warning = event.detail.as_ref().and_then(|d| d.get("warning"));
+            if let Some(warning) = warning.and_then(|w| w.as_str()) {
+                eprintln!("warning: {warning}");
+            }
         }
         ParamOp::Get { names } => {
             let names = (!names.is_empty()).then_some(names);

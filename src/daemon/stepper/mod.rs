@@ -22,7 +22,7 @@ mod shared;
 mod snapshots;
 mod state;
 
-use std::sync::atomic::{AtomicBool, AtomicU64};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -428,7 +428,15 @@ impl Stepper {
                     });
                     return;
                 }
+                // The energy goes on the board with the tick it belongs to: when the stats
+                // publisher asked for it, and at the step a `step n` or `run_until` stops at.
+                let wanted = self.shared.energy_wanted.swap(false, Ordering::Relaxed)
+                    || self.state.stops_after(&self.sim);
+                let e = wanted.then(|| energy(&self.sim));
                 let mut board = lock(&self.shared.board);
+                if let Some(e) = e {
+                    board.energy = e;
+                }
                 board.step_us.record_micros(took);
                 if let Some(start) = start {
                     board.late_us.record_micros(start.late);
@@ -474,7 +482,6 @@ impl Stepper {
                 return;
             }
         }
-        self.serve_energy();
         self.after_step();
     }
 

@@ -34,6 +34,16 @@ impl RunState {
         matches!(self, RunState::Paused | RunState::Stepping { .. })
     }
 
+    /// Whether the step just taken is the last of a `step n` or reached a `run_until`'s
+    /// time: the loop pauses at this boundary.
+    pub(super) fn stops_after(&self, sim: &Simulation) -> bool {
+        match self {
+            RunState::Stepping { remaining, .. } => *remaining <= 1,
+            RunState::Until { t, .. } => until_reached(sim, *t),
+            RunState::Running | RunState::Paused => false,
+        }
+    }
+
     /// The `step n` or `run_until` this state is in the middle of, if any.
     pub(super) fn into_run(self) -> Option<Run> {
         match self {

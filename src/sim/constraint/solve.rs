@@ -112,9 +112,6 @@ pub struct Constraints {
     pub(super) reach: Vec<f64>,
     /// The dynamics' multipliers, kept while the projection solves with `lambda`.
     pub(super) held: Vec<f64>,
-    /// What the solve adds to J W J^T, as a multiple of its diagonal: 0 for the dynamics,
-    /// a little for the projection (see `stabilize`).
-    pub(super) shift: f64,
     /// Per particle: the positions a projection pass starts from, and its move.
     pub(super) base: Vec<Vec3>,
     pub(super) step: Vec<Vec3>,
@@ -181,7 +178,6 @@ impl Constraints {
             touched,
             reach: vec![1.0; m],
             held: vec![0.0; m],
-            shift: 0.0,
             base: vec![Vec3::zeros(); n],
             step: vec![Vec3::zeros(); n],
             feedback: Feedback::default(),
@@ -497,7 +493,7 @@ impl Constraints {
         }
     }
 
-    /// out = (J W J^T + shift diag(J W J^T)) y over the hard rows (zero on the others).
+    /// out = J W J^T y over the hard rows (zero on the others).
     fn mul(&mut self, inv_mass: &[f64], which: Vector) {
         for &i in &self.touched {
             self.scratch[i as usize] = Vec3::zeros();
@@ -514,10 +510,9 @@ impl Constraints {
         for &i in &self.touched {
             self.scratch[i as usize] *= inv_mass[i as usize];
         }
-        let shift = self.shift;
         for (r, row) in self.rows.iter().enumerate() {
             self.q[r] = if self.hard[r] {
-                row.dot(&self.scratch) + shift * self.diag[r] * y[r]
+                row.dot(&self.scratch)
             } else {
                 0.0
             };

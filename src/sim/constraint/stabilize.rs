@@ -37,13 +37,6 @@ struct Violation {
     merit: f64,
 }
 
-/// The shift a projection solve adds to J W J^T, as a fraction of its diagonal: it keeps
-/// the solve definite on a redundant set (a cloth of hard rods has more rods than degrees
-/// of freedom, so J W J^T is singular and -C need not be in its range), where the plain
-/// solve's multipliers grow without bound, and costs a full-rank set (a chain) a relative
-/// error of about shift times the condition number in each Newton pass.
-const SHIFT: f64 = 1e-8;
-
 /// Step fractions a projection pass tries, in turn, until one lowers the merit.
 const FRACTIONS: [f64; 4] = [1.0, 0.5, 0.25, 0.125];
 
@@ -145,8 +138,8 @@ impl Constraints {
     /// Projects the state at time `t`, after a step of `h` from the positions `x0`, onto
     /// the hard constraints:
     ///
-    /// 1. positions, by Newton passes from x_1 = x: (J W J^T + s D) d_lambda = -C(x_k),
-    ///    x_{k+1} = x_k + W J^T d_lambda (D the diagonal, s = [`SHIFT`]), with J at the
+    /// 1. positions, by Newton passes from x_1 = x: J W J^T d_lambda = -C(x_k),
+    ///    x_{k+1} = x_k + W J^T d_lambda, with J at the
     ///    step's start x0 in the first pass (SHAKE's direction; if that pass cannot lower
     ///    the violation, the constraints turned too far in the step, and it is retaken with
     ///    J at x) and at x_k after it, until
@@ -159,7 +152,7 @@ impl Constraints {
     ///    whose solve falls short of its tolerance (CG's cap or a breakdown: J W J^T is
     ///    singular on a redundant set, a cloth of hard rods with shear links) is not
     ///    taken, and the projection stops there (short);
-    /// 2. velocities, once, at the projected positions: (J W J^T + s D) mu = -C_dot,
+    /// 2. velocities, once, at the projected positions: J W J^T mu = -C_dot,
     ///    v += W J^T mu, so that C_dot = 0 (for a moving target, the particle moves with
     ///    it), unless |C_dot| h is already within the tolerance.
     ///
@@ -193,13 +186,12 @@ impl Constraints {
             return drift;
         }
         self.held.copy_from_slice(&self.lambda);
-        self.shift = SHIFT;
         let mut now = self.violation();
         let mut short = false;
         let mut solved = true;
         let mut from_start = true;
-        // NaN fails every comparison: a state that is not finite is left to the guard.
-        while !(now.relative <= tol) && now.relative.is_finite() {
+        // A state that is not finite is left to the guard.
+        while now.relative > tol && now.relative.is_finite() {
             if drift.passes >= fb.project_max_iter {
                 short = true;
                 break;
@@ -275,7 +267,7 @@ impl Constraints {
         self.mark_hard(inv_mass);
         drift.max = now.max;
         drift.relative = now.relative;
-        short |= !solved || !(now.relative <= tol);
+        short |= !solved || now.relative.is_nan() || now.relative > tol;
         if solved && now.relative.is_finite() && self.velocity_violation(h) > tol {
             self.set_rhs(true);
             let outcome = self.solve(inv_mass);
@@ -287,7 +279,6 @@ impl Constraints {
                 drift.moved = true;
             }
         }
-        self.shift = 0.0;
         drift.short = short;
         self.lambda.copy_from_slice(&self.held);
         drift

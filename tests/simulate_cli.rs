@@ -329,3 +329,52 @@ fn implicit_runs_of_the_stiff_chain_at_h_0_1_take_every_step_and_count_marked_on
         println!("{method}:\n{summary}");
     }
 }
+
+/// The rod chain at its 60 Hz: rk4, which its `run.cannot_hold` names, is run after a
+/// warning on stderr, and blows up near t = 2.3 s (exit 1); symplectic Euler, which the
+/// projection after the step holds there, runs its 5 s without a warning (exit 0), its
+/// summary giving the links' largest error after the steps, within 1e-9 m. (Before the
+/// guard stopped counting the constraint forces' work, symplectic Euler went to 2e6 J
+/// and exited 0.)
+#[test]
+fn the_rod_chain_warns_of_an_integrator_that_cannot_hold_it() {
+    let scene = scene_path("rod_chain");
+    let simulate = |method: &str| {
+        let out = out_path(&format!("rod_chain_{method}.csv"));
+        let o = run(&[
+            "simulate",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--integrator",
+            method,
+            "--duration",
+            "5",
+            "--every",
+            "100",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+        let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+        println!("{method}:\n{stderr}{stdout}");
+        (o.status.code(), stdout, stderr)
+    };
+    let (code, summary, warning) = simulate("rk4");
+    assert_eq!(code, Some(1), "{summary}");
+    assert!(
+        warning.starts_with("warning: rod_chain: rk4 cannot hold this scene at dt = 0.01666"),
+        "{warning}"
+    );
+    assert!(warning.contains("whips round"), "{warning}");
+    assert!(summary.contains("blew up"), "{summary}");
+    let (code, summary, warning) = simulate("symplectic_euler");
+    assert_eq!(code, Some(0), "{summary}");
+    assert!(warning.is_empty(), "{warning}");
+    let largest: f64 = summary
+        .lines()
+        .find_map(|l| l.strip_prefix("constraints: largest |C| "))
+        .and_then(|l| l.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("a constraints line in {summary}"));
+    assert!(largest < 1e-9, "{largest:e}");
+}

@@ -8,15 +8,17 @@
 //! once per object, like `Force`. `rank` checks a set for redundancy or conflict when a
 //! scene is built.
 
+mod feedback;
 mod kinds;
 mod project;
 mod rank;
 mod solve;
 mod stabilize;
 
+pub use feedback::Feedback;
 pub use kinds::{Distance, OnCircle, OnLine, OnPlane, Rods, ToPoint};
 pub use rank::{check_rank, ConstraintError, DENSE_RANK_MAX};
-pub use solve::{Constraints, Feedback, SolveStats};
+pub use solve::{Constraints, SolveStats};
 pub use stabilize::Drift;
 
 use super::force::vec3;

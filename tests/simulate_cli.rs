@@ -486,7 +486,9 @@ fn the_rod_chain_warns_of_an_integrator_that_cannot_hold_it() {
         "{warning}"
     );
     assert!(warning.contains("whips round"), "{warning}");
-    assert!(summary.contains("blew up"), "{summary}");
+    // The blow-up is an error: its line follows the warning on stderr, not the summary.
+    assert!(warning.contains("\nerror: step 138 blew up"), "{warning}");
+    assert!(!summary.contains("blew up"), "{summary}");
     let (code, summary, warning) = simulate("symplectic_euler");
     assert_eq!(code, Some(0), "{summary}");
     assert!(warning.is_empty(), "{warning}");

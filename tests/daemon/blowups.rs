@@ -352,7 +352,7 @@ async fn constrained_blow_ups_are_caught_at_the_same_tick_headless_and_in_the_da
             .control(ControlCmd::Step { n: 2000 })
             .await
             .expect_err("the run blows up");
-        assert_eq!(err.code, Code::Internal, "{err}");
+        assert_eq!(err.code, Code::Blowup, "{err}");
         let event = events.next_of(EventKind::Blowup).await;
         assert_eq!(event.tick, tick - 1, "{} {method}", scene.name);
         assert_eq!(event.reason.as_deref(), Some(blowup.to_string().as_str()));

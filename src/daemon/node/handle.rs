@@ -77,19 +77,7 @@ impl DaemonHandle {
     /// session is closed. If the stepping thread had panicked, all of that is still done (its
     /// last events and the `stopped` event go out) and the error says so.
     pub async fn shutdown(mut self) -> Result<(), DaemonError> {
-        // Shutdown jumps the queue's limits: wait for room if it is full.
-        let requests = self.requests.clone();
-        let _ = tokio::task::spawn_blocking(move || {
-            // A send error means the thread has already stopped: nothing to ask.
-            requests
-                .send(Request {
-                    command: Command::Shutdown,
-                    key: String::new(),
-                    reply: None,
-                })
-                .is_ok()
-        })
-        .await;
+        ask_shutdown(&self.requests).await;
         let thread = self.thread.take();
         let joined = tokio::task::spawn_blocking(move || thread.map(|t| t.join()))
             .await
@@ -124,4 +112,21 @@ impl DaemonHandle {
         }
         Ok(())
     }
+}
+
+/// Asks the stepping thread to shut down. Shutdown jumps the queue's limits: this waits for
+/// room if the queue is full. A send error means the thread has already stopped, and then
+/// there is nothing to ask.
+pub(super) async fn ask_shutdown(requests: &SyncSender<Request>) {
+    let requests = requests.clone();
+    let _ = tokio::task::spawn_blocking(move || {
+        requests
+            .send(Request {
+                command: Command::Shutdown,
+                key: String::new(),
+                reply: None,
+            })
+            .is_ok()
+    })
+    .await;
 }

@@ -27,7 +27,7 @@ use zenoh::Session;
 
 use crate::daemon::error::{zenoh_error, DaemonError};
 use crate::daemon::stepper::sync::lock;
-use crate::daemon::stepper::{Command, Request, Shared};
+use crate::daemon::stepper::{Request, Shared};
 use crate::protocol::{self, Event, EventKind, KeySpace};
 
 /// How long a daemon waits for the answers to either question.
@@ -217,18 +217,7 @@ impl Claim {
             }
         }
         self.withdrawn.store(true, Ordering::SeqCst);
-        let requests = self.requests.clone();
-        let _ = tokio::task::spawn_blocking(move || {
-            // A send error means the thread has already stopped.
-            requests
-                .send(Request {
-                    command: Command::Shutdown,
-                    key: String::new(),
-                    reply: None,
-                })
-                .is_ok()
-        })
-        .await;
+        super::handle::ask_shutdown(&self.requests).await;
         let _ = self.ended.send(Some(Ended::GaveWay {
             holder: holder.to_string(),
         }));
